@@ -1,0 +1,53 @@
+//! Topic names of the sensor (DESIGN.md §3) and the optical frames (REP-103/105).
+
+/// Lens state, `coax_msgs/msg/LensState`.
+pub const LENS_STATE: &str = "/coax/lens/state";
+/// Lens commands, `coax_msgs/msg/LensCommand`.
+pub const LENS_COMMAND: &str = "/coax/lens/command";
+/// Projector state, `coax_msgs/msg/PatternState`.
+pub const PROJECTOR_STATE: &str = "/coax/projector/state";
+/// Raw mosaic frames, `coax_msgs/msg/RawFrame`.
+pub const CAMERA_RAW: &str = "/coax/camera/raw";
+/// NIR channel, `sensor_msgs/msg/Image` mono16.
+pub const CAMERA_NIR: &str = "/coax/camera/nir/image_raw";
+/// RGB channel, `sensor_msgs/msg/Image` rgb8.
+pub const CAMERA_COLOR: &str = "/coax/camera/color/image_raw";
+/// Pinhole model of the NIR/RGB grid, `sensor_msgs/msg/CameraInfo`.
+pub const CAMERA_INFO: &str = "/coax/camera/color/camera_info";
+/// Calibration target markers, `coax_msgs/msg/CalibrationTarget`.
+pub const CALIBRATION_TARGET: &str = "/coax/calibration/target";
+/// Per-sub-range depth, `coax_msgs/msg/SubrangeDepth`.
+pub const DEPTH_SUBRANGE: &str = "/coax/depth/subrange";
+/// Merged depth, `sensor_msgs/msg/Image` 32FC1 metres.
+pub const DEPTH_IMAGE: &str = "/coax/depth/image";
+/// Merged depth uncertainty, `sensor_msgs/msg/Image` 32FC1 metres.
+pub const DEPTH_SIGMA: &str = "/coax/depth/sigma";
+/// Coloured organized cloud, `sensor_msgs/msg/PointCloud2`.
+pub const POINTS: &str = "/coax/points";
+/// Sub-range schedule, `coax_msgs/msg/SubrangeSchedule`.
+pub const SCHEDULE: &str = "/coax/schedule";
+/// Diagnostics, `diagnostic_msgs/msg/DiagnosticArray`.
+pub const DIAGNOSTICS: &str = "/diagnostics";
+
+/// Body frame, x forward (REP-103).
+pub const FRAME_LINK: &str = "coax_link";
+/// Optical frame, z forward, x right, y down, origin at the stop (REP-103).
+pub const FRAME_OPTICAL: &str = "coax_optical_frame";
+
+/// Every topic the sensor publishes, with its ROS type name (what `coax bag record` takes by default).
+pub const ALL: &[(&str, &str)] = &[
+    (LENS_STATE, "coax_msgs/msg/LensState"),
+    (LENS_COMMAND, "coax_msgs/msg/LensCommand"),
+    (PROJECTOR_STATE, "coax_msgs/msg/PatternState"),
+    (CAMERA_RAW, "coax_msgs/msg/RawFrame"),
+    (CAMERA_NIR, "sensor_msgs/msg/Image"),
+    (CAMERA_COLOR, "sensor_msgs/msg/Image"),
+    (CAMERA_INFO, "sensor_msgs/msg/CameraInfo"),
+    (CALIBRATION_TARGET, "coax_msgs/msg/CalibrationTarget"),
+    (DEPTH_SUBRANGE, "coax_msgs/msg/SubrangeDepth"),
+    (DEPTH_IMAGE, "sensor_msgs/msg/Image"),
+    (DEPTH_SIGMA, "sensor_msgs/msg/Image"),
+    (POINTS, "sensor_msgs/msg/PointCloud2"),
+    (SCHEDULE, "coax_msgs/msg/SubrangeSchedule"),
+    (DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray"),
+];
