@@ -57,7 +57,9 @@ pub struct TypeInfo {
 }
 
 /// A ROS 2 message type with a CDR codec and a type identity.
-pub trait RosMessage: CdrField + Clone + std::fmt::Debug + PartialEq + Send + Sync + 'static {
+pub trait RosMessage:
+    CdrField + Clone + std::fmt::Debug + PartialEq + Send + Sync + 'static
+{
     /// `pkg/msg/Name`
     const ROS_NAME: &'static str;
     /// The `.msg` definition text of this type alone (comments and constants included).
@@ -111,7 +113,10 @@ pub fn short_name(ros_name: &str) -> String {
 
 /// The individual description of `M` (fields only).
 pub fn individual_description<M: RosMessage>() -> IndividualTypeDescription {
-    IndividualTypeDescription { type_name: M::ROS_NAME, fields: M::fields() }
+    IndividualTypeDescription {
+        type_name: M::ROS_NAME,
+        fields: M::fields(),
+    }
 }
 
 fn json_string(out: &mut String, s: &str) {
@@ -217,7 +222,12 @@ fn append_dependencies(
             out.push('\n');
             out.push_str(&"=".repeat(80));
             out.push('\n');
-            let _ = write!(out, "MSG: {}\n{}", short_name(dep), text.trim_end_matches('\n'));
+            let _ = write!(
+                out,
+                "MSG: {}\n{}",
+                short_name(dep),
+                text.trim_end_matches('\n')
+            );
             append_dependencies(out, defs, sub, visited);
         }
     }
