@@ -1,0 +1,250 @@
+//! The calibration file: everything estimation needs, measured from flat-target captures.
+//!
+//! Format: one JSON document (human-inspectable with any text tool), `"format": "coax-calibration"`
+//! and an integer `version`; readers refuse other formats and versions with a clear message. The
+//! tables are small (phase corrections per 32-pixel tile, curve knots per field zone), so no
+//! binary side file is needed.
+
+use crate::curve::Curve;
+use crate::error::DepthError;
+use crate::phase::GratingModel;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// `format` value of a calibration file.
+pub const FORMAT: &str = "coax-calibration";
+/// Current calibration file version.
+pub const VERSION: u32 = 1;
+
+/// Sensor geometry the calibration was taken with (checked against every frame).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SensorGeometry {
+    /// raw mosaic columns
+    pub raw_width: usize,
+    /// raw mosaic rows
+    pub raw_height: usize,
+    /// mosaic layout, e.g. "RGBN"
+    pub mosaic: String,
+    /// significant bits per sample
+    pub bit_depth: u8,
+    /// pinhole focal length, NIR pixels
+    pub fx_px: f64,
+    /// pinhole focal length, NIR pixels
+    pub fy_px: f64,
+    /// principal point, NIR pixels
+    pub cx_px: f64,
+    /// principal point, NIR pixels
+    pub cy_px: f64,
+}
+
+impl SensorGeometry {
+    /// NIR width.
+    pub fn nir_width(&self) -> usize {
+        self.raw_width / 2
+    }
+    /// NIR height.
+    pub fn nir_height(&self) -> usize {
+        self.raw_height / 2
+    }
+    /// Contract v1 pinhole model for a NIR grid of the given size (DESIGN.md §5).
+    pub fn contract_v1(raw_width: usize, raw_height: usize, mosaic: &str, bit_depth: u8) -> Self {
+        // f = 19.387 mm at 11 µm NIR pitch; principal point at the grid centre.
+        Self {
+            raw_width,
+            raw_height,
+            mosaic: mosaic.to_owned(),
+            bit_depth,
+            fx_px: 1762.5,
+            fy_px: 1762.5,
+            cx_px: (raw_width / 2) as f64 / 2.0,
+            cy_px: (raw_height / 2) as f64 / 2.0,
+        }
+    }
+}
+
+/// Sample variance as a function of the mean level: var = offset + slope·mean (DN², DN).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NoiseModel {
+    /// variance at zero signal (read noise, quantisation, less slope·black level), DN²
+    pub var_offset_dn2: f64,
+    /// variance per DN of mean (the conversion gain, DN/e⁻), DN
+    pub var_per_dn: f64,
+}
+
+impl NoiseModel {
+    /// Variance of a sample whose expected value is `mean_dn`.
+    pub fn variance(&self, mean_dn: f64) -> f64 {
+        (self.var_offset_dn2 + self.var_per_dn * mean_dn).max(0.25)
+    }
+}
+
+/// The two gratings of one (pattern, shift) as measured on the sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShiftCalibration {
+    /// phase-shift step
+    pub shift: u8,
+    /// the grating varying along x (sensor columns)
+    pub grating_x: GratingModel,
+    /// the grating varying along y (sensor rows)
+    pub grating_y: GratingModel,
+}
+
+/// Contrast-to-vergence curves of one pattern in one sub-range, per field zone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PatternCalibration {
+    /// pattern id (index into the projector config)
+    pub pattern_id: u16,
+    /// measured phase maps, one per shift used
+    pub shifts: Vec<ShiftCalibration>,
+    /// field zones across x
+    pub zones_x: usize,
+    /// field zones across y
+    pub zones_y: usize,
+    /// curve per zone (row-major), `None` where the captures did not give a monotone curve
+    pub curves: Vec<Option<Curve>>,
+    /// depth interval covered by the curves, metres (min over zones, max over zones)
+    pub depth_range_m: (f64, f64),
+    /// window the curves were measured with, pixels
+    pub window_px: usize,
+    /// which grating focuses farther: "x" or "y" (the ordinary meridian's grating)
+    pub ordinary_grating: String,
+}
+
+/// One sub-range (tunable-lens state).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SubrangeCalibration {
+    /// sub-range index of the RawFrames
+    pub subrange: u8,
+    /// median lens power seen in the captures, diopters
+    pub lens_power_dpt: f64,
+    /// patterns used in this sub-range
+    pub patterns: Vec<PatternCalibration>,
+}
+
+/// A whole calibration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// always [`FORMAT`]
+    pub format: String,
+    /// file version
+    pub version: u32,
+    /// free text: what made it, from which input
+    pub source: String,
+    /// sensor geometry
+    pub sensor: SensorGeometry,
+    /// noise model for σ
+    pub noise: NoiseModel,
+    /// distances of the flat targets used, metres
+    pub target_distances_m: Vec<f64>,
+    /// per sub-range
+    pub subranges: Vec<SubrangeCalibration>,
+}
+
+impl Calibration {
+    /// Write as pretty JSON.
+    pub fn save(&self, path: &Path) -> Result<(), DepthError> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| DepthError::CalibrationFile {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        std::fs::write(path, text).map_err(|source| DepthError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Read and check format and version.
+    pub fn load(path: &Path) -> Result<Self, DepthError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| DepthError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        Self::from_json(&text).map_err(|reason| DepthError::CalibrationFile { path: p, reason })
+    }
+
+    /// Parse from JSON text; the error says what is wrong.
+    pub fn from_json(text: &str) -> Result<Self, String> {
+        let v: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| format!("not a calibration file (JSON: {e})"))?;
+        match v.get("format").and_then(|f| f.as_str()) {
+            Some(FORMAT) => {}
+            other => return Err(format!("format is {other:?}, expected {FORMAT:?}")),
+        }
+        match v.get("version").and_then(|f| f.as_u64()) {
+            Some(x) if x == u64::from(VERSION) => {}
+            other => {
+                return Err(format!(
+                    "version {other:?} is not supported by this coax (reads version {VERSION})"
+                ));
+            }
+        }
+        let cal: Self =
+            serde_json::from_value(v).map_err(|e| format!("malformed calibration: {e}"))?;
+        for s in &cal.subranges {
+            for p in &s.patterns {
+                if p.curves.len() != p.zones_x * p.zones_y || p.zones_x == 0 || p.zones_y == 0 {
+                    return Err(format!(
+                        "sub-range {} pattern {}: {} curves for a {}x{} zone grid",
+                        s.subrange,
+                        p.pattern_id,
+                        p.curves.len(),
+                        p.zones_x,
+                        p.zones_y
+                    ));
+                }
+            }
+        }
+        Ok(cal)
+    }
+
+    /// The calibration of (sub-range, pattern), if any.
+    pub fn pattern(&self, subrange: u8, pattern_id: u16) -> Option<&PatternCalibration> {
+        self.subranges
+            .iter()
+            .find(|s| s.subrange == subrange)
+            .and_then(|s| s.patterns.iter().find(|p| p.pattern_id == pattern_id))
+    }
+
+    /// "sub-range 0: patterns [0 (shifts 0,1,2)], ..." for error messages.
+    pub fn describe(&self) -> String {
+        self.subranges
+            .iter()
+            .map(|s| {
+                let pats: Vec<String> = s
+                    .patterns
+                    .iter()
+                    .map(|p| {
+                        let sh: Vec<String> =
+                            p.shifts.iter().map(|x| x.shift.to_string()).collect();
+                        format!("{} (shifts {})", p.pattern_id, sh.join(","))
+                    })
+                    .collect();
+                format!("sub-range {}: patterns [{}]", s.subrange, pats.join(", "))
+            })
+            .collect::<Vec<_>>()
+            .join("; ")
+    }
+}
+
+/// Bilinear weights of the (up to) four field zones around a point.
+pub fn zone_weights(
+    x: f64,
+    y: f64,
+    width: usize,
+    height: usize,
+    zones_x: usize,
+    zones_y: usize,
+) -> [(usize, f64); 4] {
+    let zx = (x / width as f64 * zones_x as f64 - 0.5).clamp(0.0, (zones_x - 1) as f64);
+    let zy = (y / height as f64 * zones_y as f64 - 0.5).clamp(0.0, (zones_y - 1) as f64);
+    let (ix, iy) = (zx.floor() as usize, zy.floor() as usize);
+    let (ix1, iy1) = ((ix + 1).min(zones_x - 1), (iy + 1).min(zones_y - 1));
+    let (ax, ay) = (zx - ix as f64, zy - iy as f64);
+    [
+        (iy * zones_x + ix, (1.0 - ax) * (1.0 - ay)),
+        (iy * zones_x + ix1, ax * (1.0 - ay)),
+        (iy1 * zones_x + ix, (1.0 - ax) * ay),
+        (iy1 * zones_x + ix1, ax * ay),
+    ]
+}

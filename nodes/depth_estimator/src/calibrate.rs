@@ -1,0 +1,524 @@
+//! Building a calibration from flat-target captures (contract v1): RawFrames grouped by the
+//! CalibrationTarget logged before them. Nothing about the simulator is read: the pattern's
+//! frequency, orientation and phase, which grating focuses with which meridian, the noise model
+//! and the q-to-vergence curves all come from the captures.
+//!
+//! Two passes over the captures (so a multi-GB bag is streamed, never held in memory):
+//! 1. `observe_pattern`: per (sub-range, pattern, shift) keep the frame with the strongest
+//!    x grating and the one with the strongest y grating (near each grating's focus, where its
+//!    transfer function is positive); `measure_patterns` then measures both phase maps.
+//! 2. `observe_curve`: fit every window of every frame with those phase maps; aggregate q and the
+//!    modulation per field zone and distance, and residual variance against level for the noise
+//!    model. `finish` fits monotone curves and refuses when the captures cannot support them.
+
+use crate::calib::{
+    Calibration, FORMAT, NoiseModel, PatternCalibration, SensorGeometry, ShiftCalibration,
+    SubrangeCalibration, VERSION,
+};
+use crate::curve::{Curve, Sample};
+use crate::error::DepthError;
+use crate::estimate::{Estimator, EstimatorConfig, FitBasis};
+use crate::mosaic::RawMosaic;
+use crate::phase::{Axis, find_grating, measure_pair};
+use crate::window::Precision;
+use coax_msgs::coax_msgs::RawFrame;
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// Calibration knobs.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// window of the calibration fits, pixels
+    pub window_px: usize,
+    /// stride of the calibration fits, pixels
+    pub stride_px: usize,
+    /// field zones across x
+    pub zones_x: usize,
+    /// field zones across y
+    pub zones_y: usize,
+    /// shortest grating period searched, pixels
+    pub min_period_px: f64,
+    /// longest grating period searched, pixels
+    pub max_period_px: f64,
+    /// phase-correction tile, pixels
+    pub tile_px: usize,
+    /// fewest distances a monotone run must span
+    pub min_monotone_points: usize,
+    /// smallest q span a curve must cover
+    pub min_q_span: f64,
+    /// q noise tolerated against the monotone direction
+    pub monotone_tolerance: f64,
+    /// fraction of the span cut from each end of the usable q interval
+    pub q_margin: f64,
+    /// fraction of zones that must calibrate for a pattern to be accepted
+    pub min_zone_fraction: f64,
+    /// cells below this SNR are not used for curves
+    pub min_snr: f64,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        Self {
+            window_px: 32,
+            stride_px: 16,
+            zones_x: 16,
+            zones_y: 8,
+            min_period_px: 6.0,
+            max_period_px: 80.0,
+            tile_px: 32,
+            min_monotone_points: 5,
+            min_q_span: 0.2,
+            monotone_tolerance: 0.02,
+            q_margin: 0.02,
+            min_zone_fraction: 0.75,
+            min_snr: 10.0,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Best {
+    score: f64,
+    plane: Vec<f32>,
+}
+
+#[derive(Debug, Default)]
+struct PatternCandidates {
+    best_x: Option<Best>,
+    best_y: Option<Best>,
+}
+
+/// Zone aggregation of one (sub-range, pattern) at one distance.
+#[derive(Debug, Default, Clone)]
+struct ZoneSamples {
+    q: Vec<f64>,
+    contrast: Vec<f64>,
+}
+
+/// The streaming calibration builder.
+#[derive(Debug)]
+pub struct CalibrationBuilder {
+    cfg: CalibrationConfig,
+    geometry: Option<SensorGeometry>,
+    candidates: BTreeMap<(u8, u16, u8), PatternCandidates>,
+    measured: Option<Arc<Calibration>>,
+    estimator: Option<Estimator>,
+    /// (subrange, pattern, distance in µm) → per zone samples
+    zone_data: BTreeMap<(u8, u16, u64), Vec<ZoneSamples>>,
+    noise_points: Vec<(f64, f64)>,
+    lens_power: BTreeMap<u8, Vec<f64>>,
+    distances: Vec<f64>,
+    frames_seen: usize,
+    source: String,
+}
+
+/// High-pass energy of a 1-D profile (removes illumination fall-off and vignetting trends).
+fn profile_energy(profile: &[f64]) -> f64 {
+    let n = profile.len();
+    let half = 32.min(n / 4).max(1);
+    let mut e = 0.0;
+    for i in half..n.saturating_sub(half) {
+        let local: f64 = profile[i - half..i + half].iter().sum::<f64>() / (2 * half) as f64;
+        e += (profile[i] - local).powi(2);
+    }
+    e
+}
+
+impl CalibrationBuilder {
+    /// A builder; `source` is stored in the file (e.g. the input path).
+    pub fn new(cfg: CalibrationConfig, source: &str) -> Self {
+        Self {
+            cfg,
+            geometry: None,
+            candidates: BTreeMap::new(),
+            measured: None,
+            estimator: None,
+            zone_data: BTreeMap::new(),
+            noise_points: Vec::new(),
+            lens_power: BTreeMap::new(),
+            distances: Vec::new(),
+            frames_seen: 0,
+            source: source.to_owned(),
+        }
+    }
+
+    fn check_geometry(&mut self, frame: &RawFrame, raw: &RawMosaic) -> Result<(), DepthError> {
+        match &self.geometry {
+            None => {
+                self.geometry = Some(SensorGeometry::contract_v1(
+                    raw.width,
+                    raw.height,
+                    &frame.mosaic,
+                    frame.bit_depth,
+                ));
+                Ok(())
+            }
+            Some(g)
+                if g.raw_width == raw.width
+                    && g.raw_height == raw.height
+                    && g.mosaic == frame.mosaic =>
+            {
+                Ok(())
+            }
+            Some(g) => Err(DepthError::GeometryMismatch {
+                sequence: frame.sequence,
+                found: format!("{}x{} {}", raw.width, raw.height, frame.mosaic),
+                expected: format!(
+                    "{}x{} {} (the first calibration frame)",
+                    g.raw_width, g.raw_height, g.mosaic
+                ),
+            }),
+        }
+    }
+
+    /// Pass 1: look at a frame taken with a flat target at `distance_m`.
+    pub fn observe_pattern(&mut self, distance_m: f64, frame: &RawFrame) -> Result<(), DepthError> {
+        if frame.pattern_id == RawFrame::PATTERN_DARK {
+            return Ok(());
+        }
+        let raw = RawMosaic::from_raw_frame(frame)?;
+        self.check_geometry(frame, &raw)?;
+        self.frames_seen += 1;
+        let key = (frame.subrange, frame.pattern_id, frame.pattern_shift);
+        self.lens_power
+            .entry(frame.subrange)
+            .or_default()
+            .push(frame.lens_power_dpt);
+        let dist_um = (distance_m * 1e6).round();
+        if !self.distances.iter().any(|d| (d * 1e6).round() == dist_um) {
+            self.distances.push(distance_m);
+        }
+        let (w, h) = (raw.nir_width(), raw.nir_height());
+        let plane = raw.nir_plane();
+        // Column means carry the x grating (the y grating averages out), row means the y grating.
+        let mut col = vec![0.0f64; w];
+        let mut row = vec![0.0f64; h];
+        for (y, r) in plane.chunks_exact(w).enumerate() {
+            for (x, &v) in r.iter().enumerate() {
+                col[x] += f64::from(v);
+                row[y] += f64::from(v);
+            }
+        }
+        let mean = col.iter().sum::<f64>() / (w * h) as f64;
+        // Normalised by the mean level so exposure and reflectance do not pick the frame.
+        let sx = profile_energy(&col) / (h as f64 * mean.max(1.0)).powi(2);
+        let sy = profile_energy(&row) / (w as f64 * mean.max(1.0)).powi(2);
+        let c = self.candidates.entry(key).or_default();
+        if c.best_x.as_ref().is_none_or(|b| sx > b.score) {
+            c.best_x = Some(Best {
+                score: sx,
+                plane: plane.clone(),
+            });
+        }
+        if c.best_y.as_ref().is_none_or(|b| sy > b.score) {
+            c.best_y = Some(Best { score: sy, plane });
+        }
+        Ok(())
+    }
+
+    /// Between the passes: measure both gratings of every (sub-range, pattern, shift).
+    pub fn measure_patterns(&mut self) -> Result<(), DepthError> {
+        let geometry = self.geometry.clone().ok_or_else(|| {
+            DepthError::Calibration("no raw frames with a projected pattern in the captures".into())
+        })?;
+        let mut distances = self.distances.clone();
+        distances.sort_by(f64::total_cmp);
+        if distances.len() < self.cfg.min_monotone_points {
+            return Err(DepthError::Calibration(format!(
+                "captures hold {} target distances ({:?} m); at least {} are needed to fit monotone curves",
+                distances.len(),
+                distances,
+                self.cfg.min_monotone_points
+            )));
+        }
+        let (w, h) = (geometry.nir_width(), geometry.nir_height());
+        let mut subranges: BTreeMap<u8, SubrangeCalibration> = BTreeMap::new();
+        for (&(s, p, k), cand) in &self.candidates {
+            let (Some(bx), Some(by)) = (&cand.best_x, &cand.best_y) else {
+                continue;
+            };
+            let (ax, bxv, _) = find_grating(
+                &bx.plane,
+                w,
+                h,
+                Axis::X,
+                self.cfg.min_period_px,
+                self.cfg.max_period_px,
+            );
+
+            let (ay, byv, _) = find_grating(
+                &by.plane,
+                w,
+                h,
+                Axis::Y,
+                self.cfg.min_period_px,
+                self.cfg.max_period_px,
+            );
+            let (gx, gy) = measure_pair(
+                &bx.plane,
+                &by.plane,
+                w,
+                h,
+                (ax, bxv),
+                (ay, byv),
+                self.cfg.tile_px,
+            );
+            let powers = self.lens_power.get(&s).cloned().unwrap_or_default();
+            let sub = subranges.entry(s).or_insert_with(|| SubrangeCalibration {
+                subrange: s,
+                lens_power_dpt: median(&powers).unwrap_or(f64::NAN),
+                patterns: Vec::new(),
+            });
+            let pat = match sub.patterns.iter_mut().position(|x| x.pattern_id == p) {
+                Some(i) => &mut sub.patterns[i],
+                None => {
+                    sub.patterns.push(PatternCalibration {
+                        pattern_id: p,
+                        shifts: Vec::new(),
+                        zones_x: self.cfg.zones_x,
+                        zones_y: self.cfg.zones_y,
+                        curves: vec![None; self.cfg.zones_x * self.cfg.zones_y],
+                        depth_range_m: (f64::NAN, f64::NAN),
+                        window_px: self.cfg.window_px,
+                        ordinary_grating: String::new(),
+                    });
+                    let n = sub.patterns.len();
+                    &mut sub.patterns[n - 1]
+                }
+            };
+            pat.shifts.push(ShiftCalibration {
+                shift: k,
+                grating_x: gx,
+                grating_y: gy,
+            });
+        }
+        self.candidates.clear();
+        let cal = Calibration {
+            format: FORMAT.into(),
+            version: VERSION,
+            source: self.source.clone(),
+            sensor: geometry,
+            // Provisional, replaced after pass 2; only used for σ there, not for q.
+            noise: NoiseModel {
+                var_offset_dn2: 1.0,
+                var_per_dn: 1.0,
+            },
+            target_distances_m: distances,
+            subranges: subranges.into_values().collect(),
+        };
+        let cal = Arc::new(cal);
+        let est_cfg = EstimatorConfig {
+            window_px: self.cfg.window_px,
+            stride_px: self.cfg.stride_px,
+            basis: FitBasis::KnownPhase,
+            precision: Precision::F64,
+            ..EstimatorConfig::default()
+        };
+        self.estimator = Some(Estimator::new(cal.clone(), est_cfg)?);
+        self.measured = Some(cal);
+        Ok(())
+    }
+
+    /// Pass 2: fit a frame with the measured phase maps.
+    pub fn observe_curve(&mut self, distance_m: f64, frame: &RawFrame) -> Result<(), DepthError> {
+        if frame.pattern_id == RawFrame::PATTERN_DARK {
+            return Ok(());
+        }
+        let (Some(est), Some(cal)) = (self.estimator.as_mut(), self.measured.as_ref()) else {
+            return Err(DepthError::Calibration(
+                "observe_curve called before measure_patterns".into(),
+            ));
+        };
+        let (zx, zy) = (self.cfg.zones_x, self.cfg.zones_y);
+        let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
+        let (grid, fits) = est.cell_fits(frame, self.cfg.window_px)?;
+        let key = (
+            frame.subrange,
+            frame.pattern_id,
+            (distance_m * 1e6).round() as u64,
+        );
+        let zones = self
+            .zone_data
+            .entry(key)
+            .or_insert_with(|| vec![ZoneSamples::default(); zx * zy]);
+        for j in 0..grid.rows() {
+            for i in 0..grid.cols() {
+                let Some(f) = fits[j * grid.cols() + i] else {
+                    continue;
+                };
+                if f.saturated > 0.0 {
+                    continue;
+                }
+                // Residual variance against level: on a flat matte target the sinusoid model is
+                // complete, so what is left is sensor noise.
+                if f.mean > 0.0 {
+                    self.noise_points.push((f.mean, f.residual_var));
+                }
+                let (x, y) = grid.centre(i, j);
+                let z = ((y / h as f64 * zy as f64) as usize).min(zy - 1) * zx
+                    + ((x / w as f64 * zx as f64) as usize).min(zx - 1);
+                let sum = f.a_x + f.a_y;
+                if f.dc > 0.0 && sum.abs() > 0.0 {
+                    zones[z].q.push(f.q());
+                    zones[z].contrast.push(sum / f.dc);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Fit the noise model and the curves; refuse when they cannot be supported.
+    pub fn finish(self) -> Result<Calibration, DepthError> {
+        let Some(cal) = self.measured else {
+            return Err(DepthError::Calibration(
+                "finish called before measure_patterns".into(),
+            ));
+        };
+        let mut cal = Arc::unwrap_or_clone(cal);
+        cal.noise = fit_noise(&self.noise_points)?;
+        let (zx, zy) = (self.cfg.zones_x, self.cfg.zones_y);
+        let mut problems = Vec::new();
+        for sub in &mut cal.subranges {
+            for pat in &mut sub.patterns {
+                let mut per_zone: Vec<Vec<Sample>> = vec![Vec::new(); zx * zy];
+                for (&(s, p, d_um), zones) in &self.zone_data {
+                    if s != sub.subrange || p != pat.pattern_id {
+                        continue;
+                    }
+                    let v = 1.0 / (d_um as f64 * 1e-6);
+                    for (z, zs) in zones.iter().enumerate() {
+                        if let (Some(q), Some(c)) = (median(&zs.q), median(&zs.contrast)) {
+                            // Cells that all have too little modulation say nothing about q.
+                            if c > 0.0 {
+                                per_zone[z].push(Sample {
+                                    vergence_dpt: v,
+                                    q,
+                                    contrast: c,
+                                    weight: zs.q.len() as f64,
+                                });
+                            }
+                        }
+                    }
+                }
+                let mut ok = 0;
+                let mut longest = 0;
+                let (mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY);
+                let mut dir_sum = 0.0;
+                for (z, samples) in per_zone.iter().enumerate() {
+                    match Curve::fit(
+                        samples,
+                        self.cfg.min_monotone_points,
+                        self.cfg.min_q_span,
+                        self.cfg.monotone_tolerance,
+                        self.cfg.q_margin,
+                    ) {
+                        Ok(c) => {
+                            let (a, b) = c.vergence_interval();
+                            vmin = vmin.min(a);
+                            vmax = vmax.max(b);
+                            let n = c.q_knots.len();
+                            // q rises with V when the x grating focuses farther (lower V).
+                            dir_sum += (c.v_knots[n - 1] - c.v_knots[0]).signum();
+                            longest = longest.max(n);
+                            pat.curves[z] = Some(c);
+                            ok += 1;
+                        }
+                        Err(e) => longest = longest.max(e.longest_run),
+                    }
+                }
+                let needed = (self.cfg.min_zone_fraction * (zx * zy) as f64).ceil() as usize;
+                if ok < needed {
+                    problems.push(format!(
+                        "sub-range {} pattern {}: q is monotone over ≥ {} distances with a span ≥ {} in only {ok} of {} field zones (need {needed}; longest monotone run {longest} of {} distances) — the pattern frequency does not suit this sub-range's astigmatic interval (π·D·ΔA·f must stay below ≈3.8), or the captures are too sparse",
+                        sub.subrange,
+                        pat.pattern_id,
+                        self.cfg.min_monotone_points,
+                        self.cfg.min_q_span,
+                        zx * zy,
+                        cal.target_distances_m.len()
+                    ));
+                    continue;
+                }
+                pat.depth_range_m = (1.0 / vmax, 1.0 / vmin);
+                // q = (A_x − A_y)/(A_x + A_y) grows toward the x grating's focus; V(q) increasing
+                // means the x grating focuses nearer (extraordinary), so y is ordinary.
+                pat.ordinary_grating = if dir_sum > 0.0 {
+                    "y".into()
+                } else {
+                    "x".into()
+                };
+            }
+        }
+        if !problems.is_empty() {
+            return Err(DepthError::Calibration(problems.join("; ")));
+        }
+        Ok(cal)
+    }
+}
+
+fn median(v: &[f64]) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    Some(if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    })
+}
+
+/// var = offset + slope·mean by least squares over level bins (medians per bin resist the few
+/// windows where the target edge or a defect inflates the residual).
+fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
+    if points.len() < 16 {
+        return Err(DepthError::Calibration(format!(
+            "only {} usable windows for the noise model; captures look empty or saturated",
+            points.len()
+        )));
+    }
+    let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    let bins = 24usize;
+    let width = ((hi - lo) / bins as f64).max(1e-9);
+    let mut binned: Vec<Vec<(f64, f64)>> = vec![Vec::new(); bins];
+    for &(m, v) in points {
+        let b = (((m - lo) / width) as usize).min(bins - 1);
+        binned[b].push((m, v));
+    }
+    let mut xs = Vec::new();
+    let mut ys = Vec::new();
+    let mut ws = Vec::new();
+    for b in binned.iter().filter(|b| b.len() >= 4) {
+        let m = median(&b.iter().map(|p| p.0).collect::<Vec<_>>()).unwrap_or(0.0);
+        let v = median(&b.iter().map(|p| p.1).collect::<Vec<_>>()).unwrap_or(0.0);
+        xs.push(m);
+        ys.push(v);
+        ws.push(b.len() as f64);
+    }
+    if xs.len() < 2 {
+        let v = median(&points.iter().map(|p| p.1).collect::<Vec<_>>()).unwrap_or(1.0);
+        return Ok(NoiseModel {
+            var_offset_dn2: v,
+            var_per_dn: 0.0,
+        });
+    }
+    let sw: f64 = ws.iter().sum();
+    let mx = xs.iter().zip(&ws).map(|(x, w)| x * w).sum::<f64>() / sw;
+    let my = ys.iter().zip(&ws).map(|(y, w)| y * w).sum::<f64>() / sw;
+    let sxx: f64 = xs.iter().zip(&ws).map(|(x, w)| w * (x - mx).powi(2)).sum();
+    let sxy: f64 = xs
+        .iter()
+        .zip(&ys)
+        .zip(&ws)
+        .map(|((x, y), w)| w * (x - mx) * (y - my))
+        .sum();
+    let slope = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
+    Ok(NoiseModel {
+        var_offset_dn2: my - slope * mx,
+        var_per_dn: slope,
+    })
+}

@@ -1,0 +1,315 @@
+//! Monotone contrast-to-vergence curves: finding the monotonic part of measured q(V) samples,
+//! isotonic regression, and a monotone cubic (Fritsch–Carlson PCHIP) for V(q) and its slope.
+
+use serde::{Deserialize, Serialize};
+
+/// A sample of the calibration: bounded contrast measure q at vergence V.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// vergence 1/z, diopters
+    pub vergence_dpt: f64,
+    /// q = (A_a − A_b)/(A_a + A_b)
+    pub q: f64,
+    /// relative modulation (A_a + A_b)/DC at that depth
+    pub contrast: f64,
+    /// weight (number of cells aggregated)
+    pub weight: f64,
+}
+
+/// Why a set of samples cannot support a monotone curve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NotMonotone {
+    /// longest monotone run found (number of distances)
+    pub longest_run: usize,
+    /// q span of that run
+    pub q_span: f64,
+}
+
+/// A monotone curve V(q) over a usable q interval, with the expected contrast along it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Curve {
+    /// knots in q, strictly increasing
+    pub q_knots: Vec<f64>,
+    /// vergence at each knot, diopters (monotone in q)
+    pub v_knots: Vec<f64>,
+    /// PCHIP slopes dV/dq at each knot
+    pub slopes: Vec<f64>,
+    /// expected relative modulation at each knot
+    pub contrast_knots: Vec<f64>,
+    /// usable q interval after margins
+    pub q_min: f64,
+    /// usable q interval after margins
+    pub q_max: f64,
+}
+
+/// Pool-adjacent-violators: the weighted least-squares non-decreasing fit of `y`.
+pub fn isotonic_increasing(y: &[f64], w: &[f64]) -> Vec<f64> {
+    let mut blocks: Vec<(f64, f64, usize)> = Vec::with_capacity(y.len()); // (mean, weight, count)
+    for (&yi, &wi) in y.iter().zip(w) {
+        blocks.push((yi, wi.max(1e-12), 1));
+        while blocks.len() > 1 {
+            let n = blocks.len();
+            if blocks[n - 2].0 <= blocks[n - 1].0 {
+                break;
+            }
+            let (m2, w2, c2) = blocks[n - 1];
+            let (m1, w1, c1) = blocks[n - 2];
+            blocks.truncate(n - 2);
+            blocks.push(((m1 * w1 + m2 * w2) / (w1 + w2), w1 + w2, c1 + c2));
+        }
+    }
+    blocks
+        .into_iter()
+        .flat_map(|(m, _, c)| std::iter::repeat_n(m, c))
+        .collect()
+}
+
+/// Longest run of consecutive samples (sorted by V) along which q moves in one direction,
+/// allowing steps against the direction up to `tolerance` (noise). Returns (start, end, +1/−1).
+pub fn longest_monotone_run(q: &[f64], tolerance: f64) -> (usize, usize, f64) {
+    let mut best = (0, 0, 1.0);
+    for dir in [1.0, -1.0] {
+        let mut start = 0;
+        // running extreme reached so far in the run: a step may fall back by at most `tolerance`
+        let mut extreme = q.first().copied().unwrap_or(0.0) * dir;
+        for i in 1..q.len() {
+            let v = q[i] * dir;
+            if v < extreme - tolerance {
+                start = i;
+                extreme = v;
+            } else {
+                extreme = extreme.max(v);
+            }
+            let span = (q[i] - q[start]) * dir;
+            let best_span = (q[best.1] - q[best.0]) * best.2;
+            if i - start > best.1 - best.0 || (i - start == best.1 - best.0 && span > best_span) {
+                best = (start, i, dir);
+            }
+        }
+    }
+    best
+}
+
+impl Curve {
+    /// Fit a monotone curve through samples; `min_points` distances and a q span of `min_span`
+    /// are required. `margin` (fraction of the span) is cut from each end of the usable interval.
+    pub fn fit(
+        samples: &[Sample],
+        min_points: usize,
+        min_span: f64,
+        tolerance: f64,
+        margin: f64,
+    ) -> Result<Self, NotMonotone> {
+        let mut s: Vec<Sample> = samples
+            .iter()
+            .copied()
+            .filter(|x| x.q.is_finite() && x.vergence_dpt.is_finite())
+            .collect();
+        s.sort_by(|a, b| a.vergence_dpt.total_cmp(&b.vergence_dpt));
+        let q: Vec<f64> = s.iter().map(|x| x.q).collect();
+        let (i0, i1, dir) = longest_monotone_run(&q, tolerance);
+        let run = &s[i0..=i1.min(s.len().saturating_sub(1)).max(i0)];
+        let span = if run.is_empty() {
+            0.0
+        } else {
+            (run[run.len() - 1].q - run[0].q) * dir
+        };
+        if run.len() < min_points || span < min_span {
+            return Err(NotMonotone {
+                longest_run: run.len(),
+                q_span: span.max(0.0),
+            });
+        }
+        // Isotonic in the run direction, so q is a function of V and can be inverted.
+        let qs: Vec<f64> = run.iter().map(|x| x.q * dir).collect();
+        let ws: Vec<f64> = run.iter().map(|x| x.weight).collect();
+        let iso: Vec<f64> = isotonic_increasing(&qs, &ws)
+            .into_iter()
+            .map(|x| x * dir)
+            .collect();
+        // Knots sorted by q; merge ties (flat isotonic blocks) by averaging their V.
+        let mut knots: Vec<(f64, f64, f64, f64)> = Vec::new(); // (q, V·w, contrast·w, w)
+        let mut order: Vec<usize> = (0..run.len()).collect();
+        order.sort_by(|&a, &b| iso[a].total_cmp(&iso[b]));
+        for idx in order {
+            let w = run[idx].weight.max(1e-12);
+            match knots.last_mut() {
+                Some(k) if (iso[idx] - k.0).abs() < 1e-9 => {
+                    k.1 += run[idx].vergence_dpt * w;
+                    k.2 += run[idx].contrast * w;
+                    k.3 += w;
+                }
+                _ => knots.push((
+                    iso[idx],
+                    run[idx].vergence_dpt * w,
+                    run[idx].contrast * w,
+                    w,
+                )),
+            }
+        }
+        if knots.len() < 2 {
+            return Err(NotMonotone {
+                longest_run: run.len(),
+                q_span: 0.0,
+            });
+        }
+        let q_knots: Vec<f64> = knots.iter().map(|k| k.0).collect();
+        let v_knots: Vec<f64> = knots.iter().map(|k| k.1 / k.3).collect();
+        let contrast_knots: Vec<f64> = knots.iter().map(|k| k.2 / k.3).collect();
+        let slopes = pchip_slopes(&q_knots, &v_knots);
+        let lo = q_knots[0];
+        let hi = q_knots[q_knots.len() - 1];
+        let cut = (hi - lo) * margin;
+        Ok(Self {
+            q_knots,
+            v_knots,
+            slopes,
+            contrast_knots,
+            q_min: lo + cut,
+            q_max: hi - cut,
+        })
+    }
+
+    /// Vergence (diopters), slope dV/dq and expected contrast at `q`, or `None` outside the
+    /// usable interval.
+    pub fn eval(&self, q: f64) -> Option<(f64, f64, f64)> {
+        if !(q >= self.q_min && q <= self.q_max) {
+            return None;
+        }
+        let n = self.q_knots.len();
+        let i = match self.q_knots.partition_point(|&k| k <= q) {
+            0 => 0,
+            p if p >= n => n - 2,
+            p => p - 1,
+        };
+        let (x0, x1) = (self.q_knots[i], self.q_knots[i + 1]);
+        let h = x1 - x0;
+        let t = (q - x0) / h;
+        let (y0, y1) = (self.v_knots[i], self.v_knots[i + 1]);
+        let (m0, m1) = (self.slopes[i] * h, self.slopes[i + 1] * h);
+        let t2 = t * t;
+        let t3 = t2 * t;
+        let v = (2.0 * t3 - 3.0 * t2 + 1.0) * y0
+            + (t3 - 2.0 * t2 + t) * m0
+            + (-2.0 * t3 + 3.0 * t2) * y1
+            + (t3 - t2) * m1;
+        let dv = ((6.0 * t2 - 6.0 * t) * y0
+            + (3.0 * t2 - 4.0 * t + 1.0) * m0
+            + (-6.0 * t2 + 6.0 * t) * y1
+            + (3.0 * t2 - 2.0 * t) * m1)
+            / h;
+        let c = self.contrast_knots[i] * (1.0 - t) + self.contrast_knots[i + 1] * t;
+        Some((v, dv, c))
+    }
+
+    /// Vergence interval covered by the usable q interval (min, max), diopters.
+    pub fn vergence_interval(&self) -> (f64, f64) {
+        let a = self.eval(self.q_min).map(|x| x.0).unwrap_or(f64::NAN);
+        let b = self.eval(self.q_max).map(|x| x.0).unwrap_or(f64::NAN);
+        (a.min(b), a.max(b))
+    }
+}
+
+/// Fritsch–Carlson monotone slopes.
+pub fn pchip_slopes(x: &[f64], y: &[f64]) -> Vec<f64> {
+    let n = x.len();
+    let d: Vec<f64> = (0..n - 1)
+        .map(|i| (y[i + 1] - y[i]) / (x[i + 1] - x[i]))
+        .collect();
+    let mut m = vec![0.0; n];
+    if n == 2 {
+        return vec![d[0], d[0]];
+    }
+    for i in 1..n - 1 {
+        if d[i - 1] * d[i] <= 0.0 {
+            m[i] = 0.0;
+        } else {
+            let (h0, h1) = (x[i] - x[i - 1], x[i + 1] - x[i]);
+            let (w1, w2) = (2.0 * h1 + h0, h1 + 2.0 * h0);
+            m[i] = (w1 + w2) / (w1 / d[i - 1] + w2 / d[i]);
+        }
+    }
+    let end = |h0: f64, h1: f64, d0: f64, d1: f64| {
+        let s = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1);
+        if s * d0 <= 0.0 {
+            0.0
+        } else if d0 * d1 <= 0.0 && s.abs() > 3.0 * d0.abs() {
+            3.0 * d0
+        } else {
+            s
+        }
+    };
+    m[0] = end(x[1] - x[0], x[2] - x[1], d[0], d[1]);
+    m[n - 1] = end(x[n - 1] - x[n - 2], x[n - 2] - x[n - 3], d[n - 2], d[n - 3]);
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn samples(f: impl Fn(f64) -> f64, vs: &[f64]) -> Vec<Sample> {
+        vs.iter()
+            .map(|&v| Sample {
+                vergence_dpt: v,
+                q: f(v),
+                contrast: 0.5,
+                weight: 1.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn isotonic_pools_violators() {
+        let y = isotonic_increasing(&[1.0, 3.0, 2.0, 4.0], &[1.0; 4]);
+        assert_eq!(y, vec![1.0, 2.5, 2.5, 4.0]);
+    }
+
+    #[test]
+    fn monotone_curve_inverts_tanh() {
+        let vs: Vec<f64> = (0..30).map(|i| 0.5 + i as f64 * 0.05).collect();
+        let f = |v: f64| -(v - 1.2f64).tanh() * 0.6;
+        let c = Curve::fit(&samples(f, &vs), 5, 0.1, 0.005, 0.0).unwrap();
+        for &v in &[0.6, 1.0, 1.2, 1.7, 1.9] {
+            let (vv, dv, _) = c.eval(f(v)).unwrap();
+            assert!((vv - v).abs() < 2e-3, "{v} -> {vv}");
+            // dq/dV of -0.6 tanh: -0.6 sech²; dV/dq = 1/that
+            let expected = 1.0 / (-0.6 / (v - 1.2f64).cosh().powi(2));
+            assert!(
+                (dv - expected).abs() / expected.abs() < 0.05,
+                "{dv} vs {expected}"
+            );
+        }
+        assert!(c.eval(0.9).is_none());
+    }
+
+    #[test]
+    fn oscillating_curve_is_refused() {
+        let vs: Vec<f64> = (0..40).map(|i| 0.5 + i as f64 * 0.05).collect();
+        let f = |v: f64| (v * 25.0).sin() * 0.8;
+        let err = Curve::fit(&samples(f, &vs), 8, 0.2, 0.01, 0.0).unwrap_err();
+        assert!(err.longest_run < 8, "{err:?}");
+    }
+
+    #[test]
+    fn pchip_is_monotone_between_knots() {
+        let x = [0.0, 0.1, 0.5, 0.6, 1.0];
+        let y = [0.0, 0.5, 0.55, 2.0, 2.1];
+        let m = pchip_slopes(&x, &y);
+        let c = Curve {
+            q_knots: x.to_vec(),
+            v_knots: y.to_vec(),
+            slopes: m,
+            contrast_knots: vec![1.0; 5],
+            q_min: 0.0,
+            q_max: 1.0,
+        };
+        let mut prev = -1.0;
+        for i in 0..=1000 {
+            let (v, dv, _) = c.eval(i as f64 / 1000.0).unwrap();
+            assert!(v >= prev - 1e-12 && dv >= -1e-9);
+            prev = v;
+        }
+    }
+}

@@ -1,0 +1,22 @@
+//! Coax depth estimation: calibration from flat-target captures and per-frame depth from the
+//! contrast ratio of two orthogonal gratings of an astigmatic projected pattern (DESIGN.md §1).
+//!
+//! Node logic only: no zenoh, no clock. The depth_estimator node, `coax calibrate`, `coax depth`
+//! and `coax bench` all drive this same code.
+#![forbid(unsafe_code)]
+
+pub mod calib;
+pub mod calibrate;
+pub mod curve;
+pub mod error;
+pub mod estimate;
+pub mod linalg;
+pub mod mosaic;
+pub mod phase;
+pub mod window;
+
+pub use calib::Calibration;
+pub use calibrate::{CalibrationBuilder, CalibrationConfig};
+pub use error::DepthError;
+pub use estimate::{Estimator, EstimatorConfig, FitBasis, SubrangeResult};
+pub use window::Precision;

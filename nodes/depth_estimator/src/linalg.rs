@@ -1,0 +1,64 @@
+//! Small dense linear algebra for the per-window least-squares fits (packed symmetric storage).
+
+/// Entries of a packed symmetric `p × p` matrix.
+pub fn packed_len(p: usize) -> usize {
+    p * (p + 1) / 2
+}
+
+/// Index of (i, j) in packed lower-triangular storage.
+pub fn idx(i: usize, j: usize) -> usize {
+    let (a, b) = if i <= j { (i, j) } else { (j, i) };
+    b * (b + 1) / 2 + a
+}
+
+/// Invert a small symmetric positive-definite matrix (packed lower) by Gauss–Jordan with partial
+/// pivoting; `None` when singular (a window where the gratings are not separable).
+pub fn invert_symmetric(packed: &[f64], p: usize) -> Option<Vec<f64>> {
+    let mut a = vec![0.0; p * 2 * p];
+    for i in 0..p {
+        for j in 0..p {
+            a[i * 2 * p + j] = packed[idx(i, j)];
+        }
+        a[i * 2 * p + p + i] = 1.0;
+    }
+    let scale = (0..p)
+        .map(|i| packed[idx(i, i)].abs())
+        .fold(0.0, f64::max)
+        .max(1e-300);
+    for col in 0..p {
+        let piv = (col..p).max_by(|&x, &y| {
+            a[x * 2 * p + col]
+                .abs()
+                .total_cmp(&a[y * 2 * p + col].abs())
+        })?;
+        if a[piv * 2 * p + col].abs() < 1e-10 * scale {
+            return None;
+        }
+        if piv != col {
+            for k in 0..2 * p {
+                a.swap(piv * 2 * p + k, col * 2 * p + k);
+            }
+        }
+        let d = a[col * 2 * p + col];
+        for k in 0..2 * p {
+            a[col * 2 * p + k] /= d;
+        }
+        for r in 0..p {
+            if r != col {
+                let f = a[r * 2 * p + col];
+                if f != 0.0 {
+                    for k in 0..2 * p {
+                        a[r * 2 * p + k] -= f * a[col * 2 * p + k];
+                    }
+                }
+            }
+        }
+    }
+    let mut out = vec![0.0; packed_len(p)];
+    for i in 0..p {
+        for j in 0..=i {
+            out[idx(i, j)] = a[i * 2 * p + p + j];
+        }
+    }
+    Some(out)
+}
