@@ -1,0 +1,12 @@
+//! Coax sub-range merger: fuses the latest depth map of each sub-range (tunable-lens state) into
+//! one extended-range map with σ, reports which sub-ranges the scene occupies, and builds the
+//! organized XYZRGB point cloud. Node logic only: no zenoh, time comes in with the inputs.
+#![forbid(unsafe_code)]
+
+pub mod cloud;
+pub mod coverage;
+pub mod fuse;
+
+pub use cloud::{PinholeModel, points_from_depth};
+pub use coverage::{Coverage, coverage_from_maps};
+pub use fuse::{DepthMap, FusedDepth, Merger, MergerConfig};
