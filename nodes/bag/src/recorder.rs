@@ -1,0 +1,140 @@
+//! `Recorder`: the transport-agnostic half of `coax bag record`.
+//!
+//! The CLI subscribes (zenoh, rmw_zenoh key expressions) and hands every received sample to
+//! [`Recorder::record`] as raw wire bytes plus what the key expression and attachment told it.
+//! Channels are created on first sight of a (topic, type, hash) triple, so a topic whose
+//! publisher changes type mid-recording gets a second channel instead of mislabelled data.
+//! The CLI also calls [`Recorder::tick`] from a timer so a chunk on a quiet topic still
+//! reaches the disk within `max_chunk_age_ns`.
+
+use std::collections::HashMap;
+
+use std::io::{Seek, Write};
+
+use crate::BagError;
+use crate::qos::QosProfile;
+use crate::writer::{BagWriter, ChannelId, ChannelSpec, WriteStats};
+
+/// One received sample, borrowed from the transport's buffers.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample<'a> {
+    pub topic: &'a str,
+    /// ROS type name, e.g. `sensor_msgs/msg/Image`.
+    pub type_name: &'a str,
+    /// RIHS01 hash from the key expression, if any.
+    pub type_hash: Option<&'a str>,
+    /// `ros2msg` text of the type (the recorder knows coax_msgs/sensor_msgs types).
+    pub schema_text: &'a str,
+    /// CDR bytes exactly as received, encapsulation header included.
+    pub payload: &'a [u8],
+    /// Receive time, ns since the epoch (becomes MCAP log_time).
+    pub recv_time_ns: u64,
+    /// Source timestamp from the attachment, ns (becomes publish_time).
+    pub source_time_ns: u64,
+    /// Publisher sequence number from the attachment (rmw_zenoh counts from 1).
+    pub sequence: i64,
+}
+
+/// Per-topic counters.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TopicCounters {
+    pub messages: u64,
+    pub payload_bytes: u64,
+}
+
+/// Writes samples into a bag, creating channels lazily.
+pub struct Recorder<W: Write + Seek> {
+    writer: BagWriter<W>,
+    /// (topic, type, hash) → channel. A Vec: a sensor has ~15 topics, and a linear probe with
+    /// borrowed comparisons beats hashing an owned tuple key per message.
+    channels: Vec<(String, String, String, ChannelId)>,
+    qos: HashMap<String, QosProfile>,
+    default_qos: QosProfile,
+    counters: HashMap<String, TopicCounters>,
+}
+
+impl<W: Write + Seek> Recorder<W> {
+    pub fn new(writer: BagWriter<W>) -> Self {
+        Self {
+            writer,
+            channels: Vec::new(),
+            qos: HashMap::new(),
+            default_qos: QosProfile::default(),
+            counters: HashMap::new(),
+        }
+    }
+
+    /// QoS recorded for topics without an explicit entry (what the publishers offered, as far
+    /// as the CLI knows from liveliness tokens).
+    pub fn set_default_qos(&mut self, qos: QosProfile) {
+        self.default_qos = qos;
+    }
+
+    /// QoS recorded for `topic`; takes effect for channels created after the call.
+    pub fn set_topic_qos(&mut self, topic: &str, qos: QosProfile) {
+        self.qos.insert(topic.to_string(), qos);
+    }
+
+    pub fn record(&mut self, s: &Sample<'_>) -> Result<(), BagError> {
+        let hash = s.type_hash.unwrap_or("");
+        let id = match self
+            .channels
+            .iter()
+            .find(|(t, ty, h, _)| t == s.topic && ty == s.type_name && h == hash)
+        {
+            Some((_, _, _, id)) => *id,
+            None => {
+                let qos = self
+                    .qos
+                    .get(s.topic)
+                    .cloned()
+                    .unwrap_or_else(|| self.default_qos.clone());
+                let id = self.writer.add_channel(&ChannelSpec {
+                    topic: s.topic.to_string(),
+                    type_name: s.type_name.to_string(),
+                    schema_text: s.schema_text.to_string(),
+                    type_hash: s.type_hash.map(str::to_string),
+                    qos: vec![qos],
+                })?;
+                self.channels.push((
+                    s.topic.to_string(),
+                    s.type_name.to_string(),
+                    hash.to_string(),
+                    id,
+                ));
+                id
+            }
+        };
+        // MCAP sequence is u32; rmw sequence numbers are i64 from 1. Keep the low 32 bits so
+        // gaps stay visible (a wrap after 4e9 messages is harmless).
+        let sequence = s.sequence as u32;
+        self.writer
+            .write(id, sequence, s.recv_time_ns, s.source_time_ns, s.payload)?;
+        let c = match self.counters.get_mut(s.topic) {
+            Some(c) => c,
+            None => self.counters.entry(s.topic.to_string()).or_default(),
+        };
+        c.messages += 1;
+        c.payload_bytes += s.payload.len() as u64;
+        Ok(())
+    }
+
+    /// Call periodically with the receive clock; closes a chunk older than the max age.
+    pub fn tick(&mut self, now_ns: u64) -> Result<bool, BagError> {
+        self.writer.flush_if_older(now_ns)
+    }
+
+    pub fn counters(&self) -> &HashMap<String, TopicCounters> {
+        &self.counters
+    }
+
+    pub fn write_stats(&self) -> &WriteStats {
+        self.writer.stats()
+    }
+
+    /// Writes the summary; returns the sink and the final counters.
+    pub fn finish(self) -> Result<(W, HashMap<String, TopicCounters>), BagError> {
+        let w = self.writer.finish()?;
+        Ok((w, self.counters))
+    }
+}
