@@ -57,9 +57,7 @@ pub struct TypeInfo {
 }
 
 /// A ROS 2 message type with a CDR codec and a type identity.
-pub trait RosMessage:
-    CdrField + Clone + std::fmt::Debug + PartialEq + Send + Sync + 'static
-{
+pub trait RosMessage: CdrField + Clone + std::fmt::Debug + PartialEq + Send + Sync + 'static {
     /// `pkg/msg/Name`
     const ROS_NAME: &'static str;
     /// The `.msg` definition text of this type alone (comments and constants included).
@@ -113,10 +111,7 @@ pub fn short_name(ros_name: &str) -> String {
 
 /// The individual description of `M` (fields only).
 pub fn individual_description<M: RosMessage>() -> IndividualTypeDescription {
-    IndividualTypeDescription {
-        type_name: M::ROS_NAME,
-        fields: M::fields(),
-    }
+    IndividualTypeDescription { type_name: M::ROS_NAME, fields: M::fields() }
 }
 
 fn json_string(out: &mut String, s: &str) {
@@ -222,12 +217,7 @@ fn append_dependencies(
             out.push('\n');
             out.push_str(&"=".repeat(80));
             out.push('\n');
-            let _ = write!(
-                out,
-                "MSG: {}\n{}",
-                short_name(dep),
-                text.trim_end_matches('\n')
-            );
+            let _ = write!(out, "MSG: {}\n{}", short_name(dep), text.trim_end_matches('\n'));
             append_dependencies(out, defs, sub, visited);
         }
     }
@@ -354,4 +344,38 @@ pub fn msg_fields(definition: &str) -> Vec<(String, String)> {
             Some((ty, name))
         })
         .collect()
+}
+
+/// Type identity (names, RIHS01 hash, `ros2msg` schema text) of every message type this crate
+/// defines, looked up by ROS name (`sensor_msgs/msg/Image`). `coax bag record` takes schemas
+/// from here, and `coax bag play` fills in the hash of bags whose channels lack
+/// `topic_type_hash` metadata (rosbags, Python `mcap`). `None` for types outside the crate.
+pub fn schema_for(ros_name: &str) -> Option<&'static TypeInfo> {
+    use crate::coax::{
+        CalibrationTarget, LensCommand, LensState, PatternState, RawFrame, SubrangeDepth, SubrangeSchedule,
+    };
+    use crate::ros::builtin_interfaces::Time;
+    use crate::ros::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+    use crate::ros::sensor_msgs::{CameraInfo, Image, PointCloud2, PointField, RegionOfInterest};
+    use crate::ros::std_msgs::Header;
+    fn info<M: RosMessage>(ros_name: &str) -> Option<&'static TypeInfo> {
+        (ros_name == M::ROS_NAME).then(M::type_info)
+    }
+    info::<Time>(ros_name)
+        .or_else(|| info::<Header>(ros_name))
+        .or_else(|| info::<Image>(ros_name))
+        .or_else(|| info::<PointField>(ros_name))
+        .or_else(|| info::<PointCloud2>(ros_name))
+        .or_else(|| info::<RegionOfInterest>(ros_name))
+        .or_else(|| info::<CameraInfo>(ros_name))
+        .or_else(|| info::<KeyValue>(ros_name))
+        .or_else(|| info::<DiagnosticStatus>(ros_name))
+        .or_else(|| info::<DiagnosticArray>(ros_name))
+        .or_else(|| info::<RawFrame>(ros_name))
+        .or_else(|| info::<CalibrationTarget>(ros_name))
+        .or_else(|| info::<LensState>(ros_name))
+        .or_else(|| info::<LensCommand>(ros_name))
+        .or_else(|| info::<PatternState>(ros_name))
+        .or_else(|| info::<SubrangeDepth>(ros_name))
+        .or_else(|| info::<SubrangeSchedule>(ros_name))
 }

@@ -14,7 +14,10 @@ EXPECT.json:
                                  "messages": [{"header.frame_id": "x", # optional, in order
                                                "data": {"sha256": "..."}}]}}}
 A field value {"sha256": hex} compares the SHA-256 of a byte/uint8[] field; other values
-compare with ==, floats with a 1e-9 relative tolerance. Exit status 0 = all checks passed;
+compare with ==, floats with a 1e-9 relative tolerance. Keys starting with "@" check the MCAP
+Message record instead of the decoded message (mcap reader only): "@sequence",
+"@publish_time" (ns), "@payload_sha256" (the raw CDR bytes). The mcap reader also checks that
+log times never decrease in file order of iteration (log-time order). Exit status 0 = all checks passed;
 every failure is printed.
 """
 import argparse
@@ -49,8 +52,21 @@ def as_bytes(v):
     return bytes(list(v))
 
 
+def check_record(topic, idx, message, fields):
+    record = {"@sequence": message.sequence, "@publish_time": message.publish_time,
+              "@payload_sha256": hashlib.sha256(message.data).hexdigest()}
+    for key, want in fields.items():
+        if key.startswith("@"):
+            if key not in record:
+                fail(f"mcap {topic}[{idx}]: unknown record check {key}")
+            elif record[key] != want:
+                fail(f"mcap {topic}[{idx}] {key} = {record[key]!r} != {want!r}")
+
+
 def check_fields(reader_name, topic, idx, msg, fields):
     for path, want in fields.items():
+        if path.startswith("@"):
+            continue
         try:
             got = get_path(msg, path)
         except (AttributeError, IndexError, KeyError) as e:
@@ -93,8 +109,12 @@ def check_mcap(bag, expect):
             if "type_hash" in t and ch.metadata.get("topic_type_hash") != t["type_hash"]:
                 fail(f"mcap: {topic} topic_type_hash {ch.metadata.get('topic_type_hash')}")
         seen = {}
+        last_log_time = -1
         for schema, channel, message, ros_msg in r.iter_decoded_messages():
             topic = channel.topic
+            if message.log_time < last_log_time:
+                fail(f"mcap: log_time {message.log_time} on {topic} after {last_log_time}")
+            last_log_time = message.log_time
             idx = seen.get(topic, 0)
             seen[topic] = idx + 1
             t = expect["topics"].get(topic)
@@ -103,6 +123,7 @@ def check_mcap(bag, expect):
             msgs = t.get("messages", [])
             if idx < len(msgs):
                 check_fields("mcap", topic, idx, ros_msg, msgs[idx])
+                check_record(topic, idx, message, msgs[idx])
         for topic, t in expect["topics"].items():
             if seen.get(topic, 0) != t["count"]:
                 fail(f"mcap: {topic} has {seen.get(topic, 0)} messages, expected {t['count']}")

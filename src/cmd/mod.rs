@@ -1,0 +1,3 @@
+//! Subcommands of the `coax` tool, one module each.
+
+pub mod bag;
