@@ -89,6 +89,66 @@ pub struct ShiftCalibration {
     pub grating_y: GratingModel,
 }
 
+/// Relative DC level across the field (vignetting × projector illumination), mean 1, on a
+/// coarse tile grid interpolated bilinearly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlatField {
+    /// tile side, pixels
+    pub tile_px: usize,
+    /// tiles across x
+    pub tiles_x: usize,
+    /// tiles across y
+    pub tiles_y: usize,
+    /// relative gain per tile (row-major)
+    pub gain: Vec<f64>,
+}
+
+impl FlatField {
+    /// A flat field of ones.
+    pub fn uniform() -> Self {
+        Self { tile_px: 1 << 20, tiles_x: 1, tiles_y: 1, gain: vec![1.0] }
+    }
+
+    /// Gain at pixel centre (x, y).
+    pub fn at(&self, x: f64, y: f64) -> f64 {
+        let t = self.tile_px as f64;
+        let fx = (x / t - 0.5).clamp(0.0, (self.tiles_x - 1) as f64);
+        let fy = (y / t - 0.5).clamp(0.0, (self.tiles_y - 1) as f64);
+        let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
+        let (ix1, iy1) = ((ix + 1).min(self.tiles_x - 1), (iy + 1).min(self.tiles_y - 1));
+        let (ax, ay) = (fx - ix as f64, fy - iy as f64);
+        let g = |i: usize, j: usize| self.gain[j * self.tiles_x + i];
+        (1.0 - ay) * ((1.0 - ax) * g(ix, iy) + ax * g(ix1, iy))
+            + ay * ((1.0 - ax) * g(ix, iy1) + ax * g(ix1, iy1))
+    }
+
+    /// The gain at every pixel.
+    pub fn plane(&self, w: usize, h: usize) -> Vec<f32> {
+        (0..w * h).map(|i| self.at((i % w) as f64 + 0.5, (i / w) as f64 + 0.5) as f32).collect()
+    }
+}
+
+/// Where the pattern falls on the sensor: per row, the half-open column span `[start, end)` of
+/// the projected field (empty spans for rows outside it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Illuminated {
+    /// one span per NIR row
+    pub row_spans: Vec<(u32, u32)>,
+}
+
+impl Illuminated {
+    /// The whole sensor.
+    pub fn full(w: usize, h: usize) -> Self {
+        Self { row_spans: vec![(0, w as u32); h] }
+    }
+
+    /// Whether the window `[x0, x0 + n) × [y0, y0 + n)` lies inside the projected field.
+    pub fn contains_window(&self, x0: usize, y0: usize, n: usize) -> bool {
+        (y0..y0 + n)
+            .all(|y| self.row_spans.get(y).is_some_and(|&(a, b)| x0 as u32 >= a && (x0 + n) as u32 <= b))
+    }
+}
+
 /// Contrast-to-vergence curves of one pattern in one sub-range, per field zone.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PatternCalibration {
@@ -108,6 +168,10 @@ pub struct PatternCalibration {
     pub window_px: usize,
     /// which grating focuses farther: "x" or "y" (the ordinary meridian's grating)
     pub ordinary_grating: String,
+    /// relative DC level across the field
+    pub flat_field: FlatField,
+    /// extent of the projected field on the sensor
+    pub illuminated: Illuminated,
 }
 
 /// One sub-range (tunable-lens state).
@@ -147,26 +211,22 @@ impl Calibration {
             path: path.display().to_string(),
             reason: e.to_string(),
         })?;
-        std::fs::write(path, text).map_err(|source| DepthError::Io {
-            path: path.display().to_string(),
-            source,
-        })
+        std::fs::write(path, text)
+            .map_err(|source| DepthError::Io { path: path.display().to_string(), source })
     }
 
     /// Read and check format and version.
     pub fn load(path: &Path) -> Result<Self, DepthError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| DepthError::Io {
-            path: p.clone(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| DepthError::Io { path: p.clone(), source })?;
         Self::from_json(&text).map_err(|reason| DepthError::CalibrationFile { path: p, reason })
     }
 
     /// Parse from JSON text; the error says what is wrong.
     pub fn from_json(text: &str) -> Result<Self, String> {
-        let v: serde_json::Value = serde_json::from_str(text)
-            .map_err(|e| format!("not a calibration file (JSON: {e})"))?;
+        let v: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| format!("not a calibration file (JSON: {e})"))?;
         match v.get("format").and_then(|f| f.as_str()) {
             Some(FORMAT) => {}
             other => return Err(format!("format is {other:?}, expected {FORMAT:?}")),
@@ -179,10 +239,33 @@ impl Calibration {
                 ));
             }
         }
-        let cal: Self =
-            serde_json::from_value(v).map_err(|e| format!("malformed calibration: {e}"))?;
+        let cal: Self = serde_json::from_value(v).map_err(|e| format!("malformed calibration: {e}"))?;
         for s in &cal.subranges {
             for p in &s.patterns {
+                let ff = &p.flat_field;
+                if ff.tiles_x == 0
+                    || ff.tiles_y == 0
+                    || ff.tile_px == 0
+                    || ff.gain.len() != ff.tiles_x * ff.tiles_y
+                {
+                    return Err(format!(
+                        "sub-range {} pattern {}: flat field has {} gains for {}x{} tiles",
+                        s.subrange,
+                        p.pattern_id,
+                        ff.gain.len(),
+                        ff.tiles_x,
+                        ff.tiles_y
+                    ));
+                }
+                if p.illuminated.row_spans.len() != cal.sensor.nir_height() {
+                    return Err(format!(
+                        "sub-range {} pattern {}: {} illuminated-row spans for {} NIR rows",
+                        s.subrange,
+                        p.pattern_id,
+                        p.illuminated.row_spans.len(),
+                        cal.sensor.nir_height()
+                    ));
+                }
                 if p.curves.len() != p.zones_x * p.zones_y || p.zones_x == 0 || p.zones_y == 0 {
                     return Err(format!(
                         "sub-range {} pattern {}: {} curves for a {}x{} zone grid",
@@ -215,8 +298,7 @@ impl Calibration {
                     .patterns
                     .iter()
                     .map(|p| {
-                        let sh: Vec<String> =
-                            p.shifts.iter().map(|x| x.shift.to_string()).collect();
+                        let sh: Vec<String> = p.shifts.iter().map(|x| x.shift.to_string()).collect();
                         format!("{} (shifts {})", p.pattern_id, sh.join(","))
                     })
                     .collect();

@@ -15,6 +15,7 @@ use crate::calib::{
     Calibration, FORMAT, NoiseModel, PatternCalibration, SensorGeometry, ShiftCalibration,
     SubrangeCalibration, VERSION,
 };
+use crate::calib::{FlatField, Illuminated};
 use crate::curve::{Curve, Sample};
 use crate::error::DepthError;
 use crate::estimate::{Estimator, EstimatorConfig, FitBasis};
@@ -43,6 +44,8 @@ pub struct CalibrationConfig {
     pub max_period_px: f64,
     /// phase-correction tile, pixels
     pub tile_px: usize,
+    /// pixels trimmed from each side of the projected field (its edge is blurred by defocus)
+    pub field_edge_margin_px: usize,
     /// fewest distances a monotone run must span
     pub min_monotone_points: usize,
     /// smallest q span a curve must cover
@@ -51,6 +54,8 @@ pub struct CalibrationConfig {
     pub monotone_tolerance: f64,
     /// fraction of the span cut from each end of the usable q interval
     pub q_margin: f64,
+    /// the usable interval ends where |dq/dV| drops below this fraction of its maximum
+    pub min_relative_slope: f64,
     /// fraction of zones that must calibrate for a pattern to be accepted
     pub min_zone_fraction: f64,
     /// cells below this SNR are not used for curves
@@ -67,10 +72,12 @@ impl Default for CalibrationConfig {
             min_period_px: 6.0,
             max_period_px: 80.0,
             tile_px: 32,
+            field_edge_margin_px: 16,
             min_monotone_points: 5,
             min_q_span: 0.2,
             monotone_tolerance: 0.02,
-            q_margin: 0.02,
+            q_margin: 0.005,
+            min_relative_slope: 0.2,
             min_zone_fraction: 0.75,
             min_snr: 10.0,
         }
@@ -89,6 +96,16 @@ struct PatternCandidates {
     best_y: Option<Best>,
 }
 
+/// Running sum of tile means normalised by the frame mean, per (sub-range, pattern): summed over
+/// all shifts of a phase-shift set, the pattern cancels and the flat field remains.
+#[derive(Debug, Default)]
+struct FlatAccumulator {
+    sum: Vec<f64>,
+    /// per-pixel level relative to the frame mean (for the extent of the projected field)
+    full: Vec<f32>,
+    frames: usize,
+}
+
 /// Zone aggregation of one (sub-range, pattern) at one distance.
 #[derive(Debug, Default, Clone)]
 struct ZoneSamples {
@@ -102,6 +119,7 @@ pub struct CalibrationBuilder {
     cfg: CalibrationConfig,
     geometry: Option<SensorGeometry>,
     candidates: BTreeMap<(u8, u16, u8), PatternCandidates>,
+    flats: BTreeMap<(u8, u16), FlatAccumulator>,
     measured: Option<Arc<Calibration>>,
     estimator: Option<Estimator>,
     /// (subrange, pattern, distance in µm) → per zone samples
@@ -132,6 +150,7 @@ impl CalibrationBuilder {
             cfg,
             geometry: None,
             candidates: BTreeMap::new(),
+            flats: BTreeMap::new(),
             measured: None,
             estimator: None,
             zone_data: BTreeMap::new(),
@@ -146,19 +165,11 @@ impl CalibrationBuilder {
     fn check_geometry(&mut self, frame: &RawFrame, raw: &RawMosaic) -> Result<(), DepthError> {
         match &self.geometry {
             None => {
-                self.geometry = Some(SensorGeometry::contract_v1(
-                    raw.width,
-                    raw.height,
-                    &frame.mosaic,
-                    frame.bit_depth,
-                ));
+                self.geometry =
+                    Some(SensorGeometry::contract_v1(raw.width, raw.height, &frame.mosaic, frame.bit_depth));
                 Ok(())
             }
-            Some(g)
-                if g.raw_width == raw.width
-                    && g.raw_height == raw.height
-                    && g.mosaic == frame.mosaic =>
-            {
+            Some(g) if g.raw_width == raw.width && g.raw_height == raw.height && g.mosaic == frame.mosaic => {
                 Ok(())
             }
             Some(g) => Err(DepthError::GeometryMismatch {
@@ -174,17 +185,15 @@ impl CalibrationBuilder {
 
     /// Pass 1: look at a frame taken with a flat target at `distance_m`.
     pub fn observe_pattern(&mut self, distance_m: f64, frame: &RawFrame) -> Result<(), DepthError> {
-        if frame.pattern_id == RawFrame::PATTERN_DARK {
+        // Dark frames carry no pattern; frames taken while the lens moved would blur the curves.
+        if frame.pattern_id == RawFrame::PATTERN_DARK || !frame.lens_settled {
             return Ok(());
         }
         let raw = RawMosaic::from_raw_frame(frame)?;
         self.check_geometry(frame, &raw)?;
         self.frames_seen += 1;
         let key = (frame.subrange, frame.pattern_id, frame.pattern_shift);
-        self.lens_power
-            .entry(frame.subrange)
-            .or_default()
-            .push(frame.lens_power_dpt);
+        self.lens_power.entry(frame.subrange).or_default().push(frame.lens_power_dpt);
         let dist_um = (distance_m * 1e6).round();
         if !self.distances.iter().any(|d| (d * 1e6).round() == dist_um) {
             self.distances.push(distance_m);
@@ -204,17 +213,82 @@ impl CalibrationBuilder {
         // Normalised by the mean level so exposure and reflectance do not pick the frame.
         let sx = profile_energy(&col) / (h as f64 * mean.max(1.0)).powi(2);
         let sy = profile_energy(&row) / (w as f64 * mean.max(1.0)).powi(2);
+        // Flat field: tile means relative to the frame mean, over targets and shifts.
+        let t = self.cfg.tile_px;
+        let (tx, ty) = (w.div_ceil(t), h.div_ceil(t));
+        let acc = self.flats.entry((frame.subrange, frame.pattern_id)).or_default();
+        if acc.sum.is_empty() {
+            acc.sum = vec![0.0; tx * ty];
+        }
+        let mut tiles = vec![(0.0f64, 0usize); tx * ty];
+        for (y, r) in plane.chunks_exact(w).enumerate() {
+            for (x, &v) in r.iter().enumerate() {
+                let e = &mut tiles[(y / t) * tx + x / t];
+                e.0 += f64::from(v);
+                e.1 += 1;
+            }
+        }
+        for (a, (s, n)) in acc.sum.iter_mut().zip(&tiles) {
+            *a += s / (*n).max(1) as f64 / mean.max(1e-9);
+        }
+        if acc.full.is_empty() {
+            acc.full = vec![0.0; w * h];
+        }
+        let inv = (1.0 / mean.max(1e-9)) as f32;
+        for (a, &v) in acc.full.iter_mut().zip(&plane) {
+            *a += v * inv;
+        }
+        acc.frames += 1;
         let c = self.candidates.entry(key).or_default();
         if c.best_x.as_ref().is_none_or(|b| sx > b.score) {
-            c.best_x = Some(Best {
-                score: sx,
-                plane: plane.clone(),
-            });
+            c.best_x = Some(Best { score: sx, plane: plane.clone() });
         }
         if c.best_y.as_ref().is_none_or(|b| sy > b.score) {
             c.best_y = Some(Best { score: sy, plane });
         }
         Ok(())
+    }
+
+    fn flat_field(&self, s: u8, p: u16, w: usize, h: usize) -> FlatField {
+        let t = self.cfg.tile_px;
+        let (tx, ty) = (w.div_ceil(t), h.div_ceil(t));
+        match self.flats.get(&(s, p)) {
+            Some(acc) if acc.frames > 0 && acc.sum.len() == tx * ty => {
+                let mut gain: Vec<f64> = acc.sum.iter().map(|v| v / acc.frames as f64).collect();
+                let mean = gain.iter().sum::<f64>() / gain.len() as f64;
+                // Tiles outside the projected field are ambient-only; keep them positive so the
+                // basis stays well-posed there (those windows fail the SNR test anyway).
+                gain.iter_mut().for_each(|g| *g = (*g / mean).max(0.05));
+                FlatField { tile_px: t, tiles_x: tx, tiles_y: ty, gain }
+            }
+            _ => FlatField::uniform(),
+        }
+    }
+
+    /// The projected field per row: pixels whose level, averaged over all targets and shifts,
+    /// reaches half the median level. Outside it only ambient light falls, and windows that
+    /// straddle its edge mix two DC levels no flat field can describe at every albedo.
+    fn illuminated(&self, s: u8, p: u16, w: usize, h: usize) -> Illuminated {
+        let Some(acc) = self.flats.get(&(s, p)).filter(|a| a.full.len() == w * h) else {
+            return Illuminated::full(w, h);
+        };
+        let mut sorted = acc.full.clone();
+        sorted.sort_by(f32::total_cmp);
+        // Vignetting leaves the corners above ~0.8 of the median; the blurred edge of the
+        // projected field falls through this level within a blur radius, which the erosion
+        // below then removes.
+        let threshold = 0.7 * sorted[sorted.len() / 2];
+        let lit: Vec<bool> = acc.full.iter().map(|&v| v >= threshold).collect();
+        let m = self.cfg.field_edge_margin_px;
+        let lit = erode(&erode_rows(&lit, w, h, m), w, h, m);
+        let row_spans = lit
+            .chunks_exact(w)
+            .map(|row| match (row.iter().position(|&v| v), row.iter().rposition(|&v| v)) {
+                (Some(a), Some(b)) => (a as u32, b as u32 + 1),
+                _ => (0, 0),
+            })
+            .collect();
+        Illuminated { row_spans }
     }
 
     /// Between the passes: measure both gratings of every (sub-range, pattern, shift).
@@ -234,36 +308,20 @@ impl CalibrationBuilder {
         }
         let (w, h) = (geometry.nir_width(), geometry.nir_height());
         let mut subranges: BTreeMap<u8, SubrangeCalibration> = BTreeMap::new();
+        // Phase shifts move a pattern without changing its frequency: search once per pattern.
+        let mut frequencies: BTreeMap<(u8, u16), ((f64, f64), (f64, f64))> = BTreeMap::new();
         for (&(s, p, k), cand) in &self.candidates {
             let (Some(bx), Some(by)) = (&cand.best_x, &cand.best_y) else {
                 continue;
             };
-            let (ax, bxv, _) = find_grating(
-                &bx.plane,
-                w,
-                h,
-                Axis::X,
-                self.cfg.min_period_px,
-                self.cfg.max_period_px,
-            );
-
-            let (ay, byv, _) = find_grating(
-                &by.plane,
-                w,
-                h,
-                Axis::Y,
-                self.cfg.min_period_px,
-                self.cfg.max_period_px,
-            );
-            let (gx, gy) = measure_pair(
-                &bx.plane,
-                &by.plane,
-                w,
-                h,
-                (ax, bxv),
-                (ay, byv),
-                self.cfg.tile_px,
-            );
+            let ((ax, bxv), (ay, byv)) = *frequencies.entry((s, p)).or_insert_with(|| {
+                let (a, b, _) =
+                    find_grating(&bx.plane, w, h, Axis::X, self.cfg.min_period_px, self.cfg.max_period_px);
+                let (c, d, _) =
+                    find_grating(&by.plane, w, h, Axis::Y, self.cfg.min_period_px, self.cfg.max_period_px);
+                ((a, b), (c, d))
+            });
+            let (gx, gy) = measure_pair(&bx.plane, &by.plane, w, h, (ax, bxv), (ay, byv), self.cfg.tile_px);
             let powers = self.lens_power.get(&s).cloned().unwrap_or_default();
             let sub = subranges.entry(s).or_insert_with(|| SubrangeCalibration {
                 subrange: s,
@@ -282,16 +340,14 @@ impl CalibrationBuilder {
                         depth_range_m: (f64::NAN, f64::NAN),
                         window_px: self.cfg.window_px,
                         ordinary_grating: String::new(),
+                        flat_field: self.flat_field(s, p, w, h),
+                        illuminated: self.illuminated(s, p, w, h),
                     });
                     let n = sub.patterns.len();
                     &mut sub.patterns[n - 1]
                 }
             };
-            pat.shifts.push(ShiftCalibration {
-                shift: k,
-                grating_x: gx,
-                grating_y: gy,
-            });
+            pat.shifts.push(ShiftCalibration { shift: k, grating_x: gx, grating_y: gy });
         }
         self.candidates.clear();
         let cal = Calibration {
@@ -300,10 +356,7 @@ impl CalibrationBuilder {
             source: self.source.clone(),
             sensor: geometry,
             // Provisional, replaced after pass 2; only used for σ there, not for q.
-            noise: NoiseModel {
-                var_offset_dn2: 1.0,
-                var_per_dn: 1.0,
-            },
+            noise: NoiseModel { var_offset_dn2: 1.0, var_per_dn: 1.0 },
             target_distances_m: distances,
             subranges: subranges.into_values().collect(),
         };
@@ -313,6 +366,7 @@ impl CalibrationBuilder {
             stride_px: self.cfg.stride_px,
             basis: FitBasis::KnownPhase,
             precision: Precision::F64,
+            lens_power_tolerance_dpt: f64::INFINITY,
             ..EstimatorConfig::default()
         };
         self.estimator = Some(Estimator::new(cal.clone(), est_cfg)?);
@@ -322,26 +376,17 @@ impl CalibrationBuilder {
 
     /// Pass 2: fit a frame with the measured phase maps.
     pub fn observe_curve(&mut self, distance_m: f64, frame: &RawFrame) -> Result<(), DepthError> {
-        if frame.pattern_id == RawFrame::PATTERN_DARK {
+        if frame.pattern_id == RawFrame::PATTERN_DARK || !frame.lens_settled {
             return Ok(());
         }
         let (Some(est), Some(cal)) = (self.estimator.as_mut(), self.measured.as_ref()) else {
-            return Err(DepthError::Calibration(
-                "observe_curve called before measure_patterns".into(),
-            ));
+            return Err(DepthError::Calibration("observe_curve called before measure_patterns".into()));
         };
         let (zx, zy) = (self.cfg.zones_x, self.cfg.zones_y);
         let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
         let (grid, fits) = est.cell_fits(frame, self.cfg.window_px)?;
-        let key = (
-            frame.subrange,
-            frame.pattern_id,
-            (distance_m * 1e6).round() as u64,
-        );
-        let zones = self
-            .zone_data
-            .entry(key)
-            .or_insert_with(|| vec![ZoneSamples::default(); zx * zy]);
+        let key = (frame.subrange, frame.pattern_id, (distance_m * 1e6).round() as u64);
+        let zones = self.zone_data.entry(key).or_insert_with(|| vec![ZoneSamples::default(); zx * zy]);
         for j in 0..grid.rows() {
             for i in 0..grid.cols() {
                 let Some(f) = fits[j * grid.cols() + i] else {
@@ -371,9 +416,7 @@ impl CalibrationBuilder {
     /// Fit the noise model and the curves; refuse when they cannot be supported.
     pub fn finish(self) -> Result<Calibration, DepthError> {
         let Some(cal) = self.measured else {
-            return Err(DepthError::Calibration(
-                "finish called before measure_patterns".into(),
-            ));
+            return Err(DepthError::Calibration("finish called before measure_patterns".into()));
         };
         let mut cal = Arc::unwrap_or_clone(cal);
         cal.noise = fit_noise(&self.noise_points)?;
@@ -390,7 +433,9 @@ impl CalibrationBuilder {
                     for (z, zs) in zones.iter().enumerate() {
                         if let (Some(q), Some(c)) = (median(&zs.q), median(&zs.contrast)) {
                             // Cells that all have too little modulation say nothing about q.
-                            if c > 0.0 {
+                            // Only where both gratings keep positive modulation: past a transfer
+                            // zero |q| exceeds 1 and q stops being a usable function of depth.
+                            if c > 0.0 && q.abs() < 0.98 {
                                 per_zone[z].push(Sample {
                                     vergence_dpt: v,
                                     q,
@@ -412,6 +457,7 @@ impl CalibrationBuilder {
                         self.cfg.min_q_span,
                         self.cfg.monotone_tolerance,
                         self.cfg.q_margin,
+                        self.cfg.min_relative_slope,
                     ) {
                         Ok(c) => {
                             let (a, b) = c.vergence_interval();
@@ -443,11 +489,7 @@ impl CalibrationBuilder {
                 pat.depth_range_m = (1.0 / vmax, 1.0 / vmin);
                 // q = (A_x − A_y)/(A_x + A_y) grows toward the x grating's focus; V(q) increasing
                 // means the x grating focuses nearer (extraordinary), so y is ordinary.
-                pat.ordinary_grating = if dir_sum > 0.0 {
-                    "y".into()
-                } else {
-                    "x".into()
-                };
+                pat.ordinary_grating = if dir_sum > 0.0 { "y".into() } else { "x".into() };
             }
         }
         if !problems.is_empty() {
@@ -457,6 +499,30 @@ impl CalibrationBuilder {
     }
 }
 
+/// Keep a pixel only if every pixel within ±m along its row is kept.
+fn erode_rows(mask: &[bool], w: usize, _h: usize, m: usize) -> Vec<bool> {
+    let mut out = vec![false; mask.len()];
+    for (row_in, row_out) in mask.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(m), (x + m + 1).min(w));
+            row_out[x] = x >= m && x + m < w && row_in[a..b].iter().all(|&v| v);
+        }
+    }
+    out
+}
+
+/// Keep a pixel only if every pixel within ±m along its column is kept.
+fn erode(mask: &[bool], w: usize, h: usize, m: usize) -> Vec<bool> {
+    let mut out = vec![false; mask.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let (a, b) = (y.saturating_sub(m), (y + m + 1).min(h));
+            out[y * w + x] = (a..b).all(|yy| mask[yy * w + x]);
+        }
+    }
+    out
+}
+
 fn median(v: &[f64]) -> Option<f64> {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
     if s.is_empty() {
@@ -464,15 +530,13 @@ fn median(v: &[f64]) -> Option<f64> {
     }
     s.sort_by(f64::total_cmp);
     let n = s.len();
-    Some(if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    })
+    Some(if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) })
 }
 
-/// var = offset + slope·mean by least squares over level bins (medians per bin resist the few
-/// windows where the target edge or a defect inflates the residual).
+/// var = offset + slope·mean by weighted least squares over level bins. Windows that straddle the
+/// edge of the projected field or of the target hold structure the model does not explain; they
+/// are removed by fitting first to each bin's lower quartile, then refitting to bin medians of the
+/// windows within 2× of that first model (pure-noise residual variances scatter by only a few %).
 fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
     if points.len() < 16 {
         return Err(DepthError::Calibration(format!(
@@ -480,6 +544,20 @@ fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
             points.len()
         )));
     }
+    let first = fit_binned(points, 0.25).ok_or_else(|| {
+        DepthError::Calibration("noise model: the captures span no range of signal levels".into())
+    })?;
+    let kept: Vec<(f64, f64)> =
+        points.iter().copied().filter(|&(m, v)| v <= 2.0 * first.variance(m)).collect();
+    Ok(fit_binned(&kept, 0.5).unwrap_or(first))
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+fn fit_binned(points: &[(f64, f64)], q: f64) -> Option<NoiseModel> {
     let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
     let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
     let bins = 24usize;
@@ -489,36 +567,23 @@ fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
         let b = (((m - lo) / width) as usize).min(bins - 1);
         binned[b].push((m, v));
     }
-    let mut xs = Vec::new();
-    let mut ys = Vec::new();
-    let mut ws = Vec::new();
-    for b in binned.iter().filter(|b| b.len() >= 4) {
-        let m = median(&b.iter().map(|p| p.0).collect::<Vec<_>>()).unwrap_or(0.0);
-        let v = median(&b.iter().map(|p| p.1).collect::<Vec<_>>()).unwrap_or(0.0);
-        xs.push(m);
-        ys.push(v);
+    let (mut xs, mut ys, mut ws) = (Vec::new(), Vec::new(), Vec::new());
+    for b in binned.iter().filter(|b| b.len() >= 8) {
+        xs.push(quantile(&mut b.iter().map(|p| p.0).collect::<Vec<_>>(), 0.5));
+        ys.push(quantile(&mut b.iter().map(|p| p.1).collect::<Vec<_>>(), q));
         ws.push(b.len() as f64);
     }
+    if xs.is_empty() {
+        return None;
+    }
     if xs.len() < 2 {
-        let v = median(&points.iter().map(|p| p.1).collect::<Vec<_>>()).unwrap_or(1.0);
-        return Ok(NoiseModel {
-            var_offset_dn2: v,
-            var_per_dn: 0.0,
-        });
+        return Some(NoiseModel { var_offset_dn2: ys[0], var_per_dn: 0.0 });
     }
     let sw: f64 = ws.iter().sum();
     let mx = xs.iter().zip(&ws).map(|(x, w)| x * w).sum::<f64>() / sw;
     let my = ys.iter().zip(&ws).map(|(y, w)| y * w).sum::<f64>() / sw;
     let sxx: f64 = xs.iter().zip(&ws).map(|(x, w)| w * (x - mx).powi(2)).sum();
-    let sxy: f64 = xs
-        .iter()
-        .zip(&ys)
-        .zip(&ws)
-        .map(|((x, y), w)| w * (x - mx) * (y - my))
-        .sum();
+    let sxy: f64 = xs.iter().zip(&ys).zip(&ws).map(|((x, y), w)| w * (x - mx) * (y - my)).sum();
     let slope = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
-    Ok(NoiseModel {
-        var_offset_dn2: my - slope * mx,
-        var_per_dn: slope,
-    })
+    Some(NoiseModel { var_offset_dn2: my - slope * mx, var_per_dn: slope })
 }

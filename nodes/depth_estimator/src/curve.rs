@@ -58,10 +58,7 @@ pub fn isotonic_increasing(y: &[f64], w: &[f64]) -> Vec<f64> {
             blocks.push(((m1 * w1 + m2 * w2) / (w1 + w2), w1 + w2, c1 + c2));
         }
     }
-    blocks
-        .into_iter()
-        .flat_map(|(m, _, c)| std::iter::repeat_n(m, c))
-        .collect()
+    blocks.into_iter().flat_map(|(m, _, c)| std::iter::repeat_n(m, c)).collect()
 }
 
 /// Longest run of consecutive samples (sorted by V) along which q moves in one direction,
@@ -92,41 +89,34 @@ pub fn longest_monotone_run(q: &[f64], tolerance: f64) -> (usize, usize, f64) {
 
 impl Curve {
     /// Fit a monotone curve through samples; `min_points` distances and a q span of `min_span`
-    /// are required. `margin` (fraction of the span) is cut from each end of the usable interval.
+    /// are required. `margin` (fraction of the span) is cut from each end of the usable interval,
+    /// and so are the ends where the sensitivity |dq/dV| falls below `min_relative_slope` of its
+    /// maximum: there a small bias in q becomes a large bias in depth.
     pub fn fit(
         samples: &[Sample],
         min_points: usize,
         min_span: f64,
         tolerance: f64,
         margin: f64,
+        min_relative_slope: f64,
     ) -> Result<Self, NotMonotone> {
-        let mut s: Vec<Sample> = samples
-            .iter()
-            .copied()
-            .filter(|x| x.q.is_finite() && x.vergence_dpt.is_finite())
-            .collect();
+        let mut s: Vec<Sample> =
+            samples.iter().copied().filter(|x| x.q.is_finite() && x.vergence_dpt.is_finite()).collect();
         s.sort_by(|a, b| a.vergence_dpt.total_cmp(&b.vergence_dpt));
+        if s.len() < min_points.max(2) {
+            return Err(NotMonotone { longest_run: s.len(), q_span: 0.0 });
+        }
         let q: Vec<f64> = s.iter().map(|x| x.q).collect();
         let (i0, i1, dir) = longest_monotone_run(&q, tolerance);
         let run = &s[i0..=i1.min(s.len().saturating_sub(1)).max(i0)];
-        let span = if run.is_empty() {
-            0.0
-        } else {
-            (run[run.len() - 1].q - run[0].q) * dir
-        };
+        let span = if run.is_empty() { 0.0 } else { (run[run.len() - 1].q - run[0].q) * dir };
         if run.len() < min_points || span < min_span {
-            return Err(NotMonotone {
-                longest_run: run.len(),
-                q_span: span.max(0.0),
-            });
+            return Err(NotMonotone { longest_run: run.len(), q_span: span.max(0.0) });
         }
         // Isotonic in the run direction, so q is a function of V and can be inverted.
         let qs: Vec<f64> = run.iter().map(|x| x.q * dir).collect();
         let ws: Vec<f64> = run.iter().map(|x| x.weight).collect();
-        let iso: Vec<f64> = isotonic_increasing(&qs, &ws)
-            .into_iter()
-            .map(|x| x * dir)
-            .collect();
+        let iso: Vec<f64> = isotonic_increasing(&qs, &ws).into_iter().map(|x| x * dir).collect();
         // Knots sorted by q; merge ties (flat isotonic blocks) by averaging their V.
         let mut knots: Vec<(f64, f64, f64, f64)> = Vec::new(); // (q, V·w, contrast·w, w)
         let mut order: Vec<usize> = (0..run.len()).collect();
@@ -139,19 +129,11 @@ impl Curve {
                     k.2 += run[idx].contrast * w;
                     k.3 += w;
                 }
-                _ => knots.push((
-                    iso[idx],
-                    run[idx].vergence_dpt * w,
-                    run[idx].contrast * w,
-                    w,
-                )),
+                _ => knots.push((iso[idx], run[idx].vergence_dpt * w, run[idx].contrast * w, w)),
             }
         }
         if knots.len() < 2 {
-            return Err(NotMonotone {
-                longest_run: run.len(),
-                q_span: 0.0,
-            });
+            return Err(NotMonotone { longest_run: run.len(), q_span: 0.0 });
         }
         let q_knots: Vec<f64> = knots.iter().map(|k| k.0).collect();
         let v_knots: Vec<f64> = knots.iter().map(|k| k.1 / k.3).collect();
@@ -160,14 +142,18 @@ impl Curve {
         let lo = q_knots[0];
         let hi = q_knots[q_knots.len() - 1];
         let cut = (hi - lo) * margin;
-        Ok(Self {
-            q_knots,
-            v_knots,
-            slopes,
-            contrast_knots,
-            q_min: lo + cut,
-            q_max: hi - cut,
-        })
+        // Sensitivity |dq/dV| = 1/|dV/dq| at the knots; keep the span where it is high enough.
+        let sens: Vec<f64> = slopes.iter().map(|m| if *m == 0.0 { 0.0 } else { 1.0 / m.abs() }).collect();
+        let best = sens.iter().copied().fold(0.0, f64::max);
+        let keep = |i: &usize| sens[*i] >= min_relative_slope * best;
+        let first = (0..sens.len()).find(keep).unwrap_or(0);
+        let last = (0..sens.len()).rev().find(keep).unwrap_or(sens.len() - 1);
+        let q_min = (lo + cut).max(q_knots[first]);
+        let q_max = (hi - cut).min(q_knots[last]);
+        if !(q_max - q_min >= min_span) {
+            return Err(NotMonotone { longest_run: run.len(), q_span: (q_max - q_min).max(0.0) });
+        }
+        Ok(Self { q_knots, v_knots, slopes, contrast_knots, q_min, q_max })
     }
 
     /// Vergence (diopters), slope dV/dq and expected contrast at `q`, or `None` outside the
@@ -202,6 +188,16 @@ impl Curve {
         Some((v, dv, c))
     }
 
+    /// Like [`Curve::eval`], but only when the whole interval `q ± margin` is usable: an estimate
+    /// whose noise could as well put its true value outside the calibrated interval is refused,
+    /// which removes the truncation bias at the interval ends.
+    pub fn eval_inside(&self, q: f64, margin: f64) -> Option<(f64, f64, f64)> {
+        if q - margin < self.q_min || q + margin > self.q_max {
+            return None;
+        }
+        self.eval(q)
+    }
+
     /// Vergence interval covered by the usable q interval (min, max), diopters.
     pub fn vergence_interval(&self) -> (f64, f64) {
         let a = self.eval(self.q_min).map(|x| x.0).unwrap_or(f64::NAN);
@@ -213,9 +209,7 @@ impl Curve {
 /// Fritsch–Carlson monotone slopes.
 pub fn pchip_slopes(x: &[f64], y: &[f64]) -> Vec<f64> {
     let n = x.len();
-    let d: Vec<f64> = (0..n - 1)
-        .map(|i| (y[i + 1] - y[i]) / (x[i + 1] - x[i]))
-        .collect();
+    let d: Vec<f64> = (0..n - 1).map(|i| (y[i + 1] - y[i]) / (x[i + 1] - x[i])).collect();
     let mut m = vec![0.0; n];
     if n == 2 {
         return vec![d[0], d[0]];
@@ -250,14 +244,7 @@ mod tests {
     use super::*;
 
     fn samples(f: impl Fn(f64) -> f64, vs: &[f64]) -> Vec<Sample> {
-        vs.iter()
-            .map(|&v| Sample {
-                vergence_dpt: v,
-                q: f(v),
-                contrast: 0.5,
-                weight: 1.0,
-            })
-            .collect()
+        vs.iter().map(|&v| Sample { vergence_dpt: v, q: f(v), contrast: 0.5, weight: 1.0 }).collect()
     }
 
     #[test]
@@ -270,16 +257,13 @@ mod tests {
     fn monotone_curve_inverts_tanh() {
         let vs: Vec<f64> = (0..30).map(|i| 0.5 + i as f64 * 0.05).collect();
         let f = |v: f64| -(v - 1.2f64).tanh() * 0.6;
-        let c = Curve::fit(&samples(f, &vs), 5, 0.1, 0.005, 0.0).unwrap();
+        let c = Curve::fit(&samples(f, &vs), 5, 0.1, 0.005, 0.0, 0.0).unwrap();
         for &v in &[0.6, 1.0, 1.2, 1.7, 1.9] {
             let (vv, dv, _) = c.eval(f(v)).unwrap();
             assert!((vv - v).abs() < 2e-3, "{v} -> {vv}");
             // dq/dV of -0.6 tanh: -0.6 sech²; dV/dq = 1/that
             let expected = 1.0 / (-0.6 / (v - 1.2f64).cosh().powi(2));
-            assert!(
-                (dv - expected).abs() / expected.abs() < 0.05,
-                "{dv} vs {expected}"
-            );
+            assert!((dv - expected).abs() / expected.abs() < 0.05, "{dv} vs {expected}");
         }
         assert!(c.eval(0.9).is_none());
     }
@@ -288,8 +272,16 @@ mod tests {
     fn oscillating_curve_is_refused() {
         let vs: Vec<f64> = (0..40).map(|i| 0.5 + i as f64 * 0.05).collect();
         let f = |v: f64| (v * 25.0).sin() * 0.8;
-        let err = Curve::fit(&samples(f, &vs), 8, 0.2, 0.01, 0.0).unwrap_err();
+        let err = Curve::fit(&samples(f, &vs), 8, 0.2, 0.01, 0.0, 0.0).unwrap_err();
         assert!(err.longest_run < 8, "{err:?}");
+    }
+
+    #[test]
+    fn too_few_samples_are_refused_not_panicking() {
+        for n in 0..3 {
+            let vs: Vec<f64> = (0..n).map(|i| 1.0 + i as f64 * 0.1).collect();
+            assert!(Curve::fit(&samples(|v| v, &vs), 5, 0.1, 0.01, 0.0, 0.0).is_err());
+        }
     }
 
     #[test]

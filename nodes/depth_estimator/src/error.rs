@@ -7,9 +7,7 @@ use thiserror::Error;
 #[non_exhaustive]
 pub enum DepthError {
     /// The mosaic string is not a 2×2 layout of R, G, B and N.
-    #[error(
-        "mosaic {mosaic:?} is not a 2x2 layout of the letters R, G, B and N (contract v1 uses \"RGBN\")"
-    )]
+    #[error("mosaic {mosaic:?} is not a 2x2 layout of the letters R, G, B and N (contract v1 uses \"RGBN\")")]
     BadMosaic {
         /// the mosaic text
         mosaic: String,
@@ -47,6 +45,14 @@ pub enum DepthError {
         pattern_shift: u8,
         /// what the calibration holds
         calibrated: String,
+    },
+    /// The tunable lens was moving during the exposure, or sat at another power than calibrated.
+    #[error("raw frame {sequence}: {reason}")]
+    LensState {
+        /// camera sequence number
+        sequence: u64,
+        /// what is wrong
+        reason: String,
     },
     /// The captures cannot support a calibration.
     #[error("calibration refused: {0}")]

@@ -21,16 +21,9 @@ pub fn invert_symmetric(packed: &[f64], p: usize) -> Option<Vec<f64>> {
         }
         a[i * 2 * p + p + i] = 1.0;
     }
-    let scale = (0..p)
-        .map(|i| packed[idx(i, i)].abs())
-        .fold(0.0, f64::max)
-        .max(1e-300);
+    let scale = (0..p).map(|i| packed[idx(i, i)].abs()).fold(0.0, f64::max).max(1e-300);
     for col in 0..p {
-        let piv = (col..p).max_by(|&x, &y| {
-            a[x * 2 * p + col]
-                .abs()
-                .total_cmp(&a[y * 2 * p + col].abs())
-        })?;
+        let piv = (col..p).max_by(|&x, &y| a[x * 2 * p + col].abs().total_cmp(&a[y * 2 * p + col].abs()))?;
         if a[piv * 2 * p + col].abs() < 1e-10 * scale {
             return None;
         }

@@ -23,26 +23,15 @@ pub struct MosaicLayout {
 impl MosaicLayout {
     /// Parse a row-major 4-letter layout such as "RGBN".
     pub fn parse(text: &str) -> Result<Self, DepthError> {
-        let bad = || DepthError::BadMosaic {
-            mosaic: text.to_owned(),
-        };
+        let bad = || DepthError::BadMosaic { mosaic: text.to_owned() };
         let chars: Vec<char> = text.chars().collect();
         if chars.len() != 4 {
             return Err(bad());
         }
         let find = |c: char| {
-            chars
-                .iter()
-                .position(|x| x.eq_ignore_ascii_case(&c))
-                .map(|i| (i / 2, i % 2))
-                .ok_or_else(bad)
+            chars.iter().position(|x| x.eq_ignore_ascii_case(&c)).map(|i| (i / 2, i % 2)).ok_or_else(bad)
         };
-        let layout = Self {
-            r: find('R')?,
-            g: find('G')?,
-            b: find('B')?,
-            nir: find('N')?,
-        };
+        let layout = Self { r: find('R')?, g: find('G')?, b: find('B')?, nir: find('N')? };
         Ok(layout)
     }
 }
@@ -69,10 +58,7 @@ impl RawMosaic {
         if img.encoding != "mono16" {
             return Err(DepthError::BadImage {
                 sequence: frame.sequence,
-                reason: format!(
-                    "encoding is {:?}, contract v1 requires \"mono16\"",
-                    img.encoding
-                ),
+                reason: format!("encoding is {:?}, contract v1 requires \"mono16\"", img.encoding),
             });
         }
         let layout = MosaicLayout::parse(&frame.mosaic)?;
@@ -82,26 +68,16 @@ impl RawMosaic {
                 reason: format!("bit_depth {} is outside 1..=16", frame.bit_depth),
             });
         }
-        let samples = coax_msgs::image::mono16_samples(img).map_err(|e| DepthError::BadImage {
-            sequence: frame.sequence,
-            reason: e.to_string(),
-        })?;
+        let samples = coax_msgs::image::mono16_samples(img)
+            .map_err(|e| DepthError::BadImage { sequence: frame.sequence, reason: e.to_string() })?;
         let (width, height) = (img.width as usize, img.height as usize);
         if width % 2 != 0 || height % 2 != 0 || width == 0 || height == 0 {
             return Err(DepthError::BadImage {
                 sequence: frame.sequence,
-                reason: format!(
-                    "mosaic image {width}x{height} must have even, non-zero dimensions"
-                ),
+                reason: format!("mosaic image {width}x{height} must have even, non-zero dimensions"),
             });
         }
-        Ok(Self {
-            width,
-            height,
-            bit_depth: frame.bit_depth,
-            layout,
-            samples,
-        })
+        Ok(Self { width, height, bit_depth: frame.bit_depth, layout, samples })
     }
 
     /// NIR channel width.
@@ -144,17 +120,12 @@ impl RawMosaic {
         let w = self.nir_width();
         let shift = i32::from(self.bit_depth) - 8;
         let to8 = |s: u16| -> u8 {
-            if shift >= 0 {
-                (s >> shift).min(255) as u8
-            } else {
-                (s << (-shift)).min(255) as u8
-            }
+            if shift >= 0 { (s >> shift).min(255) as u8 } else { (s << (-shift)).min(255) as u8 }
         };
         let mut out = Vec::with_capacity(w * self.nir_height() * 3);
         for v in 0..self.nir_height() {
             for u in 0..w {
-                let at =
-                    |(dr, dc): (usize, usize)| self.samples[(2 * v + dr) * self.width + 2 * u + dc];
+                let at = |(dr, dc): (usize, usize)| self.samples[(2 * v + dr) * self.width + 2 * u + dc];
                 out.push(to8(at(self.layout.r)));
                 out.push(to8(at(self.layout.g)));
                 out.push(to8(at(self.layout.b)));

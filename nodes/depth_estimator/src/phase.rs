@@ -53,14 +53,11 @@ fn correlate(plane: &[f32], w: usize, h: usize, alpha: f64, beta: f64, step: usi
     let (mut re, mut im) = (0.0f64, 0.0f64);
     let wx: Vec<f64> = (0..w).map(|x| hann(x, w)).collect();
     // Rotate a phasor along each row instead of calling sin/cos per pixel.
-    let (dre, dim) = (
-        (TAU * alpha * step as f64).cos(),
-        -(TAU * alpha * step as f64).sin(),
-    );
+    let (dre, dim) = ((TAU * alpha * step as f64).cos(), -(TAU * alpha * step as f64).sin());
     for y in (0..h).step_by(step) {
         let row = &plane[y * w..][..w];
-        let mean = row.iter().step_by(step).map(|&v| f64::from(v)).sum::<f64>()
-            / row.len().div_ceil(step) as f64;
+        let mean =
+            row.iter().step_by(step).map(|&v| f64::from(v)).sum::<f64>() / row.len().div_ceil(step) as f64;
         let p0 = TAU * (alpha * 0.5 + beta * (y as f64 + 0.5));
         let (mut cr, mut ci) = (p0.cos(), -p0.sin());
         let wy = hann(y, h);
@@ -112,21 +109,21 @@ pub fn find_grating(
     }
     // Refine frequency and the orthogonal component (small rotation) by shrinking steps.
     let (mut fa, mut fb) = (best.0, 0.0f64);
-    let mut best_score = score(fa, fb, 1);
+    // Decimated scores while the steps are coarse (4× cheaper), full resolution at the end.
+    let mut best_score = score(fa, fb, 2);
     let other = match axis {
         Axis::X => h,
         Axis::Y => w,
     } as f64;
     let mut steps = (df, 1.0 / other);
-    for _ in 0..48 {
+    for iteration in 0..48 {
+        let step = if iteration < 36 { 2 } else { 1 };
+        if iteration == 36 {
+            best_score = score(fa, fb, 1);
+        }
         let mut improved = false;
-        for (da, db) in [
-            (steps.0, 0.0),
-            (-steps.0, 0.0),
-            (0.0, steps.1),
-            (0.0, -steps.1),
-        ] {
-            let s = score(fa + da, fb + db, 1);
+        for (da, db) in [(steps.0, 0.0), (-steps.0, 0.0), (0.0, steps.1), (0.0, -steps.1)] {
+            let s = score(fa + da, fb + db, step);
             if s > best_score {
                 best_score = s;
                 fa += da;
@@ -145,14 +142,7 @@ pub fn find_grating(
     }
 }
 
-fn correlate_y(
-    plane: &[f32],
-    w: usize,
-    h: usize,
-    beta: f64,
-    alpha: f64,
-    step: usize,
-) -> (f64, f64) {
+fn correlate_y(plane: &[f32], w: usize, h: usize, beta: f64, alpha: f64, step: usize) -> (f64, f64) {
     // Same as `correlate` along columns: demean each column, correlate with exp(-i·phase).
     let mut col_mean = vec![0.0f64; w];
     let rows = h.div_ceil(step) as f64;
@@ -164,10 +154,7 @@ fn correlate_y(
     col_mean.iter_mut().for_each(|m| *m /= rows);
     let (mut re, mut im) = (0.0, 0.0);
     let wx: Vec<f64> = (0..w).map(|x| hann(x, w)).collect();
-    let (dre, dim) = (
-        (TAU * alpha * step as f64).cos(),
-        -(TAU * alpha * step as f64).sin(),
-    );
+    let (dre, dim) = ((TAU * alpha * step as f64).cos(), -(TAU * alpha * step as f64).sin());
     for y in (0..h).step_by(step) {
         let row = &plane[y * w..][..w];
         let p0 = TAU * (alpha * 0.5 + beta * (y as f64 + 0.5));
@@ -263,15 +250,9 @@ fn tile_corrections(
             let Some(inv) = invert_symmetric(&ata, 5) else {
                 continue;
             };
-            let beta: Vec<f64> = (0..5)
-                .map(|i| (0..5).map(|k| inv[idx(i, k)] * atb[k]).sum())
-                .collect();
+            let beta: Vec<f64> = (0..5).map(|i| (0..5).map(|k| inv[idx(i, k)] * atb[k]).sum()).collect();
             // a·cos φ + b·sin φ = A·cos(φ − δ) with δ = atan2(b, a): the true phase is φ − δ.
-            let (a, b) = if which == 0 {
-                (beta[1], beta[2])
-            } else {
-                (beta[3], beta[4])
-            };
+            let (a, b) = if which == 0 { (beta[1], beta[2]) } else { (beta[3], beta[4]) };
             out[ty * tx_n + tx] = -(b.atan2(a));
         }
     }
@@ -289,10 +270,7 @@ impl GratingModel {
         let fx = (x / t - 0.5).clamp(0.0, (self.tiles_x - 1) as f64);
         let fy = (y / t - 0.5).clamp(0.0, (self.tiles_y - 1) as f64);
         let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
-        let (ix1, iy1) = (
-            (ix + 1).min(self.tiles_x - 1),
-            (iy + 1).min(self.tiles_y - 1),
-        );
+        let (ix1, iy1) = ((ix + 1).min(self.tiles_x - 1), (iy + 1).min(self.tiles_y - 1));
         let (ax, ay) = (fx - ix as f64, fy - iy as f64);
         let c = |i: usize, j: usize| self.correction_rad[j * self.tiles_x + i];
         // Corrections are small (|δ| ≪ π), so plain bilinear interpolation needs no unwrapping.
@@ -345,23 +323,14 @@ mod tests {
         assert!((a - ax).abs() < 2e-5 && (b - bx).abs() < 5e-5, "{a} {b}");
         assert!((amp - 600.0).abs() < 30.0, "{amp}");
         let (a2, b2, _) = find_grating(&plane, w, h, Axis::Y, 8.0, 64.0);
-        assert!(
-            (b2 - by).abs() < 2e-5 && (a2 - ay).abs() < 5e-5,
-            "{a2} {b2}"
-        );
+        assert!((b2 - by).abs() < 2e-5 && (a2 - ay).abs() < 5e-5, "{a2} {b2}");
         let (gx, gy) = measure_pair(&plane, &plane, w, h, (a, b), (a2, b2), 32);
         for &(x, y) in &[(10.5, 10.5), (128.5, 80.5), (250.5, 150.5)] {
             let wrap = |d: f64| (d + std::f64::consts::PI).rem_euclid(TAU) - std::f64::consts::PI;
             let ex = TAU * (ax * x + bx * y) + px;
             let ey = TAU * (ay * x + by * y) + py;
-            assert!(
-                wrap(gx.phase(x, y) - ex).abs() < 0.05,
-                "x grating at {x},{y}"
-            );
-            assert!(
-                wrap(gy.phase(x, y) - ey).abs() < 0.05,
-                "y grating at {x},{y}"
-            );
+            assert!(wrap(gx.phase(x, y) - ex).abs() < 0.05, "x grating at {x},{y}");
+            assert!(wrap(gy.phase(x, y) - ey).abs() < 0.05, "y grating at {x},{y}");
         }
     }
 }

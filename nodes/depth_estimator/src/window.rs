@@ -30,12 +30,7 @@ impl Grid {
     /// A grid; `window` is clamped to the plane size and `stride` to ≥ 1.
     pub fn new(width: usize, height: usize, window: usize, stride: usize) -> Self {
         let window = window.clamp(1, width.min(height).max(1));
-        Self {
-            width,
-            height,
-            window,
-            stride: stride.max(1),
-        }
+        Self { width, height, window, stride: stride.max(1) }
     }
     /// Output columns.
     pub fn cols(&self) -> usize {
@@ -51,9 +46,7 @@ impl Grid {
     }
     fn start(&self, i: usize, extent: usize) -> usize {
         let centre = i * self.stride + self.stride / 2;
-        centre
-            .saturating_sub(self.window / 2)
-            .min(extent - self.window)
+        centre.saturating_sub(self.window / 2).min(extent - self.window)
     }
     /// First column of the window of output column `i`.
     pub fn x0(&self, i: usize) -> usize {
@@ -120,11 +113,7 @@ pub fn box_sums<T: Sample>(planes: &[&[T]], grid: &Grid, out: &mut [f64]) {
     for p in planes {
         assert_eq!(p.len(), w * grid.height, "plane size");
     }
-    let rebuild_every = if std::mem::size_of::<T>() == 4 {
-        F32_REBUILD_ROWS
-    } else {
-        usize::MAX
-    };
+    let rebuild_every = if std::mem::size_of::<T>() == 4 { F32_REBUILD_ROWS } else { usize::MAX };
     let mut cols: Vec<Vec<T>> = vec![vec![T::default(); w]; m];
     let mut prev_y0: Option<usize> = None;
     for j in 0..grid.rows() {

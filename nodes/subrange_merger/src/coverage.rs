@@ -55,8 +55,7 @@ pub fn coverage_from_maps(maps: &[(&DepthMap, u32)], bins: usize, max_depth_m: f
         }
         c.subranges.push(m.subrange);
         c.occupancy.push(valid as f32 / n);
-        c.signal_without_depth
-            .push(signal_pixels.saturating_sub(valid) as f32 / n);
+        c.signal_without_depth.push(signal_pixels.saturating_sub(valid) as f32 / n);
         c.histograms.push(hist);
     }
     c
@@ -90,10 +89,6 @@ mod tests {
         assert_eq!(c.needed(0.01), vec![0]);
         assert_eq!(c.histograms[0][1], 4); // 0.4 m in bin [0.3, 0.6)
         let c = coverage_from_maps(&[(&a, 4), (&b, 2)], 10, 3.0);
-        assert_eq!(
-            c.needed(0.01),
-            vec![0, 1],
-            "signal without depth keeps a sub-range"
-        );
+        assert_eq!(c.needed(0.01), vec![0, 1], "signal without depth keeps a sub-range");
     }
 }

@@ -37,10 +37,7 @@ pub struct MergerConfig {
 
 impl Default for MergerConfig {
     fn default() -> Self {
-        Self {
-            max_age_ns: 200_000_000,
-            agreement_sigma: 3.0,
-        }
+        Self { max_age_ns: 200_000_000, agreement_sigma: 3.0 }
     }
 }
 
@@ -102,10 +99,7 @@ pub struct Merger {
 impl Merger {
     /// A merger with knobs.
     pub fn new(cfg: MergerConfig) -> Self {
-        Self {
-            cfg,
-            latest: Vec::new(),
-        }
+        Self { cfg, latest: Vec::new() }
     }
 
     /// Replace the latest map of its sub-range.
@@ -142,11 +136,8 @@ impl Merger {
     /// Fuse the fresh maps (None when nothing is held).
     pub fn fuse(&self) -> Option<FusedDepth> {
         let newest = self.latest.iter().map(|m| m.stamp_ns).max()?;
-        let fresh: Vec<&DepthMap> = self
-            .latest
-            .iter()
-            .filter(|m| newest.saturating_sub(m.stamp_ns) <= self.cfg.max_age_ns)
-            .collect();
+        let fresh: Vec<&DepthMap> =
+            self.latest.iter().filter(|m| newest.saturating_sub(m.stamp_ns) <= self.cfg.max_age_ns).collect();
         let first = fresh.first()?;
         let (w, h) = (first.width, first.height);
         Some(fuse_maps(&fresh, w, h, newest, self.cfg.agreement_sigma))
@@ -234,15 +225,8 @@ mod tests {
     fn fuses_agreeing_and_rejects_disagreeing() {
         let mut m = Merger::new(MergerConfig::default());
         let nan = f32::NAN;
-        m.push(map(0, 100, &[1.0, 1.0, nan, 0.5], &[0.01, 0.01, nan, 0.01]))
-            .unwrap();
-        m.push(map(
-            1,
-            110,
-            &[1.01, 1.5, 2.0, nan],
-            &[0.02, 0.02, 0.05, nan],
-        ))
-        .unwrap();
+        m.push(map(0, 100, &[1.0, 1.0, nan, 0.5], &[0.01, 0.01, nan, 0.01])).unwrap();
+        m.push(map(1, 110, &[1.01, 1.5, 2.0, nan], &[0.02, 0.02, 0.05, nan])).unwrap();
         let f = m.fuse().unwrap();
         // pixel 0: inverse-variance mean of 1.0 (σ .01) and 1.01 (σ .02): (1/1e-4 + 1.01/4e-4)/(1/1e-4+1/4e-4)
         let expect = (1.0 / 1e-4 + 1.01 / 4e-4) / (1.0 / 1e-4 + 1.0 / 4e-4);
@@ -256,10 +240,7 @@ mod tests {
 
     #[test]
     fn stale_maps_are_ignored() {
-        let mut m = Merger::new(MergerConfig {
-            max_age_ns: 50,
-            ..Default::default()
-        });
+        let mut m = Merger::new(MergerConfig { max_age_ns: 50, ..Default::default() });
         m.push(map(0, 0, &[1.0], &[0.01])).unwrap();
         m.push(map(1, 100, &[3.0], &[0.1])).unwrap();
         let f = m.fuse().unwrap();
@@ -271,10 +252,7 @@ mod tests {
     fn size_mismatch_is_an_error() {
         let mut m = Merger::new(MergerConfig::default());
         m.push(map(0, 0, &[1.0, 2.0], &[0.1, 0.1])).unwrap();
-        assert!(matches!(
-            m.push(map(1, 0, &[1.0], &[0.1])),
-            Err(MergeError::SizeMismatch { .. })
-        ));
+        assert!(matches!(m.push(map(1, 0, &[1.0], &[0.1])), Err(MergeError::SizeMismatch { .. })));
         let bad = DepthMap {
             subrange: 2,
             stamp_ns: 0,

@@ -1,0 +1,366 @@
+//! Accuracy against simulated ground truth (issue: depth from astigmatic contrast).
+//!
+//! A calibration is built once from simulated flat-target captures through the public API; then
+//! scenes are rendered and estimated. Expected values come from the simulator's truth depth and
+//! from a shot-noise (Cramér–Rao) bound computed from the simulator's optics and noise settings
+//! (`support::shot_noise_bound_m`), never from the estimator's own output.
+#![allow(clippy::unwrap_used)]
+mod support;
+
+use coax_depth::{DepthError, Estimator, EstimatorConfig, FitBasis, Precision};
+use coax_merge::{DepthMap, Merger, MergerConfig};
+use coax_sim::{Scene, Simulator};
+use support::{error_stats, settled_frame};
+
+fn estimator(cfg: EstimatorConfig) -> Estimator {
+    Estimator::new(support::default_calibration(), cfg).unwrap()
+}
+
+/// Central field (half the width and height): vignetting-free enough for the on-axis bound.
+fn central(w: usize, h: usize) -> impl Fn(usize) -> bool {
+    move |i| {
+        let (x, y) = (i % w, i / w);
+        x >= w / 4 && x < 3 * w / 4 && y >= h / 4 && y < 3 * h / 4
+    }
+}
+
+/// Fronto-parallel planes inside each sub-range's design interval (between its two foci):
+/// σ_z within 1.5× of the shot-noise bound for the window used, bias below σ/3, and σ honest.
+#[test]
+fn fronto_parallel_planes_meet_the_shot_noise_bound() {
+    let sensor = support::sensor();
+    let mut est = estimator(EstimatorConfig::default());
+    let cases: [(usize, &[f64]); 3] =
+        [(0, &[0.35, 0.42, 0.5]), (1, &[0.45, 0.6, 0.8, 0.95]), (2, &[0.75, 1.0, 1.4, 2.0])];
+    let mut table = String::from("sub  z_m   window  valid  bias_mm  sd_mm  bound_mm  ratio  z-sd\n");
+    let mut failures = Vec::new();
+    for (sub, depths) in cases {
+        let pid = sensor.subranges[sub].pattern_id;
+        for &z in depths {
+            let mut sim =
+                Simulator::new(sensor.clone(), Scene::flat_target(z, 0.8), 11 + sub as u64).unwrap();
+            let frame = settled_frame(&mut sim, sub, pid, 0, 0.0, 1);
+            let window = est.effective_window(&frame);
+            let r = est.estimate(&frame).unwrap();
+            let truth = sim.truth_depth_m(0.05);
+            let s = error_stats(&r.depth_m, &r.sigma_m, &truth, central(r.width, r.height));
+            let bound = support::shot_noise_bound_m(&sensor, sub, z, 0.8, window);
+            table += &format!(
+                "{sub}    {z:.2}  {window:>6}  {:.3}  {:+7.2}  {:5.2}  {:8.2}  {:5.2}  {:.2}\n",
+                s.valid_fraction,
+                s.bias_m * 1e3,
+                s.sd_m * 1e3,
+                bound * 1e3,
+                s.sd_m / bound,
+                s.z_score_sd
+            );
+            if s.valid_fraction < 0.9 {
+                failures.push(format!(
+                    "sub {sub} z {z}: only {:.3} of the central field valid",
+                    s.valid_fraction
+                ));
+            }
+            if s.sd_m > 1.5 * bound {
+                failures.push(format!(
+                    "sub {sub} z {z}: sd {:.2} mm > 1.5 × bound {:.2} mm",
+                    s.sd_m * 1e3,
+                    bound * 1e3
+                ));
+            }
+            if s.bias_m.abs() > s.sd_m / 3.0 {
+                failures.push(format!("sub {sub} z {z}: bias {:.2} mm > σ/3", s.bias_m * 1e3));
+            }
+            if !(0.67..=1.5).contains(&s.z_score_sd) {
+                failures.push(format!("sub {sub} z {z}: reported σ is off (z-score sd {:.2})", s.z_score_sd));
+            }
+        }
+    }
+    eprintln!("{table}");
+    assert!(failures.is_empty(), "{}\n{table}", failures.join("\n"));
+}
+
+/// Estimate every sub-range of a scene (shift 0, single shot) and merge.
+fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_merge::FusedDepth, Vec<f32>) {
+    let sensor = support::sensor();
+    let mut est = estimator(cfg);
+    let mut sim = Simulator::new(sensor.clone(), scene, seed).unwrap();
+    let mut merger = Merger::new(MergerConfig::default());
+    for sub in 0..sensor.subranges.len() {
+        let pid = sensor.subranges[sub].pattern_id;
+        let frame = settled_frame(&mut sim, sub, pid, 0, 0.1 * sub as f64, sub as u64);
+        let r = est.estimate(&frame).unwrap();
+        merger
+            .push(DepthMap {
+                subrange: r.subrange,
+                stamp_ns: 0,
+                width: r.width,
+                height: r.height,
+                depth_m: r.depth_m,
+                sigma_m: r.sigma_m,
+            })
+            .unwrap();
+    }
+    let fused = merger.fuse().unwrap();
+    (fused, sim.truth_depth_m(0.0).to_vec())
+}
+
+fn check_scene(name: &str, min_valid: f64) {
+    let (f, truth) = merged(support::scene(name), 5, EstimatorConfig::default());
+    let s = error_stats(&f.depth_m, &f.sigma_m, &truth, |_| true);
+    eprintln!("{name}: {s:?}");
+    assert!(s.valid_fraction >= min_valid, "{name}: valid fraction {:.3} < {min_valid}", s.valid_fraction);
+    assert!(s.median_rel <= 0.01, "{name}: median relative error {:.4} > 1 %", s.median_rel);
+    assert!(
+        s.wrong_5pct_fraction <= 0.005,
+        "{name}: {:.4} of pixels valid but > 5 % wrong",
+        s.wrong_5pct_fraction
+    );
+}
+
+#[test]
+fn tilted_plane_median_error_below_one_percent() {
+    check_scene("tilted_plane.toml", 0.5);
+}
+
+#[test]
+fn stepped_scene_median_error_below_one_percent() {
+    check_scene("stepped.toml", 0.5);
+}
+
+/// A wall beyond every sub-range: no confident wrong depth.
+#[test]
+fn out_of_range_wall_gives_no_wrong_depth() {
+    let (f, truth) = merged(support::scene("wall_3m.toml"), 6, EstimatorConfig::default());
+    let s = error_stats(&f.depth_m, &f.sigma_m, &truth, |_| true);
+    eprintln!("wall_3m: {s:?}");
+    assert!(
+        s.wrong_5pct_fraction <= 0.005,
+        "wall at 3 m: {:.4} of pixels wrong by > 5 %",
+        s.wrong_5pct_fraction
+    );
+}
+
+/// 3 % albedo: correct depth with an honest σ, or NaN.
+#[test]
+fn low_albedo_is_correct_or_absent() {
+    let (f, truth) = merged(support::scene("low_albedo.toml"), 7, EstimatorConfig::default());
+    let s = error_stats(&f.depth_m, &f.sigma_m, &truth, |_| true);
+    eprintln!("low_albedo: {s:?}");
+    assert!(s.wrong_5pct_fraction <= 0.005, "3 % albedo: {:.4} wrong by > 5 %", s.wrong_5pct_fraction);
+    if s.count > 1000 {
+        assert!(s.z_score_sd <= 1.5, "3 % albedo: σ understated (z-score sd {:.2})", s.z_score_sd);
+        assert!(s.bias_m.abs() <= s.sd_m / 3.0 + 1e-4, "3 % albedo: bias {:.2} mm", s.bias_m * 1e3);
+    }
+}
+
+/// The paper's 20 c/deg pattern aliases and makes q non-monotonic: calibration must refuse it,
+/// and the estimator has no curve to map such frames with.
+#[test]
+fn paper_20cpd_pattern_is_refused() {
+    let mut sensor = support::sensor();
+    let stress = sensor.patterns.iter().position(|p| p.name == "paper_20cpd_sine").unwrap() as u16;
+    for sr in &mut sensor.subranges {
+        sr.pattern_id = stress;
+    }
+    let cfg = coax_depth::CalibrationConfig::default();
+    let err = support::calibrate_with(&sensor, cfg, 77, 14).unwrap_err();
+    let text = err.to_string();
+    eprintln!("{text}");
+    assert!(matches!(err, DepthError::Calibration(_)), "{text}");
+    assert!(text.contains("monotone"), "{text}");
+    // Frames of that pattern under the default calibration: no depth, a clear error.
+    let default = support::sensor();
+    let mut sim = Simulator::new(default.clone(), Scene::flat_target(1.0, 0.8), 3).unwrap();
+    let frame = settled_frame(&mut sim, 1, stress, 0, 0.0, 9);
+    let mut est = estimator(EstimatorConfig::default());
+    assert!(matches!(est.estimate(&frame), Err(DepthError::NotCalibrated { .. })));
+}
+
+/// NIR texture at pattern-like frequencies: single shot may reject but never lies; multi-shot
+/// (K phase-shifted frames) separates texture from modulation per pixel.
+#[test]
+fn textured_scene_single_shot_rejects_multishot_recovers() {
+    let sensor = support::sensor();
+    let scene = support::scene("textured.toml");
+    let mut est = estimator(EstimatorConfig::default());
+    let mut sim = Simulator::new(sensor.clone(), scene, 21).unwrap();
+    let truth = sim.truth_depth_m(0.0).to_vec();
+    let mut single = Merger::new(MergerConfig::default());
+    let mut multi = Merger::new(MergerConfig::default());
+    for sub in 0..sensor.subranges.len() {
+        let pid = sensor.subranges[sub].pattern_id;
+        let k = sensor.patterns[usize::from(pid)].shift_count;
+        let t0 = sub as f64;
+        let frames: Vec<_> = (0..k)
+            .map(|s| settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s)))
+            .collect();
+        let r1 = est.estimate(&frames[0]).unwrap();
+        let refs: Vec<_> = frames.iter().collect();
+        let rk = est.estimate_multishot(&refs).unwrap();
+        for (m, r) in [(&mut single, r1), (&mut multi, rk)] {
+            m.push(DepthMap {
+                subrange: r.subrange,
+                stamp_ns: 0,
+                width: r.width,
+                height: r.height,
+                depth_m: r.depth_m,
+                sigma_m: r.sigma_m,
+            })
+            .unwrap();
+        }
+    }
+    let s1 = single.fuse().unwrap();
+    let sk = multi.fuse().unwrap();
+    let e1 = error_stats(&s1.depth_m, &s1.sigma_m, &truth, |_| true);
+    let ek = error_stats(&sk.depth_m, &sk.sigma_m, &truth, |_| true);
+    eprintln!("textured single-shot: {e1:?}\ntextured multi-shot: {ek:?}");
+    assert!(e1.wrong_5pct_fraction <= 0.005, "single shot lies on texture: {:.4}", e1.wrong_5pct_fraction);
+    assert!(ek.wrong_5pct_fraction <= 0.005, "multi-shot lies on texture: {:.4}", ek.wrong_5pct_fraction);
+    assert!(ek.median_rel <= 0.01, "multi-shot median relative error {:.4}", ek.median_rel);
+    assert!(ek.valid_fraction > e1.valid_fraction, "multi-shot should recover textured pixels");
+}
+
+/// Frames whose lens was moving, or sits at another power than calibrated, are refused.
+#[test]
+fn unsettled_or_detuned_lens_is_refused() {
+    let sensor = support::sensor();
+    let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(0.8, 0.8), 4).unwrap();
+    let mut frame = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
+    let mut est = estimator(EstimatorConfig::default());
+    assert!(est.estimate(&frame).is_ok());
+    frame.lens_settled = false;
+    assert!(matches!(est.estimate(&frame), Err(DepthError::LensState { .. })));
+    frame.lens_settled = true;
+    frame.lens_power_dpt += 0.05;
+    let err = est.estimate(&frame).unwrap_err();
+    assert!(err.to_string().contains("differs from the calibrated"), "{err}");
+}
+
+/// Saturated, all-zero and denormal-level frames: no panic, no depth.
+#[test]
+fn degenerate_frames_give_no_depth() {
+    let sensor = support::sensor();
+    let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(0.8, 0.8), 4).unwrap();
+    let template = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
+    let mut est = estimator(EstimatorConfig::default());
+    let n = template.image.data.len() / 2;
+    let mut s = 12345u32;
+    let fills: [(&str, Box<dyn FnMut(usize) -> u16>); 4] = [
+        ("saturated", Box::new(|_| 4095)),
+        ("zero", Box::new(|_| 0)),
+        (
+            "denormal-level",
+            Box::new(move |_| {
+                s = s.wrapping_mul(1_103_515_245).wrapping_add(12345);
+                ((s >> 16) % 2) as u16
+            }),
+        ),
+        ("constant", Box::new(|_| 1000)),
+    ];
+    for (name, mut fill) in fills {
+        let mut f = template.clone();
+        let samples: Vec<u16> = (0..n).map(&mut fill).collect();
+        f.image = coax_msgs::image::mono16(f.image.header.clone(), f.image.width, f.image.height, &samples);
+        let r = est.estimate(&f).unwrap();
+        assert_eq!(r.valid_pixels, 0, "{name} frame produced depth");
+        assert!(r.depth_m.iter().all(|z| z.is_nan()), "{name}");
+    }
+}
+
+/// f32 and f64 accumulators agree (fixed basis: `Auto` may legitimately pick a different model
+/// when its χ² statistic sits at the threshold).
+#[test]
+fn f32_and_f64_agree() {
+    let sensor = support::sensor();
+    let mut sim = Simulator::new(sensor.clone(), support::scene("stepped.toml"), 8).unwrap();
+    let frame = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
+    let basis = FitBasis::KnownPhase;
+    let mut a = estimator(EstimatorConfig { precision: Precision::F32, basis, ..Default::default() });
+    let mut b = estimator(EstimatorConfig { precision: Precision::F64, basis, ..Default::default() });
+    let (ra, rb) = (a.estimate(&frame).unwrap(), b.estimate(&frame).unwrap());
+    let (mut both, mut differ, mut worst) = (0usize, 0usize, 0.0f64);
+    for i in 0..ra.depth_m.len() {
+        match (ra.depth_m[i].is_finite(), rb.depth_m[i].is_finite()) {
+            (true, true) => {
+                both += 1;
+                worst = worst.max(((ra.depth_m[i] - rb.depth_m[i]) / rb.sigma_m[i]).abs() as f64);
+            }
+            (false, false) => {}
+            _ => differ += 1,
+        }
+    }
+    assert!(both > 10_000, "{both}");
+    assert!((differ as f64) < 0.005 * ra.depth_m.len() as f64, "valid masks differ at {differ} pixels");
+    assert!(worst < 0.05, "f32 and f64 depths differ by {worst:.3} σ");
+}
+
+/// Monotone in, monotone out: planes at increasing distance give increasing median depth.
+#[test]
+fn monotone_distance_gives_monotone_depth() {
+    let sensor = support::sensor();
+    let mut est = estimator(EstimatorConfig::default());
+    let mut last = 0.0f32;
+    for i in 0..8u32 {
+        let z = 0.72 + 0.15 * f64::from(i);
+        let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(z, 0.6), 30 + u64::from(i)).unwrap();
+        let frame = settled_frame(&mut sim, 2, sensor.subranges[2].pattern_id, 0, 0.0, 1);
+        let r = est.estimate(&frame).unwrap();
+        let mut v: Vec<f32> = r.depth_m.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f32::total_cmp);
+        let median = v[v.len() / 2];
+        assert!(median > last, "z {z}: median {median} not above {last}");
+        last = median;
+    }
+}
+
+/// Random scenes, noise levels and knobs: no panics, and every valid pixel has a finite σ.
+#[test]
+fn random_scenes_and_knobs_never_leak_nan() {
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, TestRunner};
+    let sensor = support::sensor();
+    let cal = support::default_calibration();
+    let mut runner = TestRunner::new(Config { cases: 10, ..Config::default() });
+    runner
+        .run(
+            &(0.3f64..2.6, 0.02f64..1.0, 0u64..1000, 8usize..48, 1usize..9, 0usize..3, 0usize..3, -40.0f64..40.0),
+            |(z, albedo, seed, window, stride, basis, sub, tilt)| {
+                let basis = [FitBasis::KnownPhase, FitBasis::Quadrature, FitBasis::KnownPhaseGradient][basis];
+                let cfg = EstimatorConfig { window_px: window, stride_px: stride, basis, ..Default::default() };
+                let mut est = Estimator::new(cal.clone(), cfg).unwrap();
+                let text = format!(
+                    "name = \"p\"\n[[objects]]\nkind = \"plane\"\nposition_m = [0.0, 0.0, {z}]\nrotation_deg = [0.0, {tilt}, 0.0]\n[objects.material]\nnir_albedo = {albedo}\n"
+                );
+                let scene = Scene::from_toml_str(&text, std::path::Path::new("random.toml")).unwrap();
+                let mut sim = Simulator::new(sensor.clone(), scene, seed).unwrap();
+                let frame = settled_frame(&mut sim, sub, sensor.subranges[sub].pattern_id, 0, 0.0, seed);
+                let r = est.estimate(&frame).unwrap();
+                for (z, s) in r.depth_m.iter().zip(&r.sigma_m) {
+                    prop_assert_eq!(z.is_finite(), s.is_finite());
+                    if z.is_finite() {
+                        prop_assert!(*z > 0.0 && *s > 0.0);
+                    }
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
+/// Bad knobs are refused with the field named.
+#[test]
+fn bad_config_names_the_field() {
+    let cal = support::default_calibration();
+    for (cfg, field) in [
+        (EstimatorConfig { window_px: 1, ..Default::default() }, "window_px"),
+        (EstimatorConfig { stride_px: 0, ..Default::default() }, "stride_px"),
+        (EstimatorConfig { min_snr: f64::NAN, ..Default::default() }, "min_snr"),
+        (
+            EstimatorConfig { contrast_ratio_min: 2.0, contrast_ratio_max: 1.0, ..Default::default() },
+            "contrast_ratio_min",
+        ),
+    ] {
+        let err = Estimator::new(cal.clone(), cfg).unwrap_err();
+        assert!(err.to_string().contains(field), "{err}");
+    }
+}

@@ -1,0 +1,266 @@
+//! Shared fixtures: the simulated sensor as a source of contract-v1 RawFrames, and a calibration
+//! built from simulated flat-target captures through the public calibration API.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use coax_depth::{Calibration, CalibrationBuilder, CalibrationConfig};
+use coax_msgs::coax_msgs::RawFrame;
+use coax_msgs::image::mono16;
+use coax_msgs::std_msgs::Header;
+use coax_sim::{RenderedFrame, Scene, SensorConfig, Simulator};
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+
+pub fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+pub fn sensor() -> SensorConfig {
+    SensorConfig::from_toml_file(workspace().join("config/sensor.toml")).unwrap()
+}
+
+pub fn scene(name: &str) -> Scene {
+    Scene::from_toml_file(workspace().join("config/scenes").join(name)).unwrap()
+}
+
+pub fn to_raw_frame(f: &RenderedFrame, subrange: u8, sequence: u64) -> RawFrame {
+    let stamp_ns = (f.state.time_s * 1e9) as u64;
+    RawFrame {
+        header: Header::new(stamp_ns, "coax_optical_frame"),
+        sequence,
+        subrange,
+        lens_power_dpt: f.lens_power_dpt,
+        lens_settled: f.lens_settled,
+        pattern_id: f.state.pattern_id,
+        pattern_shift: f.state.pattern_shift,
+        exposure_us: f.exposure_us as f32,
+        mosaic: f.mosaic.to_owned(),
+        bit_depth: f.bit_depth,
+        image: mono16(
+            Header::new(stamp_ns, "coax_optical_frame"),
+            f.width as u32,
+            f.height as u32,
+            &f.raw_mosaic,
+        ),
+    }
+}
+
+/// Calibration distances: uniform in vergence over 0.30–2.2 m.
+pub const CAL_DISTANCES: usize = 36;
+
+/// Render the calibration captures of `sensor` and run both builder passes.
+pub fn calibrate(
+    sensor: &SensorConfig,
+    cfg: CalibrationConfig,
+    seed: u64,
+) -> Result<Calibration, coax_depth::DepthError> {
+    calibrate_with(sensor, cfg, seed, CAL_DISTANCES)
+}
+
+/// [`calibrate`] with `distances` target placements.
+pub fn calibrate_with(
+    sensor: &SensorConfig,
+    cfg: CalibrationConfig,
+    seed: u64,
+    distances: usize,
+) -> Result<Calibration, coax_depth::DepthError> {
+    let plan = coax_sim::calibration_plan(
+        sensor,
+        distances,
+        0.30,
+        2.2,
+        &[0.8, 0.5],
+        1,
+        coax_sim::PlanOptions::default(),
+    )
+    .unwrap();
+    let mut builder = CalibrationBuilder::new(cfg, "simulated flat targets");
+    let (mut t_render, mut t_build) = (std::time::Duration::ZERO, std::time::Duration::ZERO);
+    for pass in 0..2 {
+        let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(1.0, 0.8), seed + pass).unwrap();
+        let mut seq = 0;
+        for step in &plan {
+            sim.set_scene(step.target.scene());
+            for pf in &step.frames {
+                let t = std::time::Instant::now();
+                let f = sim
+                    .render_raw_frame(pf.subrange_index, pf.pattern_id, pf.pattern_shift, pf.time_s)
+                    .unwrap();
+                let raw = to_raw_frame(&f, pf.subrange_index as u8, seq);
+                t_render += t.elapsed();
+                let t = std::time::Instant::now();
+                seq += 1;
+                if pass == 0 {
+                    builder.observe_pattern(step.target.distance_m, &raw)?;
+                } else {
+                    builder.observe_curve(step.target.distance_m, &raw)?;
+                }
+                t_build += t.elapsed();
+            }
+        }
+        if pass == 0 {
+            let t = std::time::Instant::now();
+            builder.measure_patterns()?;
+            eprintln!("measure_patterns {:?}", t.elapsed());
+        }
+    }
+    eprintln!("calibration: render {t_render:?}, builder passes {t_build:?}");
+    builder.finish()
+}
+
+/// The default calibration, built once per test binary.
+pub fn default_calibration() -> Arc<Calibration> {
+    static CAL: OnceLock<Arc<Calibration>> = OnceLock::new();
+    CAL.get_or_init(|| {
+        let cal = calibrate(&sensor(), CalibrationConfig::default(), 1000).unwrap();
+        // Kept for the exploratory probes (ignored tests) and for inspection.
+        let _ = cal.save(&workspace().join("target/test-calibration.json"));
+        Arc::new(cal)
+    })
+    .clone()
+}
+
+/// Render one settled frame of sub-range `sub` (lens commanded 50 ms before the exposure).
+pub fn settled_frame(
+    sim: &mut Simulator,
+    sub: usize,
+    pattern_id: u16,
+    shift: u8,
+    t0_s: f64,
+    seq: u64,
+) -> RawFrame {
+    sim.command_lens(sub, t0_s).unwrap();
+    let f = sim.render_raw_frame(sub, pattern_id, shift, t0_s + 0.05).unwrap();
+    assert!(f.lens_settled, "the simulated lens settles within 50 ms");
+    to_raw_frame(&f, sub as u8, seq)
+}
+
+/// Shot-noise (Cramér–Rao) bound on σ_z for a fronto-parallel plane at `z_m` seen in sub-range
+/// `sub` through an `n × n` window, from the simulator's optics and noise settings alone
+/// (independent of the estimator): known-phase model c + A_x cos φ_x + A_y cos φ_y with Poisson
+/// + read noise, averaged over window phase positions, propagated through dq/dV of the analytic
+/// transfer functions. Vignetting is ignored (use it on the central field only).
+pub fn shot_noise_bound_m(sensor: &SensorConfig, sub: usize, z_m: f64, albedo: f64, n: usize) -> f64 {
+    let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(z_m, albedo), 1).unwrap();
+    let pid = sensor.subranges[sub].pattern_id;
+    let (vo, ve) = sensor.nominal_foci_dpt(sub).unwrap();
+    let pattern = sim.pattern(pid).unwrap();
+    let pitch_rad = 1.0 / sensor.sensor.fx_px; // one NIR pixel subtends 1/f radians
+    let period_o_px = 1.0 / (pattern.o_cpr * pitch_rad);
+    let period_e_px = 1.0 / (pattern.e_cpr * pitch_rad);
+    let s_e = sensor.illumination.projector_mean_e * albedo;
+    let amb = sensor.illumination.ambient_nir_e;
+    let read2 = sensor.sensor.read_noise_e.powi(2);
+    // (ordinary, extraordinary) amplitudes in e⁻; E grating along sensor x (extraordinary_axis
+    // = "x"), so q = (A_E − A_O)/(A_E + A_O).
+    let mut amps = |v: f64| {
+        let t = sim.component_transfer(pid, v, vo, ve).unwrap();
+        (s_e * t[0], s_e * t[1])
+    };
+    let v = 1.0 / z_m;
+    let h = 1e-4;
+    let q = |(ao, ae): (f64, f64)| (ae - ao) / (ae + ao);
+    let dq_dv = (q(amps(v + h)) - q(amps(v - h))) / (2.0 * h);
+    let (ao, ae) = amps(v);
+    let mut var_q_sum = 0.0;
+    let offsets = 6;
+    for oi in 0..offsets {
+        for oj in 0..offsets {
+            let (p0x, p0y) = (
+                std::f64::consts::TAU * oi as f64 / offsets as f64,
+                std::f64::consts::TAU * oj as f64 / offsets as f64,
+            );
+            let mut fisher = [[0.0f64; 3]; 3];
+            for y in 0..n {
+                for x in 0..n {
+                    let cx = (std::f64::consts::TAU * x as f64 / period_e_px + p0x).cos();
+                    let cy = (std::f64::consts::TAU * y as f64 / period_o_px + p0y).cos();
+                    let mu = s_e + amb + ae * cx + ao * cy;
+                    let var = mu.max(1.0) + read2;
+                    let g = [1.0, cx, cy];
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            fisher[a][b] += g[a] * g[b] / var;
+                        }
+                    }
+                }
+            }
+            let cov = invert3(fisher);
+            let sum = ae + ao;
+            // q = (A_x − A_y)/(A_x + A_y), parameters (c, A_x = A_E, A_y = A_O)
+            let grad = [0.0, 2.0 * ao / (sum * sum), -2.0 * ae / (sum * sum)];
+            let mut vq = 0.0;
+            for a in 0..3 {
+                for b in 0..3 {
+                    vq += grad[a] * cov[a][b] * grad[b];
+                }
+            }
+            var_q_sum += vq;
+        }
+    }
+    let sigma_q = (var_q_sum / (offsets * offsets) as f64).sqrt();
+    sigma_q / dq_dv.abs() * z_m * z_m
+}
+
+fn invert3(m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    let mut r = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let (a, b) = ((j + 1) % 3, (j + 2) % 3);
+            let (c, d) = ((i + 1) % 3, (i + 2) % 3);
+            r[i][j] = (m[a][c] * m[b][d] - m[a][d] * m[b][c]) / det;
+        }
+    }
+    r
+}
+
+/// Error statistics of `depth` against `truth` over pixels where `mask` holds.
+#[derive(Debug, Clone, Copy)]
+pub struct ErrorStats {
+    pub valid_fraction: f64,
+    pub bias_m: f64,
+    pub sd_m: f64,
+    pub median_rel: f64,
+    pub wrong_5pct_fraction: f64,
+    pub mean_sigma_m: f64,
+    pub z_score_sd: f64,
+    pub count: usize,
+}
+
+pub fn error_stats(depth: &[f32], sigma: &[f32], truth: &[f32], mask: impl Fn(usize) -> bool) -> ErrorStats {
+    let (mut errs, mut rels, mut zs, mut sigs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut considered = 0usize;
+    for i in 0..depth.len() {
+        if !mask(i) || !truth[i].is_finite() {
+            continue;
+        }
+        considered += 1;
+        if depth[i].is_finite() {
+            assert!(sigma[i].is_finite() && sigma[i] > 0.0, "valid depth at {i} without a finite σ");
+            let e = depth[i] as f64 - truth[i] as f64;
+            errs.push(e);
+            rels.push((e / truth[i] as f64).abs());
+            zs.push(e / sigma[i] as f64);
+            sigs.push(sigma[i] as f64);
+        }
+    }
+    let n = errs.len().max(1) as f64;
+    let bias = errs.iter().sum::<f64>() / n;
+    let sd = (errs.iter().map(|e| (e - bias).powi(2)).sum::<f64>() / n).sqrt();
+    let zm = zs.iter().sum::<f64>() / n;
+    let zsd = (zs.iter().map(|e| (e - zm).powi(2)).sum::<f64>() / n).sqrt();
+    let mut r = rels.clone();
+    r.sort_by(f64::total_cmp);
+    ErrorStats {
+        valid_fraction: errs.len() as f64 / considered.max(1) as f64,
+        bias_m: bias,
+        sd_m: sd,
+        median_rel: r.get(r.len() / 2).copied().unwrap_or(f64::NAN),
+        wrong_5pct_fraction: rels.iter().filter(|&&x| x > 0.05).count() as f64 / considered.max(1) as f64,
+        mean_sigma_m: sigs.iter().sum::<f64>() / n,
+        z_score_sd: zsd,
+        count: errs.len(),
+    }
+}
