@@ -111,6 +111,31 @@ struct FlatAccumulator {
 struct ZoneSamples {
     q: Vec<f64>,
     contrast: Vec<f64>,
+    var_q: Vec<f64>,
+}
+
+/// What a calibration saw and fitted, for `coax calibrate --report`.
+#[derive(Debug, Clone, Default)]
+pub struct CalibrationReport {
+    /// (mean level DN, residual variance DN²) bin medians used for the noise model
+    pub noise_points: Vec<(f64, f64)>,
+    /// per (sub-range, pattern, zone)
+    pub curves: Vec<CurveReport>,
+}
+
+/// The samples and fit of one field zone.
+#[derive(Debug, Clone)]
+pub struct CurveReport {
+    /// sub-range index
+    pub subrange: u8,
+    /// pattern id
+    pub pattern_id: u16,
+    /// zone (column, row)
+    pub zone: (usize, usize),
+    /// (vergence D, q, one-window σ_q) per target distance
+    pub samples: Vec<(f64, f64, f64)>,
+    /// the fitted curve, if any
+    pub curve: Option<Curve>,
 }
 
 /// The streaming calibration builder.
@@ -407,6 +432,7 @@ impl CalibrationBuilder {
                 if f.dc > 0.0 && sum.abs() > 0.0 {
                     zones[z].q.push(f.q());
                     zones[z].contrast.push(sum / f.dc);
+                    zones[z].var_q.push(f.var_q);
                 }
             }
         }
@@ -415,6 +441,12 @@ impl CalibrationBuilder {
 
     /// Fit the noise model and the curves; refuse when they cannot be supported.
     pub fn finish(self) -> Result<Calibration, DepthError> {
+        self.finish_with_report().map(|(c, _)| c)
+    }
+
+    /// [`CalibrationBuilder::finish`], also returning the samples and fits for a report.
+    pub fn finish_with_report(self) -> Result<(Calibration, CalibrationReport), DepthError> {
+        let mut report = CalibrationReport::default();
         let Some(cal) = self.measured else {
             return Err(DepthError::Calibration("finish called before measure_patterns".into()));
         };
@@ -451,6 +483,18 @@ impl CalibrationBuilder {
                 let (mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY);
                 let mut dir_sum = 0.0;
                 for (z, samples) in per_zone.iter().enumerate() {
+                    // Per distance: the zone's q and the median one-window σ_q (for the report).
+                    let mut seen: Vec<(f64, f64, f64)> = self
+                        .zone_data
+                        .iter()
+                        .filter(|((s, p, _), _)| *s == sub.subrange && *p == pat.pattern_id)
+                        .filter_map(|((_, _, d_um), zs)| {
+                            let q = median(&zs[z].q)?;
+                            let sq = median(&zs[z].var_q).unwrap_or(f64::NAN).max(0.0).sqrt();
+                            Some((1.0 / (*d_um as f64 * 1e-6), q, sq))
+                        })
+                        .collect();
+                    seen.sort_by(|a, b| a.0.total_cmp(&b.0));
                     match Curve::fit(
                         samples,
                         self.cfg.min_monotone_points,
@@ -472,6 +516,13 @@ impl CalibrationBuilder {
                         }
                         Err(e) => longest = longest.max(e.longest_run),
                     }
+                    report.curves.push(CurveReport {
+                        subrange: sub.subrange,
+                        pattern_id: pat.pattern_id,
+                        zone: (z % zx, z / zx),
+                        samples: seen,
+                        curve: pat.curves[z].clone(),
+                    });
                 }
                 let needed = (self.cfg.min_zone_fraction * (zx * zy) as f64).ceil() as usize;
                 if ok < needed {
@@ -495,7 +546,8 @@ impl CalibrationBuilder {
         if !problems.is_empty() {
             return Err(DepthError::Calibration(problems.join("; ")));
         }
-        Ok(cal)
+        report.noise_points = noise_bins(&self.noise_points);
+        Ok((cal, report))
     }
 }
 
@@ -550,6 +602,30 @@ fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
     let kept: Vec<(f64, f64)> =
         points.iter().copied().filter(|&(m, v)| v <= 2.0 * first.variance(m)).collect();
     Ok(fit_binned(&kept, 0.5).unwrap_or(first))
+}
+
+/// Bin medians of (level, residual variance) for plotting the noise model.
+fn noise_bins(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    if points.is_empty() {
+        return Vec::new();
+    }
+    let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    let bins = 24usize;
+    let width = ((hi - lo) / bins as f64).max(1e-9);
+    let mut binned: Vec<Vec<(f64, f64)>> = vec![Vec::new(); bins];
+    for &(m, v) in points {
+        binned[(((m - lo) / width) as usize).min(bins - 1)].push((m, v));
+    }
+    binned
+        .iter()
+        .filter(|b| b.len() >= 8)
+        .map(|b| {
+            let m = quantile(&mut b.iter().map(|p| p.0).collect::<Vec<_>>(), 0.5);
+            let v = quantile(&mut b.iter().map(|p| p.1).collect::<Vec<_>>(), 0.5);
+            (m, v)
+        })
+        .collect()
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {

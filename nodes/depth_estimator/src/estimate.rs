@@ -90,7 +90,7 @@ impl Default for EstimatorConfig {
             max_saturated_fraction: 0.0,
             contrast_ratio_min: 0.6,
             contrast_ratio_max: 1.5,
-            max_relative_sigma: 0.05,
+            max_relative_sigma: 0.03,
             interval_sigma: 2.0,
             gradient_chi2: 13.8,
             multishot_window_px: 8,

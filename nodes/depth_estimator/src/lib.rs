@@ -16,7 +16,7 @@ pub mod phase;
 pub mod window;
 
 pub use calib::Calibration;
-pub use calibrate::{CalibrationBuilder, CalibrationConfig};
+pub use calibrate::{CalibrationBuilder, CalibrationConfig, CalibrationReport, CurveReport};
 pub use error::DepthError;
 pub use estimate::{Estimator, EstimatorConfig, FitBasis, SubrangeResult};
 pub use window::Precision;

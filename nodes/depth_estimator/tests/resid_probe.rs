@@ -106,7 +106,8 @@ fn scene_probe() {
 #[test]
 #[ignore]
 fn multishot_probe() {
-    let cal = Arc::new(Calibration::load(&support::workspace().join("target/test-calibration.json")).unwrap());
+    let cal =
+        Arc::new(Calibration::load(&support::workspace().join("target/test-calibration.json")).unwrap());
     let sensor = support::sensor();
     let name = std::env::var("SCENE").unwrap_or("textured.toml".into());
     let mut est = Estimator::new(cal.clone(), EstimatorConfig::default()).unwrap();
@@ -116,15 +117,29 @@ fn multishot_probe() {
         let pid = sensor.subranges[sub].pattern_id;
         let k = sensor.patterns[usize::from(pid)].shift_count;
         let t0 = sub as f64;
-        let frames: Vec<_> = (0..k).map(|s| support::settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s))).collect();
+        let frames: Vec<_> = (0..k)
+            .map(|s| support::settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s)))
+            .collect();
         let refs: Vec<_> = frames.iter().collect();
         let r = est.estimate_multishot(&refs).unwrap();
         let s = support::error_stats(&r.depth_m, &r.sigma_m, &truth, |_| true);
-        eprintln!("sub {sub}: valid {:.4} bias {:.1} mm sd {:.1} mm σ {:.1} zsd {:.2} wrong5 {:.4} rejects {:?}", s.valid_fraction, s.bias_m * 1e3, s.sd_m * 1e3, s.mean_sigma_m * 1e3, s.z_score_sd, s.wrong_5pct_fraction, est.last_rejects);
+        eprintln!(
+            "sub {sub}: valid {:.4} bias {:.1} mm sd {:.1} mm σ {:.1} zsd {:.2} wrong5 {:.4} rejects {:?}",
+            s.valid_fraction,
+            s.bias_m * 1e3,
+            s.sd_m * 1e3,
+            s.mean_sigma_m * 1e3,
+            s.z_score_sd,
+            s.wrong_5pct_fraction,
+            est.last_rejects
+        );
         let (w, h) = (r.width, r.height);
         let mut xs = Vec::new();
         for i in 0..w * h {
-            if r.depth_m[i].is_finite() && truth[i].is_finite() && ((r.depth_m[i] - truth[i]) / truth[i]).abs() > 0.05 {
+            if r.depth_m[i].is_finite()
+                && truth[i].is_finite()
+                && ((r.depth_m[i] - truth[i]) / truth[i]).abs() > 0.05
+            {
                 xs.push((i % w, i / w, r.depth_m[i], truth[i], r.sigma_m[i]));
             }
         }
