@@ -2,6 +2,9 @@
 //! and hands over to a subcommand module; the work happens in the library crates.
 
 mod cmd;
+mod frames;
+mod pipeline;
+mod plot;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -23,6 +26,16 @@ enum Command {
     /// Record, replay and inspect MCAP bags (ROS 2 `ros2` profile).
     #[command(subcommand)]
     Bag(cmd::bag::BagCommand),
+    /// The simulated sensor: render frames, capture scenes and calibration targets into bags.
+    #[command(subcommand)]
+    Sim(cmd::sim::SimCommand),
+    /// Build a calibration file from flat-target captures (contract v1).
+    Calibrate(cmd::depth::CalibrateArgs),
+    /// Estimate depth from a bag of RawFrames; write depth, σ, points and RGB into a bag.
+    Depth(cmd::depth::DepthArgs),
+    /// The main job: the simulated sensor end to end on a scene (calibrate once, capture,
+    /// estimate, merge, publish over zenoh, record, preview, report accuracy).
+    Run(cmd::run::RunArgs),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +46,10 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
     let result = match cli.command {
         Command::Bag(c) => cmd::bag::run(c),
+        Command::Sim(c) => cmd::sim::run(c),
+        Command::Calibrate(a) => cmd::depth::calibrate(a),
+        Command::Depth(a) => cmd::depth::depth(a),
+        Command::Run(a) => cmd::run::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

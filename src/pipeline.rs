@@ -7,8 +7,8 @@
 //! multi-shot when they hold ≥ 3 distinct phase shifts of one pattern (texture-robust),
 //! single-shot otherwise; dark frames (pattern 65535) give the RGB image.
 
+use coax_depth::Estimator;
 use coax_depth::mosaic::RawMosaic;
-use coax_depth::{DepthError, Estimator};
 use coax_merge::{DepthMap, FusedDepth, Merger, MergerConfig, PinholeModel, points_from_depth};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::sensor_msgs::{Image, PointCloud2};
@@ -97,11 +97,6 @@ impl Pipeline {
         }
     }
 
-    /// The estimator (for its calibration and diagnostics).
-    pub fn estimator(&self) -> &Estimator {
-        &self.est
-    }
-
     /// Feed a frame; returns a merged cycle when this frame starts a new one.
     pub fn push(&mut self, frame: RawFrame) -> Option<CycleOutput> {
         let s = frame.subrange;
@@ -142,7 +137,8 @@ impl Pipeline {
                     Err(e) => self.skipped.push(e.to_string()),
                 }
             }
-            let lit: Vec<&RawFrame> = list.iter().filter(|f| f.pattern_id != RawFrame::PATTERN_DARK).collect();
+            let lit: Vec<&RawFrame> =
+                list.iter().filter(|f| f.pattern_id != RawFrame::PATTERN_DARK).collect();
             let results = self.estimate_subrange(*sub, &lit, &mut estimated);
             for r in results {
                 let map = DepthMap {
@@ -212,9 +208,4 @@ impl Pipeline {
         }
         out
     }
-}
-
-/// Why a frame could not be used, in one line (for summaries).
-pub fn describe(e: &DepthError) -> String {
-    e.to_string()
 }

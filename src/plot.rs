@@ -60,7 +60,10 @@ pub const PALETTE: [[u8; 3]; 8] = [
 
 const W: u32 = 900;
 const H: u32 = 600;
-const (L, R, T, B): (i64, i64, i64, i64) = (80, 20, 40, 60);
+const L: i64 = 80;
+const R: i64 = 20;
+const T: i64 = 40;
+const B: i64 = 60;
 
 fn glyph(c: char) -> [u8; 7] {
     match c.to_ascii_uppercase() {
@@ -168,13 +171,15 @@ impl Plot {
             .series
             .iter()
             .flat_map(|s| s.points.iter().copied())
-            .filter(|p| p.0.is_finite() && p.1.is_finite() && (!self.log_x || p.0 > 0.0) && (!self.log_y || p.1 > 0.0))
+            .filter(|p| {
+                p.0.is_finite() && p.1.is_finite() && (!self.log_x || p.0 > 0.0) && (!self.log_y || p.1 > 0.0)
+            })
             .map(|(x, y)| (tx(x), ty(y)))
             .collect();
-        let (mut x0, mut x1, mut y0, mut y1) = pts.iter().fold(
-            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY),
-            |a, p| (a.0.min(p.0), a.1.max(p.0), a.2.min(p.1), a.3.max(p.1)),
-        );
+        let (mut x0, mut x1, mut y0, mut y1) =
+            pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+                (a.0.min(p.0), a.1.max(p.0), a.2.min(p.1), a.3.max(p.1))
+            });
         if !x0.is_finite() {
             (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
         }
@@ -188,7 +193,10 @@ impl Plot {
         let (x0, x1, y0, y1) = (x0 - px, x1 + px, y0 - py, y1 + py);
         let (pw, ph) = (W as i64 - L - R, H as i64 - T - B);
         let map = |x: f64, y: f64| -> (i64, i64) {
-            (L + ((x - x0) / (x1 - x0) * pw as f64) as i64, T + ph - ((y - y0) / (y1 - y0) * ph as f64) as i64)
+            (
+                L + ((x - x0) / (x1 - x0) * pw as f64) as i64,
+                T + ph - ((y - y0) / (y1 - y0) * ph as f64) as i64,
+            )
         };
         let grey = Rgb([200, 200, 200]);
         let black = Rgb([0, 0, 0]);

@@ -1,3 +1,6 @@
 //! Subcommands of the `coax` tool, one module each.
 
 pub mod bag;
+pub mod depth;
+pub mod run;
+pub mod sim;

@@ -77,12 +77,7 @@ fn small_msg(i: u64, rng: &mut Pcg64) -> Vec<u8> {
         fields: ["x", "y", "z"]
             .iter()
             .enumerate()
-            .map(|(k, c)| PointField {
-                name: (*c).into(),
-                offset: 4 * k as u32,
-                datatype: 7,
-                count: 1,
-            })
+            .map(|(k, c)| PointField { name: (*c).into(), offset: 4 * k as u32, datatype: 7, count: 1 })
             .collect(),
         is_bigendian: false,
         point_step: 12,
@@ -93,16 +88,12 @@ fn small_msg(i: u64, rng: &mut Pcg64) -> Vec<u8> {
 }
 
 fn bench_dir() -> PathBuf {
-    std::env::var_os("COAX_BENCH_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir)
+    std::env::var_os("COAX_BENCH_DIR").map(PathBuf::from).unwrap_or_else(std::env::temp_dir)
 }
 
 /// The same bytes the bag gets, concatenated, so the baseline is the disk and not syscalls.
 fn concat(payloads: &[Vec<u8>], count: usize) -> Vec<u8> {
-    (0..count)
-        .flat_map(|i| payloads[i % payloads.len()].iter().copied())
-        .collect()
+    (0..count).flat_map(|i| payloads[i % payloads.len()].iter().copied()).collect()
 }
 
 fn write_raw(path: &Path, bytes: &[u8]) {
@@ -118,14 +109,7 @@ fn write_bag<M: RosMessage>(
     compression: Compression,
     period_ns: u64,
 ) {
-    let mut w = BagWriter::create(
-        path,
-        WriterOptions {
-            compression,
-            ..WriterOptions::default()
-        },
-    )
-    .unwrap();
+    let mut w = BagWriter::create(path, WriterOptions { compression, ..WriterOptions::default() }).unwrap();
     let ti = M::type_info();
     let ch = w
         .add_channel(&ChannelSpec {
@@ -138,8 +122,7 @@ fn write_bag<M: RosMessage>(
         .unwrap();
     for i in 0..count {
         let t = 1_700_000_000_000_000_000 + i as u64 * period_ns;
-        w.write(ch, i as u32, t, t, &payloads[i % payloads.len()])
-            .unwrap();
+        w.write(ch, i as u32, t, t, &payloads[i % payloads.len()]).unwrap();
     }
     let buf = w.finish().unwrap();
     buf.into_inner().unwrap().sync_all().unwrap();
@@ -148,34 +131,10 @@ fn write_bag<M: RosMessage>(
 fn cases() -> Vec<(&'static str, Compression)> {
     vec![
         ("none", Compression::None),
-        (
-            "zstd-fast3_t2",
-            Compression::Zstd {
-                level: -3,
-                threads: 2,
-            },
-        ),
-        (
-            "zstd1_t0",
-            Compression::Zstd {
-                level: 1,
-                threads: 0,
-            },
-        ),
-        (
-            "zstd1_t2",
-            Compression::Zstd {
-                level: 1,
-                threads: 2,
-            },
-        ),
-        (
-            "zstd3_t2",
-            Compression::Zstd {
-                level: 3,
-                threads: 2,
-            },
-        ),
+        ("zstd-fast3_t2", Compression::Zstd { level: -3, threads: 2 }),
+        ("zstd1_t0", Compression::Zstd { level: 1, threads: 0 }),
+        ("zstd1_t2", Compression::Zstd { level: 1, threads: 2 }),
+        ("zstd3_t2", Compression::Zstd { level: 3, threads: 2 }),
     ]
 }
 
@@ -188,16 +147,10 @@ fn bench(c: &mut Criterion) {
     let frame_bytes = frames[0].len();
     let small: Vec<Vec<u8>> = (0..1024).map(|i| small_msg(i, &mut rng)).collect();
     let small_bytes = small.iter().map(Vec::len).sum::<usize>() / small.len();
-    eprintln!(
-        "frame payload {frame_bytes} B, small payload {small_bytes} B, dir {}",
-        dir.path().display()
-    );
+    eprintln!("frame payload {frame_bytes} B, small payload {small_bytes} B, dir {}", dir.path().display());
     // Compression ratio of the frame content, for the record.
     let z = zstd::bulk::compress(&frames[0], 1).unwrap();
-    eprintln!(
-        "zstd level 1 ratio on one frame: {:.2}",
-        frame_bytes as f64 / z.len() as f64
-    );
+    eprintln!("zstd level 1 ratio on one frame: {:.2}", frame_bytes as f64 / z.len() as f64);
 
     let mut g = c.benchmark_group("frames_4.5MB");
     g.sample_size(10)

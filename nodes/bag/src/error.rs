@@ -77,9 +77,6 @@ impl BagError {
     }
 
     pub(crate) fn corrupt(offset: u64, reason: impl Into<String>) -> Self {
-        BagError::Corrupt {
-            offset,
-            reason: reason.into(),
-        }
+        BagError::Corrupt { offset, reason: reason.into() }
     }
 }

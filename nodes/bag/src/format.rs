@@ -44,12 +44,7 @@ pub struct Parser<'a> {
 impl<'a> Parser<'a> {
     /// `base` is the file offset of `buf[0]`; `what` names the record in error messages.
     pub fn new(buf: &'a [u8], base: u64, what: &'static str) -> Self {
-        Self {
-            buf,
-            pos: 0,
-            base,
-            what,
-        }
+        Self { buf, pos: 0, base, what }
     }
 
     /// File offset of the next unread byte.
@@ -112,10 +107,7 @@ impl<'a> Parser<'a> {
         let at = self.offset();
         let n = self.u64(field)?;
         let n = usize::try_from(n).map_err(|_| {
-            BagError::corrupt(
-                at,
-                format!("{} field {field} length {n} is absurd", self.what),
-            )
+            BagError::corrupt(at, format!("{} field {field} length {n} is absurd", self.what))
         })?;
         let start = self.pos;
         self.take(n, field)?;
@@ -174,10 +166,7 @@ pub struct HeaderRec {
 
 pub fn parse_header(buf: &[u8], base: u64) -> Result<HeaderRec, BagError> {
     let mut p = Parser::new(buf, base, "Header");
-    Ok(HeaderRec {
-        profile: p.string("profile")?,
-        library: p.string("library")?,
-    })
+    Ok(HeaderRec { profile: p.string("profile")?, library: p.string("library")? })
 }
 
 /// Footer record.
@@ -368,10 +357,7 @@ pub fn parse_statistics(buf: &[u8], base: u64) -> Result<StatisticsRec, BagError
 }
 
 /// Min and max log time listed in a Message Index record, if it lists any.
-pub fn parse_message_index_bounds(
-    buf: &[u8],
-    base: u64,
-) -> Result<(u16, Option<(u64, u64)>), BagError> {
+pub fn parse_message_index_bounds(buf: &[u8], base: u64) -> Result<(u16, Option<(u64, u64)>), BagError> {
     let mut p = Parser::new(buf, base, "MessageIndex");
     let channel_id = p.u16("channel_id")?;
     let entries = p.bytes_u32("records")?;
@@ -409,13 +395,7 @@ pub struct RecordIter<'a> {
 
 impl<'a> RecordIter<'a> {
     pub fn new(buf: &'a [u8], base: u64, what: &'static str) -> Self {
-        Self {
-            buf,
-            pos: 0,
-            base,
-            what,
-            failed: false,
-        }
+        Self { buf, pos: 0, base, what, failed: false }
     }
 }
 
@@ -433,10 +413,7 @@ impl Iterator for RecordIter<'_> {
             self.failed = true;
             return Some(Err(BagError::corrupt(
                 at,
-                format!(
-                    "{}: {remaining} stray bytes where a record should start",
-                    self.what
-                ),
+                format!("{}: {remaining} stray bytes where a record should start", self.what),
             )));
         }
         let opcode = self.buf[start];
@@ -457,11 +434,7 @@ impl Iterator for RecordIter<'_> {
         let content_start = start + RECORD_PREFIX_LEN as usize;
         let content_end = content_start + len as usize;
         self.pos = content_end;
-        Some(Ok(RawRecord {
-            opcode,
-            start,
-            content: content_start..content_end,
-        }))
+        Some(Ok(RawRecord { opcode, start, content: content_start..content_end }))
     }
 }
 
@@ -489,34 +462,24 @@ pub fn decompress_chunk(
             if compressed.len() != size {
                 return Err(BagError::corrupt(
                     offset,
-                    format!(
-                        "uncompressed chunk holds {} bytes but declares {size}",
-                        compressed.len()
-                    ),
+                    format!("uncompressed chunk holds {} bytes but declares {size}", compressed.len()),
                 ));
             }
             compressed.to_vec()
         }
         "zstd" => {
-            let out = zstd::bulk::decompress(compressed, size).map_err(|e| {
-                BagError::corrupt(offset, format!("zstd chunk does not decompress: {e}"))
-            })?;
+            let out = zstd::bulk::decompress(compressed, size)
+                .map_err(|e| BagError::corrupt(offset, format!("zstd chunk does not decompress: {e}")))?;
             if out.len() != size {
                 return Err(BagError::corrupt(
                     offset,
-                    format!(
-                        "zstd chunk decompressed to {} bytes but declares {size}",
-                        out.len()
-                    ),
+                    format!("zstd chunk decompressed to {} bytes but declares {size}", out.len()),
                 ));
             }
             out
         }
         other => {
-            return Err(BagError::UnsupportedCompression {
-                offset,
-                compression: other.to_string(),
-            });
+            return Err(BagError::UnsupportedCompression { offset, compression: other.to_string() });
         }
     };
     // CRC 0 means "not computed" (rosbag2 writes noChunkCRC by default).
@@ -525,10 +488,7 @@ pub fn decompress_chunk(
         if crc != chunk.uncompressed_crc {
             return Err(BagError::corrupt(
                 offset,
-                format!(
-                    "chunk CRC mismatch: stored 0x{:08x}, computed 0x{crc:08x}",
-                    chunk.uncompressed_crc
-                ),
+                format!("chunk CRC mismatch: stored 0x{:08x}, computed 0x{crc:08x}", chunk.uncompressed_crc),
             ));
         }
     }

@@ -39,12 +39,10 @@ pub mod writer;
 
 pub use error::BagError;
 pub use player::{PlayEvent, PlayOptions, PlayPlan, plan};
-pub use qos::{
-    Durability, History, Liveliness, QosProfile, Reliability, offered_qos_profiles_yaml,
-};
+pub use qos::{Durability, History, Liveliness, QosProfile, Reliability, offered_qos_profiles_yaml};
 pub use reader::{
-    BagInfo, BagMessage, BagReader, ChannelInfo, IndexSource, MessageFilter, Messages, OpenMode,
-    Payload, ReadOptions, RecoveryReport, ScanIssue, TopicInfo,
+    BagInfo, BagMessage, BagReader, ChannelInfo, IndexSource, MessageFilter, Messages, OpenMode, Payload,
+    ReadOptions, RecoveryReport, ScanIssue, TopicInfo,
 };
 pub use recorder::{Recorder, Sample, TopicCounters};
 pub use writer::{BagWriter, ChannelId, ChannelSpec, Compression, WriteStats, WriterOptions};

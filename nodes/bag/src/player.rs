@@ -28,13 +28,7 @@ pub struct PlayOptions {
 
 impl Default for PlayOptions {
     fn default() -> Self {
-        Self {
-            rate: 1.0,
-            loop_playback: false,
-            topics: Vec::new(),
-            start_s: 0.0,
-            duration_s: None,
-        }
+        Self { rate: 1.0, loop_playback: false, topics: Vec::new(), start_s: 0.0, duration_s: None }
     }
 }
 
@@ -85,19 +79,12 @@ pub fn plan<'r>(reader: &'r BagReader, opts: &PlayOptions) -> Result<PlayPlan<'r
     let start_offset_ns = seconds_to_ns("start", opts.start_s)?;
     let duration_ns = match opts.duration_s {
         Some(d) if d <= 0.0 => {
-            return Err(BagError::InvalidOption {
-                name: "duration",
-                reason: format!("{d} must be > 0"),
-            });
+            return Err(BagError::InvalidOption { name: "duration", reason: format!("{d} must be > 0") });
         }
         Some(d) => Some(seconds_to_ns("duration", d)?),
         None => None,
     };
-    let filter = MessageFilter {
-        topics: opts.topics.clone(),
-        start_offset_ns,
-        duration_ns,
-    };
+    let filter = MessageFilter { topics: opts.topics.clone(), start_offset_ns, duration_ns };
     Ok(PlayPlan {
         reader,
         messages: reader.messages(&filter),
@@ -137,11 +124,7 @@ impl PlayPlan<'_> {
     fn loop_period_ns(&self) -> u64 {
         let first = self.first_ns.unwrap_or(0);
         let span = self.last_ns.saturating_sub(first);
-        let gap = if self.pass_count >= 2 && span > 0 {
-            span / (self.pass_count - 1)
-        } else {
-            1_000_000_000
-        };
+        let gap = if self.pass_count >= 2 && span > 0 { span / (self.pass_count - 1) } else { 1_000_000_000 };
         span + gap
     }
 }

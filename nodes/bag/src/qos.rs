@@ -72,11 +72,7 @@ impl Default for QosProfile {
 impl QosProfile {
     /// `rmw_qos_profile_sensor_data`: keep-last 5, best effort, volatile.
     pub fn sensor_data() -> Self {
-        Self {
-            depth: 5,
-            reliability: Reliability::BestEffort,
-            ..Self::default()
-        }
+        Self { depth: 5, reliability: Reliability::BestEffort, ..Self::default() }
     }
 
     /// One YAML sequence entry (starts with `- `), lines joined by `\n`, no trailing newline.
@@ -133,11 +129,7 @@ pub fn offered_qos_profiles_yaml(profiles: &[QosProfile]) -> String {
     if profiles.is_empty() {
         return "[]".to_string();
     }
-    profiles
-        .iter()
-        .map(QosProfile::to_rosbag2_yaml_entry)
-        .collect::<Vec<_>>()
-        .join("\n")
+    profiles.iter().map(QosProfile::to_rosbag2_yaml_entry).collect::<Vec<_>>().join("\n")
 }
 
 #[cfg(test)]
@@ -158,15 +150,9 @@ mod tests {
 
     #[test]
     fn finite_durations_split_into_sec_nsec() {
-        let q = QosProfile {
-            deadline_ns: Some(1_500_000_000),
-            ..QosProfile::sensor_data()
-        };
+        let q = QosProfile { deadline_ns: Some(1_500_000_000), ..QosProfile::sensor_data() };
         let y = q.to_rosbag2_yaml_entry();
-        assert!(
-            y.contains("deadline:\n    sec: 1\n    nsec: 500000000"),
-            "{y}"
-        );
+        assert!(y.contains("deadline:\n    sec: 1\n    nsec: 500000000"), "{y}");
         assert!(y.contains("reliability: best_effort"), "{y}");
         assert!(y.contains("depth: 5"), "{y}");
         assert_eq!(offered_qos_profiles_yaml(&[]), "[]");

@@ -26,8 +26,7 @@ use std::sync::Arc;
 
 use crate::BagError;
 use crate::format::{
-    self, ChannelRec, FOOTER_RECORD_LEN, HeaderRec, MAGIC, RECORD_PREFIX_LEN, RecordIter,
-    SchemaRec, op,
+    self, ChannelRec, FOOTER_RECORD_LEN, HeaderRec, MAGIC, RECORD_PREFIX_LEN, RecordIter, SchemaRec, op,
 };
 use crate::writer::META_TYPE_HASH;
 
@@ -54,10 +53,7 @@ pub struct ReadOptions {
 
 impl Default for ReadOptions {
     fn default() -> Self {
-        Self {
-            mode: OpenMode::Strict,
-            max_chunk_bytes: 1 << 30,
-        }
+        Self { mode: OpenMode::Strict, max_chunk_bytes: 1 << 30 }
     }
 }
 
@@ -143,22 +139,15 @@ impl fmt::Display for BagInfo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "Files:       {}", self.path.display())?;
         writeln!(f, "Size:        {} bytes", self.file_size_bytes)?;
-        writeln!(
-            f,
-            "Profile:     {} (written by {})",
-            self.profile, self.library
-        )?;
+        writeln!(f, "Profile:     {} (written by {})", self.profile, self.library)?;
         writeln!(f, "Duration:    {:.3} s", self.duration_ns as f64 * 1e-9)?;
         if let (Some(s), Some(e)) = (self.start_ns, self.end_ns) {
             writeln!(f, "Start:       {:.9} s", s as f64 * 1e-9)?;
             writeln!(f, "End:         {:.9} s", e as f64 * 1e-9)?;
         }
         writeln!(f, "Messages:    {}", self.message_count)?;
-        let comp: Vec<&str> = self
-            .compression
-            .iter()
-            .map(|c| if c.is_empty() { "none" } else { c.as_str() })
-            .collect();
+        let comp: Vec<&str> =
+            self.compression.iter().map(|c| if c.is_empty() { "none" } else { c.as_str() }).collect();
         writeln!(f, "Chunks:      {} ({})", self.chunk_count, comp.join(", "))?;
         if let Some(r) = &self.recovery {
             match &r.stopped_at {
@@ -175,10 +164,7 @@ impl fmt::Display for BagInfo {
         }
         writeln!(f, "Topics:")?;
         for t in &self.topics {
-            let rate = t
-                .rate_hz
-                .map(|r| format!("{r:.2} Hz"))
-                .unwrap_or_else(|| "-".into());
+            let rate = t.rate_hz.map(|r| format!("{r:.2} Hz")).unwrap_or_else(|| "-".into());
             writeln!(
                 f,
                 "  {} | {} | {} msgs | {} | {}",
@@ -204,10 +190,7 @@ impl Payload {
     /// Wraps owned bytes (tests, synthetic players).
     pub fn from_vec(v: Vec<u8>) -> Self {
         let range = 0..v.len();
-        Self {
-            buf: Arc::new(v),
-            range,
-        }
+        Self { buf: Arc::new(v), range }
     }
 }
 
@@ -323,20 +306,14 @@ impl BagReader {
     /// rosbags and `ros2 bag record -s mcap` produce).
     pub fn open_with(path: impl AsRef<Path>, opts: &ReadOptions) -> Result<Self, BagError> {
         let path = resolve_bag_path(path.as_ref())?;
-        let io = |source| BagError::Io {
-            path: path.clone(),
-            source,
-        };
+        let io = |source| BagError::Io { path: path.clone(), source };
         let file = File::open(&path).map_err(io)?;
         let file_size = file.metadata().map_err(io)?.len();
         let mut r = BagReader {
             path,
             file,
             file_size,
-            header: HeaderRec {
-                profile: String::new(),
-                library: String::new(),
-            },
+            header: HeaderRec { profile: String::new(), library: String::new() },
             channels: BTreeMap::new(),
             chunks: Vec::new(),
             stats: BTreeMap::new(),
@@ -436,12 +413,8 @@ impl BagReader {
         topics.sort_by(|a, b| a.topic.cmp(&b.topic));
         let start_ns = self.start_ns();
         let end_ns = self.end_ns();
-        let compression: BTreeSet<String> = self
-            .chunks
-            .iter()
-            .filter(|c| c.kind == LocKind::Chunk)
-            .map(|c| c.compression.clone())
-            .collect();
+        let compression: BTreeSet<String> =
+            self.chunks.iter().filter(|c| c.kind == LocKind::Chunk).map(|c| c.compression.clone()).collect();
         BagInfo {
             path: self.path.clone(),
             file_size_bytes: self.file_size,
@@ -454,11 +427,7 @@ impl BagReader {
                 (Some(a), Some(b)) => b.saturating_sub(a),
                 _ => 0,
             },
-            chunk_count: self
-                .chunks
-                .iter()
-                .filter(|c| c.kind == LocKind::Chunk)
-                .count() as u64,
+            chunk_count: self.chunks.iter().filter(|c| c.kind == LocKind::Chunk).count() as u64,
             compression: compression.into_iter().collect(),
             index_source: self.source,
             recovered: self.recovery.is_some(),
@@ -482,9 +451,7 @@ impl BagReader {
         };
         let base = self.start_ns().unwrap_or(0);
         let t_lo = base.saturating_add(filter.start_offset_ns);
-        let t_hi = filter
-            .duration_ns
-            .map_or(u64::MAX, |d| t_lo.saturating_add(d));
+        let t_hi = filter.duration_ns.map_or(u64::MAX, |d| t_lo.saturating_add(d));
         let mut order: Vec<usize> = (0..self.chunks.len())
             .filter(|&i| {
                 let c = &self.chunks[i];
@@ -513,10 +480,7 @@ impl BagReader {
     // ---- low-level I/O ---------------------------------------------------------------
 
     fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, BagError> {
-        if offset
-            .checked_add(len)
-            .is_none_or(|end| end > self.file_size)
-        {
+        if offset.checked_add(len).is_none_or(|end| end > self.file_size) {
             return Err(BagError::Truncated {
                 offset,
                 reason: format!("{len} bytes expected here"),
@@ -534,10 +498,7 @@ impl BagReader {
                     file_size_bytes: self.file_size,
                 }
             } else {
-                BagError::Io {
-                    path: self.path.clone(),
-                    source,
-                }
+                BagError::Io { path: self.path.clone(), source }
             }
         })?;
         Ok(buf)
@@ -580,10 +541,7 @@ impl BagReader {
         }
         let magic = self.read_at(0, MAGIC.len() as u64)?;
         if magic != MAGIC {
-            return Err(BagError::corrupt(
-                0,
-                format!("not an MCAP file: starts with {magic:02x?}"),
-            ));
+            return Err(BagError::corrupt(0, format!("not an MCAP file: starts with {magic:02x?}")));
         }
         let at = MAGIC.len() as u64;
         let (opcode, len) = self.read_prefix(at)?;
@@ -594,10 +552,7 @@ impl BagReader {
             ));
         }
         if len > MAX_SMALL_RECORD_BYTES {
-            return Err(BagError::corrupt(
-                at,
-                format!("Header record of {len} bytes"),
-            ));
+            return Err(BagError::corrupt(at, format!("Header record of {len} bytes")));
         }
         let body = self.read_at(at + RECORD_PREFIX_LEN, len)?;
         self.header = format::parse_header(&body, at + RECORD_PREFIX_LEN)?;
@@ -643,10 +598,7 @@ impl BagReader {
         if footer.summary_start < MAGIC.len() as u64 || footer.summary_start > footer_at {
             return Err(BagError::corrupt(
                 footer_at,
-                format!(
-                    "Footer summary_start {} lies outside the file body",
-                    footer.summary_start
-                ),
+                format!("Footer summary_start {} lies outside the file body", footer.summary_start),
             ));
         }
         let summary_len = footer_at - footer.summary_start;
@@ -742,14 +694,7 @@ impl BagReader {
                 continue;
             }
             let (first, last) = self.channel_time_bounds(id, &statistics)?;
-            self.stats.insert(
-                id,
-                ChannelStats {
-                    count,
-                    first_ns: Some(first),
-                    last_ns: Some(last),
-                },
-            );
+            self.stats.insert(id, ChannelStats { count, first_ns: Some(first), last_ns: Some(last) });
         }
         self.source = IndexSource::Summary;
         Ok(true)
@@ -758,16 +703,9 @@ impl BagReader {
     /// First and last log time of a channel from the Message Index records of the chunks that
     /// hold it (a few small reads), falling back to chunk or file bounds if a writer did not
     /// emit message indexes.
-    fn channel_time_bounds(
-        &self,
-        id: u16,
-        stats: &format::StatisticsRec,
-    ) -> Result<(u64, u64), BagError> {
-        let holding: Vec<&ChunkLoc> = self
-            .chunks
-            .iter()
-            .filter(|c| c.channels.as_ref().is_none_or(|s| s.contains(&id)))
-            .collect();
+    fn channel_time_bounds(&self, id: u16, stats: &format::StatisticsRec) -> Result<(u64, u64), BagError> {
+        let holding: Vec<&ChunkLoc> =
+            self.chunks.iter().filter(|c| c.channels.as_ref().is_none_or(|s| s.contains(&id))).collect();
         if holding.is_empty() {
             return Ok((stats.message_start_time, stats.message_end_time));
         }
@@ -827,10 +765,7 @@ impl BagReader {
     /// broken framing, skip damaged chunks, and record a [`RecoveryReport`].
     fn scan(&mut self, data_start: u64, strict: bool) -> Result<(), BagError> {
         let mut schemas: BTreeMap<u16, SchemaRec> = BTreeMap::new();
-        let mut report = RecoveryReport {
-            valid_bytes: data_start,
-            ..RecoveryReport::default()
-        };
+        let mut report = RecoveryReport { valid_bytes: data_start, ..RecoveryReport::default() };
         let mut pos = data_start;
         let stop: Option<BagError> = loop {
             if pos == self.file_size {
@@ -845,10 +780,7 @@ impl BagReader {
                 Err(e) => break Some(e),
             };
             if opcode == 0 || (0x10..0x80).contains(&opcode) {
-                break Some(BagError::corrupt(
-                    pos,
-                    format!("invalid record opcode 0x{opcode:02x}"),
-                ));
+                break Some(BagError::corrupt(pos, format!("invalid record opcode 0x{opcode:02x}")));
             }
             let content_at = pos + RECORD_PREFIX_LEN;
             let record_end = content_at + len;
@@ -869,10 +801,7 @@ impl BagReader {
                         if strict {
                             return Err(e);
                         }
-                        report.skipped_chunks.push(ScanIssue {
-                            offset: pos,
-                            reason: e.to_string(),
-                        });
+                        report.skipped_chunks.push(ScanIssue { offset: pos, reason: e.to_string() });
                     }
                 },
                 op::SCHEMA | op::CHANNEL | op::MESSAGE | op::FOOTER => {
@@ -900,17 +829,12 @@ impl BagReader {
                         break Some(e);
                     }
                     if opcode == op::FOOTER {
-                        let end_ok = self
-                            .read_at(record_end, MAGIC.len() as u64)
-                            .is_ok_and(|m| m == MAGIC);
+                        let end_ok = self.read_at(record_end, MAGIC.len() as u64).is_ok_and(|m| m == MAGIC);
                         if end_ok {
                             report.valid_bytes = record_end + MAGIC.len() as u64;
                             break None;
                         }
-                        break Some(BagError::corrupt(
-                            record_end,
-                            "Footer is not followed by the end magic",
-                        ));
+                        break Some(BagError::corrupt(record_end, "Footer is not followed by the end magic"));
                     }
                 }
                 _ => {}
@@ -929,19 +853,15 @@ impl BagReader {
             }
             return Ok(());
         }
-        report.stopped_at = stop.map(|e| ScanIssue {
-            offset: e.offset().unwrap_or(report.valid_bytes),
-            reason: e.to_string(),
-        });
+        report.stopped_at = stop
+            .map(|e| ScanIssue { offset: e.offset().unwrap_or(report.valid_bytes), reason: e.to_string() });
         self.recovery = Some(report);
         Ok(())
     }
 
     fn add_scanned_channel(&mut self, c: ChannelRec, schemas: &BTreeMap<u16, SchemaRec>) {
         let info = channel_info(c, schemas);
-        self.channels
-            .entry(info.id)
-            .or_insert_with(|| Arc::new(info));
+        self.channels.entry(info.id).or_insert_with(|| Arc::new(info));
     }
 
     fn scan_loose_message(
@@ -953,10 +873,7 @@ impl BagReader {
     ) -> Result<(), BagError> {
         let m = format::parse_message(body, 0..body.len(), content_at)?;
         if !self.channels.contains_key(&m.channel_id) {
-            return Err(BagError::corrupt(
-                pos,
-                format!("Message for unknown channel {}", m.channel_id),
-            ));
+            return Err(BagError::corrupt(pos, format!("Message for unknown channel {}", m.channel_id)));
         }
         self.stats.entry(m.channel_id).or_default().add(m.log_time);
         self.chunks.push(ChunkLoc {
@@ -982,21 +899,14 @@ impl BagReader {
         if len > self.max_chunk_bytes {
             return Err(BagError::corrupt(
                 pos,
-                format!(
-                    "chunk of {len} bytes exceeds the reader limit {}",
-                    self.max_chunk_bytes
-                ),
+                format!("chunk of {len} bytes exceeds the reader limit {}", self.max_chunk_bytes),
             ));
         }
         let content_at = pos + RECORD_PREFIX_LEN;
         let body = self.read_at(content_at, len)?;
         let chunk = format::parse_chunk(&body, content_at)?;
-        let records = format::decompress_chunk(
-            &chunk,
-            &body[chunk.records.clone()],
-            pos,
-            self.max_chunk_bytes,
-        )?;
+        let records =
+            format::decompress_chunk(&chunk, &body[chunk.records.clone()], pos, self.max_chunk_bytes)?;
         let mut new_schemas = Vec::new();
         let mut new_channels = Vec::new();
         let mut stats: BTreeMap<u16, ChannelStats> = BTreeMap::new();
@@ -1008,8 +918,7 @@ impl BagReader {
                 op::SCHEMA => new_schemas.push(format::parse_schema(b, 0).map_err(in_chunk)?),
                 op::CHANNEL => new_channels.push(format::parse_channel(b, 0).map_err(in_chunk)?),
                 op::MESSAGE => {
-                    let m = format::parse_message(&records, rec.content.clone(), 0)
-                        .map_err(in_chunk)?;
+                    let m = format::parse_message(&records, rec.content.clone(), 0).map_err(in_chunk)?;
                     let known = self.channels.contains_key(&m.channel_id)
                         || new_channels.iter().any(|c| c.id == m.channel_id);
                     if !known {
@@ -1030,10 +939,7 @@ impl BagReader {
             self.add_scanned_channel(c, schemas);
         }
         let (start_ns, end_ns) = stats.values().fold((u64::MAX, 0), |(a, b), s| {
-            (
-                a.min(s.first_ns.unwrap_or(u64::MAX)),
-                b.max(s.last_ns.unwrap_or(0)),
-            )
+            (a.min(s.first_ns.unwrap_or(u64::MAX)), b.max(s.last_ns.unwrap_or(0)))
         });
         let (start_ns, end_ns) = if stats.is_empty() {
             (chunk.message_start_time, chunk.message_end_time)
@@ -1125,10 +1031,8 @@ fn resolve_bag_path(path: &Path) -> Result<PathBuf, BagError> {
     if !path.is_dir() {
         return Ok(path.to_path_buf());
     }
-    let entries = std::fs::read_dir(path).map_err(|source| BagError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let entries =
+        std::fs::read_dir(path).map_err(|source| BagError::Io { path: path.to_path_buf(), source })?;
     let mut files: Vec<PathBuf> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
@@ -1151,11 +1055,7 @@ fn check_plain_chunk(chunk: &format::ChunkRec, r: &[u8], offset: u64) -> Result<
     if r.len() as u64 != chunk.uncompressed_size {
         return Err(BagError::corrupt(
             offset,
-            format!(
-                "uncompressed chunk holds {} bytes but declares {}",
-                r.len(),
-                chunk.uncompressed_size
-            ),
+            format!("uncompressed chunk holds {} bytes but declares {}", r.len(), chunk.uncompressed_size),
         ));
     }
     if chunk.uncompressed_crc != 0 {
@@ -1163,10 +1063,7 @@ fn check_plain_chunk(chunk: &format::ChunkRec, r: &[u8], offset: u64) -> Result<
         if crc != chunk.uncompressed_crc {
             return Err(BagError::corrupt(
                 offset,
-                format!(
-                    "chunk CRC mismatch: stored 0x{:08x}, computed 0x{crc:08x}",
-                    chunk.uncompressed_crc
-                ),
+                format!("chunk CRC mismatch: stored 0x{:08x}, computed 0x{crc:08x}", chunk.uncompressed_crc),
             ));
         }
     }
@@ -1177,28 +1074,19 @@ fn check_plain_chunk(chunk: &format::ChunkRec, r: &[u8], offset: u64) -> Result<
 /// and keep the inner position in the text.
 fn chunk_inner_error(chunk_offset: u64, e: BagError) -> BagError {
     match e {
-        BagError::Corrupt { offset, reason } => BagError::corrupt(
-            chunk_offset,
-            format!("inside chunk (byte {offset} of its records): {reason}"),
-        ),
+        BagError::Corrupt { offset, reason } => {
+            BagError::corrupt(chunk_offset, format!("inside chunk (byte {offset} of its records): {reason}"))
+        }
         other => other,
     }
 }
 
 fn channel_info(c: ChannelRec, schemas: &BTreeMap<u16, SchemaRec>) -> ChannelInfo {
     let (type_name, schema_encoding, schema_text) = match schemas.get(&c.schema_id) {
-        Some(s) => (
-            s.name.clone(),
-            s.encoding.clone(),
-            String::from_utf8_lossy(&s.data).into_owned(),
-        ),
+        Some(s) => (s.name.clone(), s.encoding.clone(), String::from_utf8_lossy(&s.data).into_owned()),
         None => (String::new(), String::new(), String::new()),
     };
-    let type_hash = c
-        .metadata
-        .get(META_TYPE_HASH)
-        .filter(|h| !h.is_empty())
-        .cloned();
+    let type_hash = c.metadata.get(META_TYPE_HASH).filter(|h| !h.is_empty()).cloned();
     ChannelInfo {
         id: c.id,
         topic: c.topic,
@@ -1285,11 +1173,7 @@ impl Messages<'_> {
             if m.log_time < self.t_lo || m.log_time > self.t_hi {
                 continue;
             }
-            if self
-                .channels
-                .as_ref()
-                .is_some_and(|c| !c.contains(&m.channel_id))
-            {
+            if self.channels.as_ref().is_some_and(|c| !c.contains(&m.channel_id)) {
                 continue;
             }
             if !self.reader.channels.contains_key(&m.channel_id) {
@@ -1325,9 +1209,7 @@ impl Iterator for Messages<'_> {
             let must_load = more
                 && match self.heap.peek() {
                     None => true,
-                    Some(p) => {
-                        self.reader.chunks[self.order[self.next_chunk]].start_ns <= p.log_time_ns
-                    }
+                    Some(p) => self.reader.chunks[self.order[self.next_chunk]].start_ns <= p.log_time_ns,
                 };
             if !must_load {
                 break;
@@ -1344,10 +1226,7 @@ impl Iterator for Messages<'_> {
             sequence: p.sequence,
             log_time_ns: p.log_time_ns,
             publish_time_ns: p.publish_time_ns,
-            data: Payload {
-                buf: p.buf,
-                range: p.range,
-            },
+            data: Payload { buf: p.buf, range: p.range },
         }))
     }
 }

@@ -77,39 +77,26 @@ impl<W: Write + Seek> Recorder<W> {
 
     pub fn record(&mut self, s: &Sample<'_>) -> Result<(), BagError> {
         let hash = s.type_hash.unwrap_or("");
-        let id = match self
-            .channels
-            .iter()
-            .find(|(t, ty, h, _)| t == s.topic && ty == s.type_name && h == hash)
-        {
-            Some((_, _, _, id)) => *id,
-            None => {
-                let qos = self
-                    .qos
-                    .get(s.topic)
-                    .cloned()
-                    .unwrap_or_else(|| self.default_qos.clone());
-                let id = self.writer.add_channel(&ChannelSpec {
-                    topic: s.topic.to_string(),
-                    type_name: s.type_name.to_string(),
-                    schema_text: s.schema_text.to_string(),
-                    type_hash: s.type_hash.map(str::to_string),
-                    qos: vec![qos],
-                })?;
-                self.channels.push((
-                    s.topic.to_string(),
-                    s.type_name.to_string(),
-                    hash.to_string(),
-                    id,
-                ));
-                id
-            }
-        };
+        let id =
+            match self.channels.iter().find(|(t, ty, h, _)| t == s.topic && ty == s.type_name && h == hash) {
+                Some((_, _, _, id)) => *id,
+                None => {
+                    let qos = self.qos.get(s.topic).cloned().unwrap_or_else(|| self.default_qos.clone());
+                    let id = self.writer.add_channel(&ChannelSpec {
+                        topic: s.topic.to_string(),
+                        type_name: s.type_name.to_string(),
+                        schema_text: s.schema_text.to_string(),
+                        type_hash: s.type_hash.map(str::to_string),
+                        qos: vec![qos],
+                    })?;
+                    self.channels.push((s.topic.to_string(), s.type_name.to_string(), hash.to_string(), id));
+                    id
+                }
+            };
         // MCAP sequence is u32; rmw sequence numbers are i64 from 1. Keep the low 32 bits so
         // gaps stay visible (a wrap after 4e9 messages is harmless).
         let sequence = s.sequence as u32;
-        self.writer
-            .write(id, sequence, s.recv_time_ns, s.source_time_ns, s.payload)?;
+        self.writer.write(id, sequence, s.recv_time_ns, s.source_time_ns, s.payload)?;
         let c = match self.counters.get_mut(s.topic) {
             Some(c) => c,
             None => self.counters.entry(s.topic.to_string()).or_default(),

@@ -52,10 +52,7 @@ impl Default for Compression {
     /// such data is only ~1.5). None of them keeps up with the camera's full rate: record raw
     /// frames with [`Compression::None`], which runs at ~90% of the disk's speed.
     fn default() -> Self {
-        Compression::Zstd {
-            level: 1,
-            threads: 2,
-        }
+        Compression::Zstd { level: 1, threads: 2 }
     }
 }
 
@@ -123,10 +120,7 @@ impl BagWriter<BufWriter<File>> {
     /// Creates (truncates) `path` and writes the MCAP header.
     pub fn create(path: impl AsRef<Path>, opts: WriterOptions) -> Result<Self, BagError> {
         let path = path.as_ref().to_path_buf();
-        let file = File::create(&path).map_err(|source| BagError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let file = File::create(&path).map_err(|source| BagError::Io { path: path.clone(), source })?;
         // 1 MiB buffer: small messages are batched into few syscalls, and large frames bypass
         // the buffer (BufWriter writes through anything bigger than its capacity).
         Self::new(BufWriter::with_capacity(1 << 20, file), path, opts)
@@ -137,10 +131,7 @@ impl<W: Write + Seek> BagWriter<W> {
     /// Wraps any seekable sink; `path` is only used in error messages.
     pub fn new(sink: W, path: impl Into<PathBuf>, opts: WriterOptions) -> Result<Self, BagError> {
         if opts.chunk_size_bytes == 0 {
-            return Err(BagError::InvalidOption {
-                name: "chunk_size_bytes",
-                reason: "must be > 0".into(),
-            });
+            return Err(BagError::InvalidOption { name: "chunk_size_bytes", reason: "must be > 0".into() });
         }
         let mut w = mcap::WriteOptions::new()
             .profile(PROFILE)
@@ -171,19 +162,14 @@ impl<W: Write + Seek> BagWriter<W> {
 
     /// Adds a schema (deduplicated by content) and a channel for `spec`.
     pub fn add_channel(&mut self, spec: &ChannelSpec) -> Result<ChannelId, BagError> {
-        let schema_id = self.inner.add_schema(
-            &spec.type_name,
-            SCHEMA_ENCODING,
-            spec.schema_text.as_bytes(),
-        )?;
+        let schema_id =
+            self.inner.add_schema(&spec.type_name, SCHEMA_ENCODING, spec.schema_text.as_bytes())?;
         let mut meta = BTreeMap::new();
         meta.insert(META_QOS.to_string(), offered_qos_profiles_yaml(&spec.qos));
         if let Some(h) = spec.type_hash.as_ref().filter(|h| !h.is_empty()) {
             meta.insert(META_TYPE_HASH.to_string(), h.clone());
         }
-        let id = self
-            .inner
-            .add_channel(schema_id, &spec.topic, MESSAGE_ENCODING, &meta)?;
+        let id = self.inner.add_channel(schema_id, &spec.topic, MESSAGE_ENCODING, &meta)?;
         self.channels.insert(id, ());
         Ok(ChannelId(id))
     }
@@ -200,9 +186,7 @@ impl<W: Write + Seek> BagWriter<W> {
         payload: &[u8],
     ) -> Result<(), BagError> {
         if !self.channels.contains_key(&channel.0) {
-            return Err(BagError::UnknownChannel {
-                channel_id: channel.0,
-            });
+            return Err(BagError::UnknownChannel { channel_id: channel.0 });
         }
         if let Some(first) = self.chunk_first_log_ns
             && log_time_ns.saturating_sub(first) >= self.opts.max_chunk_age_ns
@@ -273,10 +257,7 @@ impl<W: Write + Seek> BagWriter<W> {
         }
         self.inner.finish()?;
         let mut sink = self.inner.into_inner();
-        sink.flush().map_err(|source| BagError::Io {
-            path: self.path.clone(),
-            source,
-        })?;
+        sink.flush().map_err(|source| BagError::Io { path: self.path.clone(), source })?;
         Ok(sink)
     }
 }

@@ -8,8 +8,7 @@ use std::path::Path;
 
 use coax_bag::{
     BagError, BagReader, BagWriter, ChannelSpec, Compression, IndexSource, MessageFilter, OpenMode,
-    PlayOptions, QosProfile, ReadOptions, Recorder, Sample, WriterOptions,
-    offered_qos_profiles_yaml, plan,
+    PlayOptions, QosProfile, ReadOptions, Recorder, Sample, WriterOptions, offered_qos_profiles_yaml, plan,
 };
 use coax_msgs::sensor_msgs::{Image, PointCloud2, PointField};
 use coax_msgs::std_msgs::Header;
@@ -47,12 +46,7 @@ fn cloud_msg(i: u64) -> Vec<u8> {
         fields: ["x", "y", "z"]
             .iter()
             .enumerate()
-            .map(|(k, name)| PointField {
-                name: (*name).into(),
-                offset: 4 * k as u32,
-                datatype: 7,
-                count: 1,
-            })
+            .map(|(k, name)| PointField { name: (*name).into(), offset: 4 * k as u32, datatype: 7, count: 1 })
             .collect(),
         is_bigendian: false,
         point_step: 12,
@@ -86,9 +80,7 @@ struct Expect {
 fn write_bag(path: &Path, n: u64, img_bytes: usize, opts: WriterOptions) -> Vec<Expect> {
     let mut rng = Pcg64::seed_from_u64(7);
     let mut w = BagWriter::create(path, opts).unwrap();
-    let img = w
-        .add_channel(&spec::<Image>("/coax/camera/nir/image_raw"))
-        .unwrap();
+    let img = w.add_channel(&spec::<Image>("/coax/camera/nir/image_raw")).unwrap();
     let pts = w.add_channel(&spec::<PointCloud2>("/coax/points")).unwrap();
     let mut out = Vec::new();
     for i in 0..n {
@@ -131,36 +123,19 @@ fn read_all(r: &BagReader, f: &MessageFilter) -> Result<Vec<Expect>, BagError> {
 }
 
 fn small_chunks() -> WriterOptions {
-    WriterOptions {
-        chunk_size_bytes: 8 * 1024,
-        ..WriterOptions::default()
-    }
+    WriterOptions { chunk_size_bytes: 8 * 1024, ..WriterOptions::default() }
 }
 
 #[test]
 fn round_trip_preserves_every_message_in_order() {
     for compression in [
         Compression::None,
-        Compression::Zstd {
-            level: 1,
-            threads: 0,
-        },
-        Compression::Zstd {
-            level: -3,
-            threads: 2,
-        },
+        Compression::Zstd { level: 1, threads: 0 },
+        Compression::Zstd { level: -3, threads: 2 },
     ] {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("rt.mcap");
-        let written = write_bag(
-            &path,
-            40,
-            3000,
-            WriterOptions {
-                compression,
-                ..small_chunks()
-            },
-        );
+        let written = write_bag(&path, 40, 3000, WriterOptions { compression, ..small_chunks() });
         let r = BagReader::open(&path).unwrap();
         let got = read_all(&r, &MessageFilter::default()).unwrap();
         assert_eq!(got, written, "{compression:?}");
@@ -169,10 +144,7 @@ fn round_trip_preserves_every_message_in_order() {
         let img = ch.iter().find(|c| c.topic.ends_with("image_raw")).unwrap();
         assert_eq!(img.type_name, "sensor_msgs/msg/Image");
         assert_eq!(img.schema_text, Image::type_info().schema_text);
-        assert_eq!(
-            img.type_hash.as_deref(),
-            Some(Image::type_info().type_hash.as_str())
-        );
+        assert_eq!(img.type_hash.as_deref(), Some(Image::type_info().type_hash.as_str()));
     }
 }
 
@@ -193,26 +165,11 @@ fn summary_gives_counts_rates_and_chunks() {
     assert_eq!(info.end_ns, Some(T0_NS + 40 * 100_000_000 + 1_000));
     assert_eq!(info.duration_ns, 4_000_001_000);
     assert_eq!(info.compression, vec!["zstd".to_string()]);
-    assert_eq!(
-        info.file_size_bytes,
-        std::fs::metadata(&path).unwrap().len()
-    );
-    let img = info
-        .topics
-        .iter()
-        .find(|t| t.topic.ends_with("image_raw"))
-        .unwrap();
+    assert_eq!(info.file_size_bytes, std::fs::metadata(&path).unwrap().len());
+    let img = info.topics.iter().find(|t| t.topic.ends_with("image_raw")).unwrap();
     assert_eq!(img.message_count, 41);
-    assert!(
-        (img.rate_hz.unwrap() - 10.0).abs() < 1e-9,
-        "{:?}",
-        img.rate_hz
-    );
-    let pts = info
-        .topics
-        .iter()
-        .find(|t| t.topic == "/coax/points")
-        .unwrap();
+    assert!((img.rate_hz.unwrap() - 10.0).abs() < 1e-9, "{:?}", img.rate_hz);
+    let pts = info.topics.iter().find(|t| t.topic == "/coax/points").unwrap();
     assert_eq!(pts.message_count, 11);
     assert_eq!(pts.first_ns, Some(T0_NS + 1_000));
     assert_eq!(pts.last_ns, Some(T0_NS + 40 * 100_000_000 + 1_000));
@@ -221,21 +178,12 @@ fn summary_gives_counts_rates_and_chunks() {
     let bytes = std::fs::read(&path).unwrap();
     let s = mcap::Summary::read(&bytes).unwrap().unwrap();
     assert_eq!(info.chunk_count, s.chunk_indexes.len() as u64);
-    assert!(
-        info.chunk_count > 10,
-        "small chunks expected, got {}",
-        info.chunk_count
-    );
+    assert!(info.chunk_count > 10, "small chunks expected, got {}", info.chunk_count);
     // A linear scan of the same file must agree with the summary.
-    let scanned = BagReader::open_with(
-        &path,
-        &ReadOptions {
-            mode: OpenMode::Recover,
-            ..ReadOptions::default()
-        },
-    )
-    .unwrap()
-    .info();
+    let scanned =
+        BagReader::open_with(&path, &ReadOptions { mode: OpenMode::Recover, ..ReadOptions::default() })
+            .unwrap()
+            .info();
     assert_eq!(scanned.index_source, IndexSource::LinearScan);
     assert_eq!(scanned.topics, info.topics);
     assert_eq!(scanned.chunk_count, info.chunk_count);
@@ -246,15 +194,7 @@ fn summary_gives_counts_rates_and_chunks() {
 fn uncompressed_option_writes_plain_chunks() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("n.mcap");
-    write_bag(
-        &path,
-        8,
-        1000,
-        WriterOptions {
-            compression: Compression::None,
-            ..small_chunks()
-        },
-    );
+    write_bag(&path, 8, 1000, WriterOptions { compression: Compression::None, ..small_chunks() });
     let info = BagReader::open(&path).unwrap().info();
     assert_eq!(info.compression, vec![String::new()]);
 }
@@ -274,19 +214,14 @@ fn file_follows_ros2_profile() {
     for rec in mcap::read::ChunkFlattener::new(&bytes).unwrap() {
         match rec.unwrap() {
             mcap::records::Record::Header(h) => header = Some(h),
-            mcap::records::Record::Schema { header, data } => {
-                schemas.push((header, data.into_owned()))
-            }
+            mcap::records::Record::Schema { header, data } => schemas.push((header, data.into_owned())),
             mcap::records::Record::Channel(c) => channels.push(c),
             _ => {}
         }
     }
     let header = header.unwrap();
     assert_eq!(header.profile, "ros2");
-    assert_eq!(
-        header.library,
-        format!("coax {}", env!("CARGO_PKG_VERSION"))
-    );
+    assert_eq!(header.library, format!("coax {}", env!("CARGO_PKG_VERSION")));
     assert!(!schemas.is_empty());
     for (h, data) in &schemas {
         assert_eq!(h.encoding, "ros2msg");
@@ -340,14 +275,7 @@ fn chunk_ends(bytes: &[u8]) -> Vec<(u64, u64)> {
 }
 
 fn recover(path: &Path) -> BagReader {
-    BagReader::open_with(
-        path,
-        &ReadOptions {
-            mode: OpenMode::Recover,
-            ..ReadOptions::default()
-        },
-    )
-    .unwrap()
+    BagReader::open_with(path, &ReadOptions { mode: OpenMode::Recover, ..ReadOptions::default() }).unwrap()
 }
 
 #[test]
@@ -369,42 +297,28 @@ fn truncation_at_many_offsets_recovers_every_complete_chunk() {
         // Strict refuses with an offset-naming error, never a panic.
         let e = BagReader::open(&cut_path).unwrap_err();
         let off = e.offset().unwrap_or_else(|| panic!("cut {cut}: {e}"));
-        assert!(
-            off <= cut as u64,
-            "cut {cut}: offset {off} beyond file: {e}"
-        );
+        assert!(off <= cut as u64, "cut {cut}: offset {off} beyond file: {e}");
         if cut < 8 + 9 {
             continue; // not even a header: recovery has nothing to stand on
         }
         let r = recover(&cut_path);
         let expected_chunks = ends.iter().filter(|(e, _)| *e <= cut as u64).count();
-        let expected_msgs: u64 = ends
-            .iter()
-            .filter(|(e, _)| *e <= cut as u64)
-            .map(|x| x.1)
-            .sum();
+        let expected_msgs: u64 = ends.iter().filter(|(e, _)| *e <= cut as u64).map(|x| x.1).sum();
         let info = r.info();
         assert!(info.recovered);
         assert_eq!(info.chunk_count as usize, expected_chunks, "cut {cut}");
         assert_eq!(info.message_count, expected_msgs, "cut {cut}");
         let rep = info.recovery.unwrap();
-        let stop = rep
-            .stopped_at
-            .unwrap_or_else(|| panic!("cut {cut} reported complete"));
+        let stop = rep.stopped_at.unwrap_or_else(|| panic!("cut {cut} reported complete"));
         assert!(stop.offset <= cut as u64, "cut {cut}: {stop:?}");
         // The messages recovered are exactly the first ones written.
         let got = read_all(&r, &MessageFilter::default()).unwrap();
         assert_eq!(got.len() as u64, expected_msgs);
         assert_eq!(got[..], written[..got.len()], "cut {cut}");
         // Auto falls back to the same recovery.
-        let auto = BagReader::open_with(
-            &cut_path,
-            &ReadOptions {
-                mode: OpenMode::Auto,
-                ..ReadOptions::default()
-            },
-        )
-        .unwrap();
+        let auto =
+            BagReader::open_with(&cut_path, &ReadOptions { mode: OpenMode::Auto, ..ReadOptions::default() })
+                .unwrap();
         assert_eq!(auto.info().message_count, expected_msgs);
     }
 }
@@ -419,18 +333,14 @@ fn unfinished_writer_leaves_closed_chunks_readable() {
         WriterOptions {
             chunk_size_bytes: 1 << 30, // only the age limit closes chunks here
             max_chunk_age_ns: 1_000_000_000,
-            compression: Compression::Zstd {
-                level: 1,
-                threads: 0,
-            },
+            compression: Compression::Zstd { level: 1, threads: 0 },
         },
     )
     .unwrap();
     let ch = w.add_channel(&spec::<PointCloud2>("/coax/points")).unwrap();
     // 25 messages at 10 Hz: chunks close at t = 1.0 s and 2.0 s; 0.4 s stay open.
     for i in 0..25u64 {
-        w.write(ch, i as u32 + 1, T0_NS + i * 100_000_000, 0, &cloud_msg(i))
-            .unwrap();
+        w.write(ch, i as u32 + 1, T0_NS + i * 100_000_000, 0, &cloud_msg(i)).unwrap();
     }
     assert_eq!(w.stats().chunks_closed, 2);
     let snapshot = std::fs::read(&path).unwrap();
@@ -440,10 +350,7 @@ fn unfinished_writer_leaves_closed_chunks_readable() {
     let info = r.info();
     assert_eq!(info.chunk_count, 2);
     assert_eq!(info.message_count, 20);
-    let seqs: Vec<u32> = r
-        .messages(&MessageFilter::default())
-        .map(|m| m.unwrap().sequence)
-        .collect();
+    let seqs: Vec<u32> = r.messages(&MessageFilter::default()).map(|m| m.unwrap().sequence).collect();
     assert_eq!(seqs, (1..=20).collect::<Vec<_>>());
     // The timer path closes a chunk on a quiet topic.
     assert!(!w.flush_if_older(T0_NS + 2_500_000_000).unwrap());
@@ -466,19 +373,13 @@ fn kill9_child_writer_helper() {
     let Ok(path) = std::env::var(CHILD_ENV) else {
         return;
     };
-    let mut w = BagWriter::create(
-        &path,
-        WriterOptions {
-            chunk_size_bytes: 64 * 1024,
-            ..WriterOptions::default()
-        },
-    )
-    .unwrap();
+    let mut w =
+        BagWriter::create(&path, WriterOptions { chunk_size_bytes: 64 * 1024, ..WriterOptions::default() })
+            .unwrap();
     let ch = w.add_channel(&spec::<PointCloud2>("/coax/points")).unwrap();
     let mut i = 0u64;
     loop {
-        w.write(ch, i as u32 + 1, T0_NS + i * 1_000_000, 0, &cloud_msg(i))
-            .unwrap();
+        w.write(ch, i as u32 + 1, T0_NS + i * 1_000_000, 0, &cloud_msg(i)).unwrap();
         i += 1;
         if i.is_multiple_of(1000) {
             std::thread::sleep(std::time::Duration::from_millis(1));
@@ -498,29 +399,20 @@ fn real_kill9_leaves_recoverable_file() {
         .unwrap();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     while std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0) < 2_000_000 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "child wrote too little"
-        );
+        assert!(std::time::Instant::now() < deadline, "child wrote too little");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     child.kill().unwrap(); // SIGKILL on unix
     child.wait().unwrap();
     let e = BagReader::open(&path).unwrap_err();
-    assert!(
-        matches!(e, BagError::Truncated { .. } | BagError::Corrupt { .. }),
-        "{e}"
-    );
+    assert!(matches!(e, BagError::Truncated { .. } | BagError::Corrupt { .. }), "{e}");
     let r = recover(&path);
     let info = r.info();
     assert!(info.chunk_count >= 2, "{info}");
     let rep = info.recovery.clone().unwrap();
     assert!(rep.stopped_at.is_some());
     assert!(rep.skipped_chunks.is_empty(), "{rep:?}");
-    let seqs: Vec<u32> = r
-        .messages(&MessageFilter::default())
-        .map(|m| m.unwrap().sequence)
-        .collect();
+    let seqs: Vec<u32> = r.messages(&MessageFilter::default()).map(|m| m.unwrap().sequence).collect();
     assert_eq!(seqs.len() as u64, info.message_count);
     assert_eq!(seqs, (1..=seqs.len() as u32).collect::<Vec<_>>());
 }
@@ -588,10 +480,7 @@ fn corrupted_bytes_name_the_offset() {
 
 fn open_all_modes_and_read(path: &Path) {
     for mode in [OpenMode::Strict, OpenMode::Recover, OpenMode::Auto] {
-        let opts = ReadOptions {
-            mode,
-            max_chunk_bytes: 16 << 20,
-        };
+        let opts = ReadOptions { mode, max_chunk_bytes: 16 << 20 };
         match BagReader::open_with(path, &opts) {
             Ok(r) => {
                 let _ = r.info().to_string();
@@ -615,8 +504,7 @@ mod proptests {
         let mut w = BagWriter::new(Cursor::new(Vec::new()), "mem", small_chunks()).unwrap();
         let ch = w.add_channel(&spec::<PointCloud2>("/coax/points")).unwrap();
         for i in 0..40u64 {
-            w.write(ch, i as u32, T0_NS + i, T0_NS + i, &cloud_msg(i))
-                .unwrap();
+            w.write(ch, i as u32, T0_NS + i, T0_NS + i, &cloud_msg(i)).unwrap();
         }
         w.finish().unwrap().into_inner()
     }
@@ -675,11 +563,9 @@ fn recorder_creates_channels_on_first_sight() {
     rec.set_topic_qos("/b", QosProfile::sensor_data());
     let p = cloud_msg(1);
     for i in 0..10u64 {
-        rec.record(&sample("/a", &p, T0_NS + i * 1000, i as i64 + 1))
-            .unwrap();
+        rec.record(&sample("/a", &p, T0_NS + i * 1000, i as i64 + 1)).unwrap();
         if i.is_multiple_of(2) {
-            rec.record(&sample("/b", &p, T0_NS + i * 1000 + 1, i as i64 / 2 + 1))
-                .unwrap();
+            rec.record(&sample("/b", &p, T0_NS + i * 1000 + 1, i as i64 / 2 + 1)).unwrap();
         }
     }
     // Same topic, different type: a second channel, not mislabelled data.
@@ -702,22 +588,12 @@ fn recorder_creates_channels_on_first_sight() {
     assert_eq!(info.message_count, 16);
     let b = r.channels().find(|c| c.topic == "/b").unwrap();
     assert!(b.metadata["offered_qos_profiles"].contains("best_effort"));
-    let first = r
-        .messages(&MessageFilter::default())
-        .next()
-        .unwrap()
-        .unwrap();
+    let first = r.messages(&MessageFilter::default()).next().unwrap().unwrap();
     assert_eq!(first.publish_time_ns, T0_NS - 10);
     assert_eq!(first.sequence, 1);
-    let types: Vec<_> = info
-        .topics
-        .iter()
-        .filter(|t| t.topic == "/a")
-        .map(|t| t.type_name.as_str())
-        .collect();
-    assert!(
-        types.contains(&"sensor_msgs/msg/Image") && types.contains(&"sensor_msgs/msg/PointCloud2")
-    );
+    let types: Vec<_> =
+        info.topics.iter().filter(|t| t.topic == "/a").map(|t| t.type_name.as_str()).collect();
+    assert!(types.contains(&"sensor_msgs/msg/Image") && types.contains(&"sensor_msgs/msg/PointCloud2"));
 }
 
 #[test]
@@ -728,16 +604,8 @@ fn player_plans_relative_timing_windows_and_loops() {
     let r = BagReader::open(&path).unwrap();
 
     // rate 2: delays are bag offsets halved.
-    let ev: Vec<_> = plan(
-        &r,
-        &PlayOptions {
-            rate: 2.0,
-            ..PlayOptions::default()
-        },
-    )
-    .unwrap()
-    .map(|e| e.unwrap())
-    .collect();
+    let ev: Vec<_> =
+        plan(&r, &PlayOptions { rate: 2.0, ..PlayOptions::default() }).unwrap().map(|e| e.unwrap()).collect();
     assert_eq!(ev.len(), written.len());
     for (e, w) in ev.iter().zip(&written) {
         assert_eq!(e.delay_ns, (w.log_ns - T0_NS) / 2);
@@ -784,27 +652,11 @@ fn player_plans_relative_timing_windows_and_loops() {
     assert_eq!(ev[44].delay_ns, 4_000_000_000 + 400_000_000);
 
     for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-        let e = plan(
-            &r,
-            &PlayOptions {
-                rate: bad,
-                ..PlayOptions::default()
-            },
-        );
-        assert!(matches!(
-            e,
-            Err(BagError::InvalidOption { name: "rate", .. })
-        ));
+        let e = plan(&r, &PlayOptions { rate: bad, ..PlayOptions::default() });
+        assert!(matches!(e, Err(BagError::InvalidOption { name: "rate", .. })));
     }
     // An empty window ends (even with loop) instead of spinning.
-    let mut p = plan(
-        &r,
-        &PlayOptions {
-            start_s: 100.0,
-            loop_playback: true,
-            ..PlayOptions::default()
-        },
-    )
-    .unwrap();
+    let mut p =
+        plan(&r, &PlayOptions { start_s: 100.0, loop_playback: true, ..PlayOptions::default() }).unwrap();
     assert!(p.next().is_none());
 }

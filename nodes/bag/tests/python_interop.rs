@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use coax_bag::{
-    BagReader, BagWriter, ChannelSpec, Compression, MessageFilter, PlayOptions, QosProfile,
-    WriterOptions, plan,
+    BagReader, BagWriter, ChannelSpec, Compression, MessageFilter, PlayOptions, QosProfile, WriterOptions,
+    plan,
 };
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::sensor_msgs::{Image, PointCloud2, PointField};
@@ -48,20 +48,12 @@ fn run_py(args: &[&std::ffi::OsStr]) -> String {
     let out = Command::new(python()).args(args).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        out.status.success(),
-        "python {:?} failed ({}):\n{stdout}\n{stderr}",
-        args,
-        out.status
-    );
+    assert!(out.status.success(), "python {:?} failed ({}):\n{stdout}\n{stderr}", args, out.status);
     stdout
 }
 
 fn sha(b: &[u8]) -> String {
-    Sha256::digest(b)
-        .iter()
-        .map(|x| format!("{x:02x}"))
-        .collect()
+    Sha256::digest(b).iter().map(|x| format!("{x:02x}")).collect()
 }
 
 fn spec<M: RosMessage>(topic: &str) -> ChannelSpec {
@@ -82,26 +74,16 @@ const T0_NS: u64 = 1_700_000_000_000_000_000;
 fn write_coax_bag(path: &Path, compression: Compression) -> Value {
     let mut w = BagWriter::create(
         path,
-        WriterOptions {
-            chunk_size_bytes: 16 * 1024,
-            compression,
-            ..WriterOptions::default()
-        },
+        WriterOptions { chunk_size_bytes: 16 * 1024, compression, ..WriterOptions::default() },
     )
     .unwrap();
-    let img_ch = w
-        .add_channel(&spec::<Image>("/coax/camera/nir/image_raw"))
-        .unwrap();
+    let img_ch = w.add_channel(&spec::<Image>("/coax/camera/nir/image_raw")).unwrap();
     let pts_ch = w.add_channel(&spec::<PointCloud2>("/coax/points")).unwrap();
-    let raw_ch = w
-        .add_channel(&spec::<RawFrame>("/coax/camera/raw"))
-        .unwrap();
+    let raw_ch = w.add_channel(&spec::<RawFrame>("/coax/camera/raw")).unwrap();
     let (mut imgs, mut clouds, mut raws) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..12u64 {
         let t = T0_NS + i * 33_000_000;
-        let data: Vec<u8> = (0..64 * 48u32)
-            .map(|k| (k * 7 + i as u32 * 13) as u8)
-            .collect();
+        let data: Vec<u8> = (0..64 * 48u32).map(|k| (k * 7 + i as u32 * 13) as u8).collect();
         let img = Image {
             header: Header::new(t, "coax_optical_frame"),
             height: 48,
@@ -127,12 +109,7 @@ fn write_coax_bag(path: &Path, compression: Compression) -> Value {
             fields: ["x", "y", "z"]
                 .iter()
                 .enumerate()
-                .map(|(k, c)| PointField {
-                    name: (*c).into(),
-                    offset: 4 * k as u32,
-                    datatype: 7,
-                    count: 1,
-                })
+                .map(|(k, c)| PointField { name: (*c).into(), offset: 4 * k as u32, datatype: 7, count: 1 })
                 .collect(),
             is_bigendian: false,
             point_step: 12,
@@ -140,12 +117,9 @@ fn write_coax_bag(path: &Path, compression: Compression) -> Value {
             data: pdata.clone(),
             is_dense: true,
         };
-        w.write(pts_ch, i as u32 + 1, t + 1000, t, &encode(&pc))
-            .unwrap();
-        clouds.push(
-            json!({"header.frame_id": format!("f{}", "x".repeat(i as usize)),
-                           "width": n, "fields.2.name": "z", "data": {"sha256": sha(&pdata)}}),
-        );
+        w.write(pts_ch, i as u32 + 1, t + 1000, t, &encode(&pc)).unwrap();
+        clouds.push(json!({"header.frame_id": format!("f{}", "x".repeat(i as usize)),
+                           "width": n, "fields.2.name": "z", "data": {"sha256": sha(&pdata)}}));
         if i.is_multiple_of(3) {
             let mosaic: Vec<u8> = (0..16 * 8 * 2u32).map(|k| (k ^ i as u32) as u8).collect();
             let rf = RawFrame {
@@ -154,11 +128,7 @@ fn write_coax_bag(path: &Path, compression: Compression) -> Value {
                 subrange: (i % 4) as u8,
                 lens_power_dpt: 1.25 * i as f64,
                 lens_settled: i.is_multiple_of(2),
-                pattern_id: if i == 0 {
-                    RawFrame::PATTERN_DARK
-                } else {
-                    i as u16
-                },
+                pattern_id: if i == 0 { RawFrame::PATTERN_DARK } else { i as u16 },
                 pattern_shift: 1,
                 exposure_us: 500.0,
                 mosaic: "RGBN".into(),
@@ -173,8 +143,7 @@ fn write_coax_bag(path: &Path, compression: Compression) -> Value {
                     data: mosaic.clone(),
                 },
             };
-            w.write(raw_ch, i as u32 / 3 + 1, t + 2000, t, &encode(&rf))
-                .unwrap();
+            w.write(raw_ch, i as u32 / 3 + 1, t + 2000, t, &encode(&rf)).unwrap();
             raws.push(json!({"sequence": i, "lens_power_dpt": 1.25 * i as f64,
                              "pattern_id": rf.pattern_id, "mosaic": "RGBN",
                              "image.encoding": "mono16", "image.data": {"sha256": sha(&mosaic)}}));
@@ -200,16 +169,9 @@ fn python_readers_decode_coax_bags() {
     let dir = tempfile::tempdir().unwrap();
     let script = workspace().join("tests/python/bag_read_check.py");
     let msg_dir = workspace().join("msgs/ros2/coax_msgs/msg");
-    for (name, compression) in [
-        (
-            "zstd",
-            Compression::Zstd {
-                level: 1,
-                threads: 0,
-            },
-        ),
-        ("none", Compression::None),
-    ] {
+    for (name, compression) in
+        [("zstd", Compression::Zstd { level: 1, threads: 0 }), ("none", Compression::None)]
+    {
         let bag = dir.path().join(format!("coax_{name}.mcap"));
         let expect = write_coax_bag(&bag, compression);
         let expect_path = dir.path().join(format!("expect_{name}.json"));
@@ -223,10 +185,7 @@ fn python_readers_decode_coax_bags() {
             msg_dir.as_os_str(),
         ]);
         assert!(out.contains("all checks passed"), "{out}");
-        assert!(
-            out.contains("rosbags: read 28 messages on 3 topics"),
-            "{out}"
-        );
+        assert!(out.contains("rosbags: read 28 messages on 3 topics"), "{out}");
     }
 }
 
@@ -254,8 +213,7 @@ fn coax_reads_bags_from_python_writers() {
     let script = workspace().join("tests/python/bag_write_fixture.py");
     run_py(&[script.as_os_str(), dir.path().as_os_str()]);
     let manifest: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("manifest.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("manifest.json")).unwrap()).unwrap();
     for (writer, expect_compression) in [("python_mcap", "zstd"), ("rosbags", "")] {
         let m = &manifest[writer];
         let path = dir.path().join(m["file"].as_str().unwrap());
@@ -267,44 +225,26 @@ fn coax_reads_bags_from_python_writers() {
         }
         let info = r.info();
         assert_eq!(info.profile, "ros2", "{writer}");
-        assert_eq!(
-            info.compression,
-            vec![expect_compression.to_string()],
-            "{writer}"
-        );
+        assert_eq!(info.compression, vec![expect_compression.to_string()], "{writer}");
         let topics = m["topics"].as_object().unwrap();
         assert_eq!(info.topics.len(), topics.len(), "{writer}");
         for (topic, t) in topics {
             let ti = info.topics.iter().find(|x| &x.topic == topic).unwrap();
-            assert_eq!(
-                ti.type_name,
-                t["type"].as_str().unwrap(),
-                "{writer} {topic}"
-            );
+            assert_eq!(ti.type_name, t["type"].as_str().unwrap(), "{writer} {topic}");
             assert_eq!(ti.schema_encoding, "ros2msg");
             assert_eq!(ti.message_encoding, "cdr");
-            assert_eq!(
-                ti.type_hash, None,
-                "{writer}: these writers store no topic_type_hash"
-            );
+            assert_eq!(ti.type_hash, None, "{writer}: these writers store no topic_type_hash");
             let want = t["messages"].as_array().unwrap();
             assert_eq!(ti.message_count, want.len() as u64);
             let got: Vec<_> = r
-                .messages(&MessageFilter {
-                    topics: vec![topic.clone()],
-                    ..MessageFilter::default()
-                })
+                .messages(&MessageFilter { topics: vec![topic.clone()], ..MessageFilter::default() })
                 .map(|m| m.unwrap())
                 .collect();
             assert_eq!(got.len(), want.len());
             for (g, w) in got.iter().zip(want) {
                 assert_eq!(g.log_time_ns, w["log_time_ns"].as_u64().unwrap());
                 assert_eq!(g.sequence as u64, w["sequence"].as_u64().unwrap());
-                assert_eq!(
-                    sha(&g.data),
-                    w["sha256"].as_str().unwrap(),
-                    "{writer} {topic}"
-                );
+                assert_eq!(sha(&g.data), w["sha256"].as_str().unwrap(), "{writer} {topic}");
                 let (frame_id, width) = match ti.type_name.as_str() {
                     "sensor_msgs/msg/PointCloud2" => {
                         let pc = decode::<PointCloud2>(&g.data).unwrap();
@@ -320,10 +260,7 @@ fn coax_reads_bags_from_python_writers() {
             }
         }
         // Play accepts it: every message, relative timing from the first one.
-        let ev: Vec<_> = plan(&r, &PlayOptions::default())
-            .unwrap()
-            .map(|e| e.unwrap())
-            .collect();
+        let ev: Vec<_> = plan(&r, &PlayOptions::default()).unwrap().map(|e| e.unwrap()).collect();
         assert_eq!(ev.len() as u64, info.message_count);
         assert_eq!(ev[0].delay_ns, 0);
         let t0 = ev[0].log_time_ns;

@@ -8,7 +8,7 @@
 
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
 use crate::error::DepthError;
-use crate::linalg::{idx, invert_symmetric, packed_len};
+use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
@@ -525,11 +525,11 @@ impl Estimator {
                     sat += 1.0;
                 }
             }
-            let Some(gi) = invert_symmetric(&g, 3) else {
+            let Some(gi) = invert_sym3(&g) else {
                 out[2][px] = f64::NAN;
                 continue;
             };
-            let beta: Vec<f64> = (0..3).map(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum()).collect();
+            let beta: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum());
             let rss = (s2 - (0..3).map(|r| beta[r] * b[r]).sum::<f64>()).max(0.0);
             let var = noise.variance(beta[0] * f64::from(bases[0].planes[0][px]));
             out[0][px] = beta[1];

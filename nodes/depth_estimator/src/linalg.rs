@@ -55,3 +55,40 @@ pub fn invert_symmetric(packed: &[f64], p: usize) -> Option<Vec<f64>> {
     }
     Some(out)
 }
+
+/// Closed-form inverse of a symmetric 3 × 3 matrix in packed storage (no allocation: this runs
+/// once per pixel in multi-shot mode). `None` when (near-)singular.
+pub fn invert_sym3(g: &[f64; 6]) -> Option<[f64; 6]> {
+    // packed: [a00, a01, a11, a02, a12, a22]
+    let (a, b, d, c, e, f) = (g[0], g[1], g[2], g[3], g[4], g[5]);
+    let c00 = d * f - e * e;
+    let c01 = c * e - b * f;
+    let c02 = b * e - c * d;
+    let det = a * c00 + b * c01 + c * c02;
+    let scale = a.abs().max(d.abs()).max(f.abs());
+    if !(det.abs() > 1e-12 * scale * scale * scale) {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let c11 = a * f - c * c;
+    let c12 = b * c - a * e;
+    let c22 = a * d - b * b;
+    Some([c00 * inv, c01 * inv, c11 * inv, c02 * inv, c12 * inv, c22 * inv])
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn closed_form_matches_gauss_jordan() {
+        let g = [4.0, 1.0, 3.0, 0.5, -0.2, 2.0];
+        let a = invert_sym3(&g).unwrap();
+        let b = invert_symmetric(&g, 3).unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-12, "{x} {y}");
+        }
+        assert!(invert_sym3(&[1.0, 1.0, 1.0, 1.0, 1.0, 1.0]).is_none());
+    }
+}

@@ -57,31 +57,20 @@ impl Default for CommonArgs {
 impl CommonArgs {
     /// The domain id: `--domain-id`, else `ROS_DOMAIN_ID`, else 0.
     pub fn domain_id(&self) -> Result<u32, WireError> {
-        resolve_domain_id(
-            self.domain_id,
-            std::env::var("ROS_DOMAIN_ID").ok().as_deref(),
-        )
+        resolve_domain_id(self.domain_id, std::env::var("ROS_DOMAIN_ID").ok().as_deref())
     }
 
     /// The zenoh session config these arguments describe.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, WireError> {
         let mut cfg = match &self.zenoh_config {
-            Some(path) => {
-                zenoh::Config::from_file(path).map_err(|source| WireError::ConfigFile {
-                    path: path.clone(),
-                    source,
-                })?
-            }
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|source| WireError::ConfigFile { path: path.clone(), source })?,
             None => {
                 let mut cfg = zenoh::Config::default();
                 insert(&mut cfg, "mode", "\"peer\"".into())?;
                 insert(&mut cfg, "scouting/multicast/enabled", "false".into())?;
                 if self.listen.is_empty() {
-                    insert(
-                        &mut cfg,
-                        "listen/endpoints",
-                        json_list(&[DEFAULT_LISTEN.to_owned()]),
-                    )?;
+                    insert(&mut cfg, "listen/endpoints", json_list(&[DEFAULT_LISTEN.to_owned()]))?;
                 }
                 cfg
             }
@@ -107,9 +96,7 @@ pub fn resolve_domain_id(flag: Option<u32>, env: Option<&str>) -> Result<u32, Wi
     }
     match env.map(str::trim) {
         None | Some("") => Ok(0),
-        Some(v) => v.parse::<u32>().map_err(|_| WireError::BadDomainId {
-            value: v.to_owned(),
-        }),
+        Some(v) => v.parse::<u32>().map_err(|_| WireError::BadDomainId { value: v.to_owned() }),
     }
 }
 
@@ -119,8 +106,7 @@ fn json_list(items: &[String]) -> String {
 }
 
 fn insert(cfg: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), WireError> {
-    cfg.insert_json5(key, &value)
-        .map_err(|source| WireError::Config { key, value, source })
+    cfg.insert_json5(key, &value).map_err(|source| WireError::Config { key, value, source })
 }
 
 #[cfg(test)]
@@ -136,9 +122,7 @@ mod tests {
     }
 
     fn parse(args: &[&str]) -> CommonArgs {
-        Cli::try_parse_from(std::iter::once("node").chain(args.iter().copied()))
-            .unwrap()
-            .common
+        Cli::try_parse_from(std::iter::once("node").chain(args.iter().copied())).unwrap().common
     }
 
     fn get(cfg: &zenoh::Config, key: &str) -> serde_json::Value {
@@ -152,10 +136,7 @@ mod tests {
         let cfg = args.zenoh_config().unwrap();
         assert_eq!(get(&cfg, "mode"), "peer");
         assert_eq!(get(&cfg, "scouting/multicast/enabled"), false);
-        assert_eq!(
-            get(&cfg, "listen/endpoints"),
-            serde_json::json!(["tcp/127.0.0.1:0"])
-        );
+        assert_eq!(get(&cfg, "listen/endpoints"), serde_json::json!(["tcp/127.0.0.1:0"]));
         assert_eq!(get(&cfg, "connect/endpoints"), serde_json::json!([]));
     }
 
@@ -183,23 +164,14 @@ mod tests {
             get(&cfg, "connect/endpoints"),
             serde_json::json!(["tcp/127.0.0.1:7447", "tcp/10.0.0.2:7447"])
         );
-        assert_eq!(
-            get(&cfg, "listen/endpoints"),
-            serde_json::json!(["tcp/0.0.0.0:7448"])
-        );
+        assert_eq!(get(&cfg, "listen/endpoints"), serde_json::json!(["tcp/0.0.0.0:7448"]));
         assert_eq!(get(&cfg, "scouting/multicast/enabled"), true);
     }
 
     #[test]
     fn bad_endpoint_is_a_config_error() {
         let args = parse(&["--connect", "not an endpoint"]);
-        assert!(matches!(
-            args.zenoh_config(),
-            Err(WireError::Config {
-                key: "connect/endpoints",
-                ..
-            })
-        ));
+        assert!(matches!(args.zenoh_config(), Err(WireError::Config { key: "connect/endpoints", .. })));
     }
 
     #[test]
@@ -207,35 +179,24 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("coax-wire-args-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("zenoh.json5");
-        std::fs::write(&path, "{ mode: \"client\", connect: { endpoints: [\"tcp/192.168.1.10:7447\"] }, // comment\n }").unwrap();
-        let args = CommonArgs {
-            zenoh_config: Some(path.clone()),
-            ..CommonArgs::default()
-        };
+        std::fs::write(
+            &path,
+            "{ mode: \"client\", connect: { endpoints: [\"tcp/192.168.1.10:7447\"] }, // comment\n }",
+        )
+        .unwrap();
+        let args = CommonArgs { zenoh_config: Some(path.clone()), ..CommonArgs::default() };
         let cfg = args.zenoh_config().unwrap();
         assert_eq!(get(&cfg, "mode"), "client");
-        assert_eq!(
-            get(&cfg, "connect/endpoints"),
-            serde_json::json!(["tcp/192.168.1.10:7447"])
-        );
-        let args = CommonArgs {
-            connect: vec!["tcp/127.0.0.1:9000".into()],
-            ..args
-        };
+        assert_eq!(get(&cfg, "connect/endpoints"), serde_json::json!(["tcp/192.168.1.10:7447"]));
+        let args = CommonArgs { connect: vec!["tcp/127.0.0.1:9000".into()], ..args };
         assert_eq!(
             get(&args.zenoh_config().unwrap(), "connect/endpoints"),
             serde_json::json!(["tcp/127.0.0.1:9000"])
         );
         std::fs::remove_dir_all(&dir).unwrap();
 
-        let missing = CommonArgs {
-            zenoh_config: Some(dir.join("missing.json5")),
-            ..CommonArgs::default()
-        };
-        assert!(matches!(
-            missing.zenoh_config(),
-            Err(WireError::ConfigFile { .. })
-        ));
+        let missing = CommonArgs { zenoh_config: Some(dir.join("missing.json5")), ..CommonArgs::default() };
+        assert!(matches!(missing.zenoh_config(), Err(WireError::ConfigFile { .. })));
     }
 
     #[test]
@@ -244,13 +205,7 @@ mod tests {
         assert_eq!(resolve_domain_id(None, Some("")).unwrap(), 0);
         assert_eq!(resolve_domain_id(None, Some("42")).unwrap(), 42);
         assert_eq!(resolve_domain_id(Some(3), Some("42")).unwrap(), 3);
-        assert!(matches!(
-            resolve_domain_id(None, Some("x1")),
-            Err(WireError::BadDomainId { .. })
-        ));
-        assert!(matches!(
-            resolve_domain_id(None, Some("-1")),
-            Err(WireError::BadDomainId { .. })
-        ));
+        assert!(matches!(resolve_domain_id(None, Some("x1")), Err(WireError::BadDomainId { .. })));
+        assert!(matches!(resolve_domain_id(None, Some("-1")), Err(WireError::BadDomainId { .. })));
     }
 }

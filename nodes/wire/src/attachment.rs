@@ -63,9 +63,8 @@ impl Attachment {
 
     /// Parse the 33 wire bytes; anything else is an error, never a panic.
     pub fn parse(bytes: &[u8]) -> Result<Self, AttachmentError> {
-        let bytes: &[u8; ATTACHMENT_LEN] = bytes
-            .try_into()
-            .map_err(|_| AttachmentError::WrongLength { len: bytes.len() })?;
+        let bytes: &[u8; ATTACHMENT_LEN] =
+            bytes.try_into().map_err(|_| AttachmentError::WrongLength { len: bytes.len() })?;
         if bytes[16] != GID_LEN as u8 {
             return Err(AttachmentError::BadGidLength { len: bytes[16] });
         }
@@ -101,11 +100,7 @@ mod tests {
 
     #[test]
     fn golden_vector_encodes_and_parses() {
-        let a = Attachment {
-            sequence_number: 7,
-            source_timestamp_ns: GOLDEN_TS_NS,
-            source_gid: [0xAB; 16],
-        };
+        let a = Attachment { sequence_number: 7, source_timestamp_ns: GOLDEN_TS_NS, source_gid: [0xAB; 16] };
         assert_eq!(a.encode(), GOLDEN);
         assert_eq!(Attachment::parse(&GOLDEN).unwrap(), a);
         // the timestamp is a plausible 2023 epoch time, i.e. the vector is what we think it is
@@ -116,11 +111,7 @@ mod tests {
     fn round_trip_extremes() {
         for (seq, ts) in [(1, 0), (i64::MAX, i64::MIN), (-1, 1)] {
             let gid: [u8; 16] = core::array::from_fn(|i| i as u8);
-            let a = Attachment {
-                sequence_number: seq,
-                source_timestamp_ns: ts,
-                source_gid: gid,
-            };
+            let a = Attachment { sequence_number: seq, source_timestamp_ns: ts, source_gid: gid };
             assert_eq!(Attachment::parse(&a.encode()).unwrap(), a);
         }
     }
@@ -129,10 +120,7 @@ mod tests {
     fn rejects_wrong_lengths() {
         for len in [0, 1, 17, 32, 34, 64] {
             let bytes = vec![0x10; len];
-            assert_eq!(
-                Attachment::parse(&bytes),
-                Err(AttachmentError::WrongLength { len })
-            );
+            assert_eq!(Attachment::parse(&bytes), Err(AttachmentError::WrongLength { len }));
         }
     }
 
@@ -141,9 +129,6 @@ mod tests {
         let mut bytes = GOLDEN;
         // 24 would be the pre-Iron RMW_GID_STORAGE_SIZE
         bytes[16] = 24;
-        assert_eq!(
-            Attachment::parse(&bytes),
-            Err(AttachmentError::BadGidLength { len: 24 })
-        );
+        assert_eq!(Attachment::parse(&bytes), Err(AttachmentError::BadGidLength { len: 24 }));
     }
 }

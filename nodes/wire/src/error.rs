@@ -95,10 +95,6 @@ pub enum WireError {
 
 impl WireError {
     pub(crate) fn zenoh(op: &'static str, key: impl Into<String>, source: zenoh::Error) -> Self {
-        Self::Zenoh {
-            op,
-            key: key.into(),
-            source,
-        }
+        Self::Zenoh { op, key: key.into(), source }
     }
 }

@@ -95,11 +95,7 @@ pub struct WarnLimiter {
 impl WarnLimiter {
     /// A limiter admitting one event per `interval`.
     pub fn new(interval: Duration) -> Self {
-        Self {
-            interval,
-            last: None,
-            suppressed: 0,
-        }
+        Self { interval, last: None, suppressed: 0 }
     }
 
     /// `Some(n)` if an event at `now` may be reported (`n` events were suppressed since the last
@@ -128,23 +124,14 @@ pub(crate) struct Gate {
 
 impl Gate {
     pub(crate) fn new(key: String, counters: Arc<Counters>) -> Self {
-        Self {
-            key,
-            counters,
-            limiter: WarnLimiter::new(WARN_INTERVAL),
-        }
+        Self { key, counters, limiter: WarnLimiter::new(WARN_INTERVAL) }
     }
 
     pub(crate) fn accept(&self) {
         self.counters.received.fetch_add(1, Ordering::Relaxed);
     }
 
-    pub(crate) fn drop_sample(
-        &mut self,
-        why: DropReason,
-        sample_key: &str,
-        detail: &dyn std::fmt::Display,
-    ) {
+    pub(crate) fn drop_sample(&mut self, why: DropReason, sample_key: &str, detail: &dyn std::fmt::Display) {
         let counter = match why {
             DropReason::NoAttachment => &self.counters.no_attachment,
             DropReason::BadAttachment => &self.counters.bad_attachment,
@@ -191,9 +178,7 @@ impl<T> Inbox<T> {
 
     fn lock(&self) -> MutexGuard<'_, VecDeque<T>> {
         // a panic while holding this lock cannot leave the deque inconsistent; keep going
-        self.queue
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner())
+        self.queue.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
     pub(crate) fn push(&self, item: T) {
@@ -295,12 +280,7 @@ mod tests {
             std::thread::sleep(Duration::from_millis(50));
             pusher.push(7);
         });
-        assert_eq!(
-            tokio::time::timeout(Duration::from_secs(5), inbox.pop())
-                .await
-                .unwrap(),
-            Some(7)
-        );
+        assert_eq!(tokio::time::timeout(Duration::from_secs(5), inbox.pop()).await.unwrap(), Some(7));
         thread.join().unwrap();
     }
 }

@@ -113,8 +113,7 @@ pub fn gid_from_token(token: &str) -> [u8; GID_LEN] {
 mod tests {
     use super::*;
 
-    const STRING_HASH: &str =
-        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18";
+    const STRING_HASH: &str = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18";
 
     fn listener() -> NodeIdentity {
         NodeIdentity {
@@ -157,14 +156,7 @@ mod tests {
             ..listener()
         };
         assert_eq!(
-            entity_token(
-                &talker,
-                10,
-                EntityKind::Publisher,
-                "/chatter",
-                &string_type(),
-                &Qos::reliable(7)
-            ),
+            entity_token(&talker, 10, EntityKind::Publisher, "/chatter", &string_type(), &Qos::reliable(7)),
             format!(
                 "@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/{STRING_HASH}/::,7:,:,:,,"
             )
@@ -173,11 +165,7 @@ mod tests {
 
     #[test]
     fn namespaces_and_nested_topics_are_mangled() {
-        let node = NodeIdentity {
-            namespace: "/robot1/sensors".into(),
-            name: "coax".into(),
-            ..listener()
-        };
+        let node = NodeIdentity { namespace: "/robot1/sensors".into(), name: "coax".into(), ..listener() };
         let token = entity_token(
             &node,
             3,
@@ -204,24 +192,11 @@ mod tests {
         let token = node_token(&listener());
         let gid = gid_from_token(&token);
         let h = xxhash_rust::xxh3::xxh3_128(token.as_bytes());
-        assert_eq!(
-            u64::from_le_bytes(gid[..8].try_into().unwrap()),
-            h as u64,
-            "low64 first"
-        );
-        assert_eq!(
-            u64::from_le_bytes(gid[8..].try_into().unwrap()),
-            (h >> 64) as u64
-        );
-        let other = node_token(&NodeIdentity {
-            name: "talker".into(),
-            ..listener()
-        });
+        assert_eq!(u64::from_le_bytes(gid[..8].try_into().unwrap()), h as u64, "low64 first");
+        assert_eq!(u64::from_le_bytes(gid[8..].try_into().unwrap()), (h >> 64) as u64);
+        let other = node_token(&NodeIdentity { name: "talker".into(), ..listener() });
         assert_ne!(gid, gid_from_token(&other));
         // XXH3-128 of the empty input, from the xxHash reference test vectors (seed 0)
-        assert_eq!(
-            xxhash_rust::xxh3::xxh3_128(b""),
-            0x99aa06d3014798d86001c324468d497f
-        );
+        assert_eq!(xxhash_rust::xxh3::xxh3_128(b""), 0x99aa06d3014798d86001c324468d497f);
     }
 }

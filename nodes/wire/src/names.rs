@@ -40,11 +40,7 @@ impl TopicType {
     pub fn new(ros_name: &str, type_hash: &str) -> Result<Self, WireError> {
         let dds_name = dds_name_from_ros(ros_name)?;
         validate_type_hash(type_hash)?;
-        Ok(Self {
-            ros_name: ros_name.to_owned(),
-            dds_name,
-            type_hash: type_hash.to_owned(),
-        })
+        Ok(Self { ros_name: ros_name.to_owned(), dds_name, type_hash: type_hash.to_owned() })
     }
 
     /// Check that the three strings are well formed and agree with each other.
@@ -84,11 +80,7 @@ fn is_token_char(c: char) -> bool {
 }
 
 fn validate_tokens(what: &'static str, name: &str, body: &str) -> Result<(), WireError> {
-    let err = |reason| WireError::InvalidName {
-        what,
-        name: name.to_owned(),
-        reason,
-    };
+    let err = |reason| WireError::InvalidName { what, name: name.to_owned(), reason };
     for token in body.split('/') {
         if token.is_empty() {
             return Err(err("contains an empty token ('//' or a trailing '/')"));
@@ -105,11 +97,7 @@ fn validate_tokens(what: &'static str, name: &str, body: &str) -> Result<(), Wir
 
 /// Validate a node name (`[A-Za-z_][A-Za-z0-9_]*`, at most 255 characters).
 pub fn validate_node_name(name: &str) -> Result<(), WireError> {
-    let err = |reason| WireError::InvalidName {
-        what: "node name",
-        name: name.to_owned(),
-        reason,
-    };
+    let err = |reason| WireError::InvalidName { what: "node name", name: name.to_owned(), reason };
     if name.is_empty() {
         return Err(err("is empty"));
     }
@@ -162,11 +150,7 @@ pub fn fully_qualified_topic(namespace: &str, topic: &str) -> Result<String, Wir
 
 /// `sensor_msgs/msg/Image` → `sensor_msgs::msg::dds_::Image_` (rosidl `_create_type_name`).
 pub fn dds_name_from_ros(ros_name: &str) -> Result<String, WireError> {
-    let err = |reason| WireError::InvalidName {
-        what: "ROS type name",
-        name: ros_name.to_owned(),
-        reason,
-    };
+    let err = |reason| WireError::InvalidName { what: "ROS type name", name: ros_name.to_owned(), reason };
     let parts: Vec<&str> = ros_name.split('/').collect();
     let [pkg, kind, name] = parts.as_slice() else {
         return Err(err("expected <package>/<msg|srv>/<Name>"));
@@ -186,11 +170,7 @@ pub fn dds_name_from_ros(ros_name: &str) -> Result<String, WireError> {
 
 /// `sensor_msgs::msg::dds_::Image_` → `sensor_msgs/msg/Image`.
 pub fn ros_name_from_dds(dds_name: &str) -> Result<String, WireError> {
-    let err = |reason| WireError::InvalidName {
-        what: "DDS type name",
-        name: dds_name.to_owned(),
-        reason,
-    };
+    let err = |reason| WireError::InvalidName { what: "DDS type name", name: dds_name.to_owned(), reason };
     let parts: Vec<&str> = dds_name.split("::").collect();
     let [pkg, kind, "dds_", name] = parts.as_slice() else {
         return Err(err("expected <package>::<msg|srv>::dds_::<Name>_"));
@@ -207,10 +187,7 @@ pub fn ros_name_from_dds(dds_name: &str) -> Result<String, WireError> {
 /// Accept `RIHS01_` + 64 lowercase hex digits (REP-2011).
 pub fn validate_type_hash(hash: &str) -> Result<(), WireError> {
     let ok = hash.strip_prefix("RIHS01_").is_some_and(|hex| {
-        hex.len() == 64
-            && hex
-                .bytes()
-                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+        hex.len() == 64 && hex.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
     });
     if ok {
         Ok(())
@@ -232,33 +209,24 @@ pub fn topic_key(domain_id: u32, topic_fqn: &str, ty: &TopicType) -> String {
 
 /// Parse a data key expression back into domain, topic and type.
 pub fn parse_topic_key(key: &str) -> Result<TopicKey, WireError> {
-    let bad = |reason| WireError::BadTopicKey {
-        key: key.to_owned(),
-        reason,
-    };
+    let bad = |reason| WireError::BadTopicKey { key: key.to_owned(), reason };
     let parts: Vec<&str> = key.split('/').collect();
     if parts.len() < 4 {
         return Err(bad("fewer than 4 '/'-separated chunks"));
     }
-    let domain_id = parts[0]
-        .parse::<u32>()
-        .map_err(|_| bad("first chunk is not a domain id"))?;
+    let domain_id = parts[0].parse::<u32>().map_err(|_| bad("first chunk is not a domain id"))?;
     let type_hash = parts[parts.len() - 1];
     let dds_name = parts[parts.len() - 2];
     let topic = format!("/{}", parts[1..parts.len() - 2].join("/"));
     validate_tokens("topic name", &topic, &topic[1..])
         .map_err(|_| bad("topic part is not a valid ROS topic name"))?;
-    let ros_name = ros_name_from_dds(dds_name)
-        .map_err(|_| bad("second-to-last chunk is not a DDS type name"))?;
+    let ros_name =
+        ros_name_from_dds(dds_name).map_err(|_| bad("second-to-last chunk is not a DDS type name"))?;
     validate_type_hash(type_hash).map_err(|_| bad("last chunk is not an RIHS01 type hash"))?;
     Ok(TopicKey {
         domain_id,
         topic,
-        topic_type: TopicType {
-            ros_name,
-            dds_name: dds_name.to_owned(),
-            type_hash: type_hash.to_owned(),
-        },
+        topic_type: TopicType { ros_name, dds_name: dds_name.to_owned(), type_hash: type_hash.to_owned() },
     })
 }
 
@@ -268,12 +236,9 @@ mod tests {
     use super::*;
     use coax_msgs::sensor_msgs::PointCloud2;
 
-    const STRING_HASH: &str =
-        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18";
-    const ADD_TWO_INTS_HASH: &str =
-        "RIHS01_e118de6bf5eeb66a2491b5bda11202e7b68f198d6f67922cf30364858239c81a";
-    const POINTCLOUD2_HASH: &str =
-        "RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5";
+    const STRING_HASH: &str = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18";
+    const ADD_TWO_INTS_HASH: &str = "RIHS01_e118de6bf5eeb66a2491b5bda11202e7b68f198d6f67922cf30364858239c81a";
+    const POINTCLOUD2_HASH: &str = "RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5";
 
     fn string_type() -> TopicType {
         TopicType::new("std_msgs/msg/String", STRING_HASH).unwrap()
@@ -282,27 +247,17 @@ mod tests {
     #[test]
     fn design_md_key_examples() {
         assert_eq!(
-            topic_key(
-                0,
-                &fully_qualified_topic("/", "chatter").unwrap(),
-                &string_type()
-            ),
+            topic_key(0, &fully_qualified_topic("/", "chatter").unwrap(), &string_type()),
             format!("0/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}")
         );
         assert_eq!(
-            topic_key(
-                0,
-                &fully_qualified_topic("/robot1", "chatter").unwrap(),
-                &string_type()
-            ),
+            topic_key(0, &fully_qualified_topic("/robot1", "chatter").unwrap(), &string_type()),
             format!("0/robot1/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}")
         );
         let srv = TopicType::new("example_interfaces/srv/AddTwoInts", ADD_TWO_INTS_HASH).unwrap();
         assert_eq!(
             topic_key(2, "/add_two_ints", &srv),
-            format!(
-                "2/add_two_ints/example_interfaces::srv::dds_::AddTwoInts_/{ADD_TWO_INTS_HASH}"
-            )
+            format!("2/add_two_ints/example_interfaces::srv::dds_::AddTwoInts_/{ADD_TWO_INTS_HASH}")
         );
     }
 
@@ -311,39 +266,18 @@ mod tests {
         let ty = TopicType::of::<PointCloud2>();
         assert_eq!(ty.type_hash, POINTCLOUD2_HASH);
         let key = topic_key(0, coax_msgs::topics::POINTS, &ty);
-        assert_eq!(
-            key,
-            format!("0/coax/points/sensor_msgs::msg::dds_::PointCloud2_/{POINTCLOUD2_HASH}")
-        );
+        assert_eq!(key, format!("0/coax/points/sensor_msgs::msg::dds_::PointCloud2_/{POINTCLOUD2_HASH}"));
         let parsed = parse_topic_key(&key).unwrap();
-        assert_eq!(
-            parsed,
-            TopicKey {
-                domain_id: 0,
-                topic: "/coax/points".into(),
-                topic_type: ty
-            }
-        );
+        assert_eq!(parsed, TopicKey { domain_id: 0, topic: "/coax/points".into(), topic_type: ty });
         assert_eq!(parsed.key_expr(), key);
     }
 
     #[test]
     fn fqn_rules() {
-        assert_eq!(
-            fully_qualified_topic("/", "/coax/points").unwrap(),
-            "/coax/points"
-        );
-        assert_eq!(
-            fully_qualified_topic("/robot1", "/coax/points").unwrap(),
-            "/coax/points"
-        );
-        assert_eq!(
-            fully_qualified_topic("/robot1", "coax/points").unwrap(),
-            "/robot1/coax/points"
-        );
-        for bad in [
-            "", "/", "a//b", "a/", "1abc", "a/2b", "~/x", "a*", "a b", "{node}/x",
-        ] {
+        assert_eq!(fully_qualified_topic("/", "/coax/points").unwrap(), "/coax/points");
+        assert_eq!(fully_qualified_topic("/robot1", "/coax/points").unwrap(), "/coax/points");
+        assert_eq!(fully_qualified_topic("/robot1", "coax/points").unwrap(), "/robot1/coax/points");
+        for bad in ["", "/", "a//b", "a/", "1abc", "a/2b", "~/x", "a*", "a b", "{node}/x"] {
             assert!(fully_qualified_topic("/", bad).is_err(), "{bad:?}");
         }
         for bad_ns in ["", "robot", "/robot/", "//", "/ro bot"] {
@@ -362,21 +296,12 @@ mod tests {
 
     #[test]
     fn dds_names_both_ways() {
-        assert_eq!(
-            dds_name_from_ros("sensor_msgs/msg/Image").unwrap(),
-            "sensor_msgs::msg::dds_::Image_"
-        );
+        assert_eq!(dds_name_from_ros("sensor_msgs/msg/Image").unwrap(), "sensor_msgs::msg::dds_::Image_");
         assert_eq!(
             ros_name_from_dds("coax_msgs::msg::dds_::LensCommand_").unwrap(),
             "coax_msgs/msg/LensCommand"
         );
-        for bad in [
-            "sensor_msgs/Image",
-            "a/b/c/d",
-            "a/typ/B",
-            "/msg/B",
-            "a/msg/",
-        ] {
+        for bad in ["sensor_msgs/Image", "a/b/c/d", "a/typ/B", "/msg/B", "a/msg/"] {
             assert!(dds_name_from_ros(bad).is_err(), "{bad:?}");
         }
         for bad in [
@@ -415,10 +340,7 @@ mod tests {
             "0/chatter/std_msgs::msg::dds_::String_/TypeHashNotSupported".to_owned(),
             "@ros2_lv/0/abc/0/0/NN/%/%/listener".to_owned(),
         ] {
-            assert!(
-                matches!(parse_topic_key(&bad), Err(WireError::BadTopicKey { .. })),
-                "{bad:?}"
-            );
+            assert!(matches!(parse_topic_key(&bad), Err(WireError::BadTopicKey { .. })), "{bad:?}");
         }
     }
 }

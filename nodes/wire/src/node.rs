@@ -30,9 +30,7 @@ use zenoh::sample::Sample;
 use crate::args::CommonArgs;
 use crate::attachment::{Attachment, GID_LEN};
 use crate::error::WireError;
-use crate::gate::{
-    CloseOnDrop, Counters, CountersHandle, DropReason, Gate, Inbox, SubscriberCounters,
-};
+use crate::gate::{CloseOnDrop, Counters, CountersHandle, DropReason, Gate, Inbox, SubscriberCounters};
 use crate::liveliness::{self, EntityKind, NodeIdentity};
 use crate::names::{self, TopicKey, TopicType};
 use crate::qos::{Durability, History, Qos, Reliability};
@@ -60,13 +58,7 @@ struct EntityDecl {
 }
 
 impl NodeShared {
-    fn declare_entity(
-        &self,
-        kind: EntityKind,
-        topic: &str,
-        ty: &TopicType,
-        qos: &Qos,
-    ) -> EntityDecl {
+    fn declare_entity(&self, kind: EntityKind, topic: &str, ty: &TopicType, qos: &Qos) -> EntityDecl {
         let id = self.next_entity_id.fetch_add(1, Ordering::Relaxed);
         let token_key = liveliness::entity_token(&self.identity, id, kind, topic, ty, qos);
         let gid = liveliness::gid_from_token(&token_key);
@@ -91,9 +83,7 @@ pub struct Node {
 
 impl std::fmt::Debug for Node {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Node")
-            .field("token", &self.shared.node_token)
-            .finish()
+        f.debug_struct("Node").field("token", &self.shared.node_token).finish()
     }
 }
 
@@ -113,9 +103,7 @@ impl Node {
     ) -> Result<Self, WireError> {
         names::validate_node_name(name)?;
         names::validate_namespace(namespace)?;
-        let session = zenoh::open(config)
-            .await
-            .map_err(|e| WireError::zenoh("open", name, e))?;
+        let session = zenoh::open(config).await.map_err(|e| WireError::zenoh("open", name, e))?;
         let identity = NodeIdentity {
             domain_id,
             zid: session.zid().to_string(),
@@ -125,17 +113,10 @@ impl Node {
             name: name.to_owned(),
         };
         let node_token = liveliness::node_token(&identity);
-        let shared = Arc::new(NodeShared {
-            session,
-            identity,
-            node_token,
-            next_entity_id: AtomicU32::new(1),
-        });
+        let shared =
+            Arc::new(NodeShared { session, identity, node_token, next_entity_id: AtomicU32::new(1) });
         let token = shared.token(&shared.node_token).await?;
-        Ok(Self {
-            token: Some(token),
-            shared,
-        })
+        Ok(Self { token: Some(token), shared })
     }
 
     /// Node name.
@@ -174,16 +155,9 @@ impl Node {
     }
 
     /// Declare a typed publisher.
-    pub async fn publisher<M: RosMessage>(
-        &self,
-        topic: &str,
-        qos: Qos,
-    ) -> Result<Publisher<M>, WireError> {
+    pub async fn publisher<M: RosMessage>(&self, topic: &str, qos: Qos) -> Result<Publisher<M>, WireError> {
         let raw = self.raw_publisher(topic, TopicType::of::<M>(), qos).await?;
-        Ok(Publisher {
-            raw,
-            _type: PhantomData,
-        })
+        Ok(Publisher { raw, _type: PhantomData })
     }
 
     /// Declare a publisher for a type known only by name and hash (bag play).
@@ -197,16 +171,13 @@ impl Node {
         let topic = self.resolve_topic(topic)?;
         let qos = check_qos(&topic, qos)?;
         let key = names::topic_key(self.domain_id(), &topic, &topic_type);
-        let decl = self
-            .shared
-            .declare_entity(EntityKind::Publisher, &topic, &topic_type, &qos);
+        let decl = self.shared.declare_entity(EntityKind::Publisher, &topic, &topic_type, &qos);
         // pub_data.cpp: DROP unless RELIABLE + KEEP_ALL, which must never lose a sample
-        let congestion =
-            if qos.reliability == Reliability::Reliable && qos.history == History::KeepAll {
-                CongestionControl::Block
-            } else {
-                CongestionControl::Drop
-            };
+        let congestion = if qos.reliability == Reliability::Reliable && qos.history == History::KeepAll {
+            CongestionControl::Block
+        } else {
+            CongestionControl::Drop
+        };
         let publisher = self
             .shared
             .session
@@ -240,18 +211,12 @@ impl Node {
     }
 
     /// Declare a typed subscriber.
-    pub async fn subscriber<M: RosMessage>(
-        &self,
-        topic: &str,
-        qos: Qos,
-    ) -> Result<Subscriber<M>, WireError> {
+    pub async fn subscriber<M: RosMessage>(&self, topic: &str, qos: Qos) -> Result<Subscriber<M>, WireError> {
         let topic = self.resolve_topic(topic)?;
         let qos = check_qos(&topic, qos)?;
         let ty = TopicType::of::<M>();
         let key = names::topic_key(self.domain_id(), &topic, &ty);
-        let decl = self
-            .shared
-            .declare_entity(EntityKind::Subscription, &topic, &ty, &qos);
+        let decl = self.shared.declare_entity(EntityKind::Subscription, &topic, &ty, &qos);
         let (subscriber, inbox, gate) = self.declare_inbox(&key, &qos).await?;
         let token = self.shared.token(&decl.token_key).await?;
         Ok(Subscriber {
@@ -270,11 +235,7 @@ impl Node {
     /// Subscribe to every topic matching `key_expr` (e.g. `0/coax/**`) without knowing their types;
     /// each sample comes with the topic, type and hash parsed from its key. An `MS` token is declared
     /// for each topic the first time a sample of it arrives.
-    pub async fn raw_subscriber(
-        &self,
-        key_expr: &str,
-        qos: Qos,
-    ) -> Result<RawSubscriber, WireError> {
+    pub async fn raw_subscriber(&self, key_expr: &str, qos: Qos) -> Result<RawSubscriber, WireError> {
         let qos = check_qos(key_expr, qos)?;
         let (subscriber, inbox, gate) = self.declare_inbox(key_expr, &qos).await?;
         Ok(RawSubscriber {
@@ -313,11 +274,7 @@ impl Node {
                 .await
                 .map_err(|e| WireError::zenoh("undeclare_token", &self.shared.node_token, e))?;
         }
-        self.shared
-            .session
-            .close()
-            .await
-            .map_err(|e| WireError::zenoh("close", self.name(), e))
+        self.shared.session.close().await.map_err(|e| WireError::zenoh("close", self.name(), e))
     }
 }
 
@@ -353,10 +310,7 @@ pub struct RawPublisher {
 
 impl std::fmt::Debug for RawPublisher {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RawPublisher")
-            .field("key", &self.key)
-            .field("matched", &self.is_matched())
-            .finish()
+        f.debug_struct("RawPublisher").field("key", &self.key).field("matched", &self.is_matched()).finish()
     }
 }
 
@@ -373,16 +327,10 @@ impl RawPublisher {
         source_timestamp_ns: i64,
     ) -> Result<Attachment, WireError> {
         let Some(publisher) = &self.publisher else {
-            return Err(WireError::Closed {
-                key: self.key.clone(),
-            });
+            return Err(WireError::Closed { key: self.key.clone() });
         };
         let mut next = self.next_sequence.lock().await;
-        let attachment = Attachment {
-            sequence_number: *next,
-            source_timestamp_ns,
-            source_gid: self.gid,
-        };
+        let attachment = Attachment { sequence_number: *next, source_timestamp_ns, source_gid: self.gid };
         publisher
             .put(payload)
             .attachment(attachment.encode())
@@ -428,19 +376,13 @@ impl RawPublisher {
     /// Undeclare token, matching listener and publisher, in that order.
     pub async fn close(mut self) -> Result<(), WireError> {
         if let Some(t) = self.token.take() {
-            t.undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_token", &self.token_key, e))?;
+            t.undeclare().await.map_err(|e| WireError::zenoh("undeclare_token", &self.token_key, e))?;
         }
         if let Some(l) = self.listener.take() {
-            l.undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_matching_listener", &self.key, e))?;
+            l.undeclare().await.map_err(|e| WireError::zenoh("undeclare_matching_listener", &self.key, e))?;
         }
         if let Some(p) = self.publisher.take() {
-            p.undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_publisher", &self.key, e))?;
+            p.undeclare().await.map_err(|e| WireError::zenoh("undeclare_publisher", &self.key, e))?;
         }
         Ok(())
     }
@@ -465,14 +407,8 @@ impl<M: RosMessage> Publisher<M> {
     }
 
     /// Encode and publish `msg` with the caller's source timestamp (ns since the UNIX epoch).
-    pub async fn publish_at(
-        &self,
-        msg: &M,
-        source_timestamp_ns: i64,
-    ) -> Result<Attachment, WireError> {
-        self.raw
-            .publish_encoded_at(coax_msgs::encode(msg), source_timestamp_ns)
-            .await
+    pub async fn publish_at(&self, msg: &M, source_timestamp_ns: i64) -> Result<Attachment, WireError> {
+        self.raw.publish_encoded_at(coax_msgs::encode(msg), source_timestamp_ns).await
     }
 
     /// Publish bytes already encoded as `M` (bag play), stamped now.
@@ -486,9 +422,7 @@ impl<M: RosMessage> Publisher<M> {
         payload: Vec<u8>,
         source_timestamp_ns: i64,
     ) -> Result<Attachment, WireError> {
-        self.raw
-            .publish_encoded_at(payload, source_timestamp_ns)
-            .await
+        self.raw.publish_encoded_at(payload, source_timestamp_ns).await
     }
 
     /// See [`RawPublisher::is_matched`].
@@ -548,10 +482,7 @@ pub struct Subscriber<M> {
 
 impl<M> std::fmt::Debug for Subscriber<M> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Subscriber")
-            .field("key", &self.gate.key)
-            .field("counters", &self.counters())
-            .finish()
+        f.debug_struct("Subscriber").field("key", &self.gate.key).field("counters", &self.counters()).finish()
     }
 }
 
@@ -589,14 +520,10 @@ impl<M> Subscriber<M> {
     /// Undeclare the token, then the subscriber.
     pub async fn close(mut self) -> Result<(), WireError> {
         if let Some(t) = self.token.take() {
-            t.undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_token", &self.token_key, e))?;
+            t.undeclare().await.map_err(|e| WireError::zenoh("undeclare_token", &self.token_key, e))?;
         }
         if let Some(s) = self.subscriber.take() {
-            s.undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_subscriber", &self.gate.key, e))?;
+            s.undeclare().await.map_err(|e| WireError::zenoh("undeclare_subscriber", &self.gate.key, e))?;
         }
         Ok(())
     }
@@ -607,9 +534,7 @@ impl<M: RosMessage> Subscriber<M> {
     pub async fn recv(&mut self) -> Result<Received<M>, WireError> {
         loop {
             let Some(sample) = self.inbox.pop().await else {
-                return Err(WireError::Closed {
-                    key: self.gate.key.clone(),
-                });
+                return Err(WireError::Closed { key: self.gate.key.clone() });
             };
             if let Some(r) = self.admit(&sample) {
                 return Ok(r);
@@ -635,8 +560,7 @@ impl<M: RosMessage> Subscriber<M> {
                 Some(Received { msg, attachment })
             }
             Err(e) => {
-                self.gate
-                    .drop_sample(DropReason::Decode, sample.key_expr().as_str(), &e);
+                self.gate.drop_sample(DropReason::Decode, sample.key_expr().as_str(), &e);
                 None
             }
         }
@@ -679,9 +603,7 @@ impl RawSubscriber {
     pub async fn recv(&mut self) -> Result<RawSample, WireError> {
         loop {
             let Some(sample) = self.inbox.pop().await else {
-                return Err(WireError::Closed {
-                    key: self.gate.key.clone(),
-                });
+                return Err(WireError::Closed { key: self.gate.key.clone() });
             };
             let key_str = sample.key_expr().as_str();
             let key = match names::parse_topic_key(key_str) {
@@ -702,15 +624,10 @@ impl RawSubscriber {
                     &self.qos,
                 );
                 let token = self.node.token(&decl.token_key).await?;
-                self.tokens
-                    .insert(key_str.to_owned(), (token, decl.token_key));
+                self.tokens.insert(key_str.to_owned(), (token, decl.token_key));
             }
             self.gate.accept();
-            return Ok(RawSample {
-                key,
-                payload: sample.payload().to_bytes().into_owned(),
-                attachment,
-            });
+            return Ok(RawSample { key, payload: sample.payload().to_bytes().into_owned(), attachment });
         }
     }
 
@@ -732,15 +649,10 @@ impl RawSubscriber {
     /// Undeclare the topic tokens, then the subscriber.
     pub async fn close(mut self) -> Result<(), WireError> {
         for (_, (token, key)) in self.tokens.drain() {
-            token
-                .undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_token", &key, e))?;
+            token.undeclare().await.map_err(|e| WireError::zenoh("undeclare_token", &key, e))?;
         }
         if let Some(s) = self.subscriber.take() {
-            s.undeclare()
-                .await
-                .map_err(|e| WireError::zenoh("undeclare_subscriber", &self.gate.key, e))?;
+            s.undeclare().await.map_err(|e| WireError::zenoh("undeclare_subscriber", &self.gate.key, e))?;
         }
         Ok(())
     }

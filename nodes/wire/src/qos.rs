@@ -85,19 +85,12 @@ pub struct Qos {
 impl Qos {
     /// rclcpp's default: RELIABLE, VOLATILE, KEEP_LAST `depth`.
     pub fn reliable(depth: u32) -> Self {
-        Self {
-            history: History::KeepLast(depth),
-            ..Self::default()
-        }
+        Self { history: History::KeepLast(depth), ..Self::default() }
     }
 
     /// rclcpp's `SensorDataQoS`: BEST_EFFORT, VOLATILE, KEEP_LAST 5.
     pub fn sensor_data() -> Self {
-        Self {
-            reliability: Reliability::BestEffort,
-            history: History::KeepLast(5),
-            ..Self::default()
-        }
+        Self { reliability: Reliability::BestEffort, history: History::KeepLast(5), ..Self::default() }
     }
 
     /// The same profile after rmw_zenoh's `best_available_qos` normalization.
@@ -105,11 +98,7 @@ impl Qos {
         if self.history == History::KeepLast(0) {
             self.history = History::KeepLast(RMW_ZENOH_DEFAULT_DEPTH);
         }
-        for d in [
-            &mut self.deadline,
-            &mut self.lifespan,
-            &mut self.liveliness_lease,
-        ] {
+        for d in [&mut self.deadline, &mut self.lifespan, &mut self.liveliness_lease] {
             if *d == Some(Duration::ZERO) || d.is_some_and(is_infinite) {
                 *d = None;
             }
@@ -141,11 +130,7 @@ impl Qos {
             History::KeepLast(d) => (String::new(), d),
             History::KeepAll => ("2".into(), RMW_ZENOH_DEFAULT_DEPTH),
         };
-        let depth = if depth == RMW_ZENOH_DEFAULT_DEPTH {
-            String::new()
-        } else {
-            depth.to_string()
-        };
+        let depth = if depth == RMW_ZENOH_DEFAULT_DEPTH { String::new() } else { depth.to_string() };
         let liveliness = match q.liveliness {
             Liveliness::Automatic => String::new(),
             Liveliness::ManualByTopic => "3".into(),
@@ -160,10 +145,7 @@ impl Qos {
 
     /// Parse the compact QoS string (the inverse of [`Qos::to_keyexpr`], as `keyexpr_to_qos`).
     pub fn from_keyexpr(text: &str) -> Result<Self, WireError> {
-        let bad = |reason| WireError::BadQosString {
-            text: text.to_owned(),
-            reason,
-        };
+        let bad = |reason| WireError::BadQosString { text: text.to_owned(), reason };
         let parts: Vec<&str> = text.split(':').collect();
         if parts.len() < 6 {
             return Err(bad("fewer than 6 ':'-separated parts"));
@@ -214,10 +196,7 @@ impl Qos {
                 return Ok(None);
             }
             let extra_sec = nsec / 1_000_000_000;
-            Ok(Some(Duration::new(
-                sec.saturating_add(extra_sec),
-                (nsec % 1_000_000_000) as u32,
-            )))
+            Ok(Some(Duration::new(sec.saturating_add(extra_sec), (nsec % 1_000_000_000) as u32)))
         };
         Ok(Self {
             reliability,
@@ -243,11 +222,7 @@ fn duration_fields(d: Option<Duration>) -> (String, String) {
         Some(d) => (d.as_secs(), u64::from(d.subsec_nanos())),
     };
     let field = |v: u64, default: u64| {
-        if v == default {
-            String::new()
-        } else {
-            v.to_string()
-        }
+        if v == default { String::new() } else { v.to_string() }
     };
     (field(sec, INFINITE_SEC), field(nsec, INFINITE_NSEC))
 }
@@ -268,27 +243,17 @@ mod tests {
     fn defaults_are_elided() {
         assert_eq!(Qos::default().to_keyexpr(), "::,:,:,:,,");
         // depth 0 is replaced by 42 and zero durations by infinite, as best_available_qos does
-        let q = Qos {
-            history: History::KeepLast(0),
-            deadline: Some(Duration::ZERO),
-            ..Qos::default()
-        };
+        let q = Qos { history: History::KeepLast(0), deadline: Some(Duration::ZERO), ..Qos::default() };
         assert_eq!(q.to_keyexpr(), "::,:,:,:,,");
     }
 
     #[test]
     fn non_default_fields() {
         assert_eq!(Qos::sensor_data().to_keyexpr(), "2::,5:,:,:,,");
-        let latched = Qos {
-            durability: Durability::TransientLocal,
-            history: History::KeepLast(1),
-            ..Qos::default()
-        };
+        let latched =
+            Qos { durability: Durability::TransientLocal, history: History::KeepLast(1), ..Qos::default() };
         assert_eq!(latched.to_keyexpr(), ":1:,1:,:,:,,");
-        let keep_all = Qos {
-            history: History::KeepAll,
-            ..Qos::default()
-        };
+        let keep_all = Qos { history: History::KeepAll, ..Qos::default() };
         assert_eq!(keep_all.to_keyexpr(), "::2,:,:,:,,");
         let timed = Qos {
             deadline: Some(Duration::new(1, 500)),
@@ -306,10 +271,7 @@ mod tests {
             Qos::default(),
             Qos::reliable(10),
             Qos::sensor_data(),
-            Qos {
-                history: History::KeepAll,
-                ..Qos::default()
-            },
+            Qos { history: History::KeepAll, ..Qos::default() },
             Qos {
                 durability: Durability::TransientLocal,
                 deadline: Some(Duration::new(1, 500)),
@@ -323,27 +285,14 @@ mod tests {
             assert_eq!(Qos::from_keyexpr(&text).unwrap(), q, "{text}");
         }
         // explicit (non-elided) spellings from other implementations parse to the same profile
-        assert_eq!(
-            Qos::from_keyexpr("1:2:1,10:,:,:,,").unwrap(),
-            Qos::reliable(10)
-        );
+        assert_eq!(Qos::from_keyexpr("1:2:1,10:,:,:,,").unwrap(), Qos::reliable(10));
     }
 
     #[test]
     fn parse_rejects_malformed() {
-        for bad in [
-            "",
-            "::,10",
-            "::,10:,:,:,",
-            "x::,:,:,:,,",
-            "::,ten:,:,:,,",
-            "::,:a,:,:,,",
-            "::,:,:,:9,,",
-        ] {
-            assert!(
-                matches!(Qos::from_keyexpr(bad), Err(WireError::BadQosString { .. })),
-                "{bad:?}"
-            );
+        for bad in ["", "::,10", "::,10:,:,:,", "x::,:,:,:,,", "::,ten:,:,:,,", "::,:a,:,:,,", "::,:,:,:9,,"]
+        {
+            assert!(matches!(Qos::from_keyexpr(bad), Err(WireError::BadQosString { .. })), "{bad:?}");
         }
     }
 }

@@ -16,9 +16,7 @@ const TIMEOUT: Duration = Duration::from_secs(10);
 /// Every await goes through this so a hang fails the test instead of stalling CI.
 macro_rules! t {
     ($fut:expr) => {
-        tokio::time::timeout(TIMEOUT, $fut)
-            .await
-            .expect(concat!("timed out: ", stringify!($fut)))
+        tokio::time::timeout(TIMEOUT, $fut).await.expect(concat!("timed out: ", stringify!($fut)))
     };
 }
 
@@ -31,26 +29,16 @@ fn free_port() -> u16 {
 /// Args of a listening node and of a node connecting to it, on a test-specific domain.
 fn args_pair(domain_id: u32) -> (CommonArgs, CommonArgs) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let listen = CommonArgs {
-        listen: vec![endpoint.clone()],
-        domain_id: Some(domain_id),
-        ..CommonArgs::default()
-    };
-    let connect = CommonArgs {
-        connect: vec![endpoint],
-        domain_id: Some(domain_id),
-        ..CommonArgs::default()
-    };
+    let listen =
+        CommonArgs { listen: vec![endpoint.clone()], domain_id: Some(domain_id), ..CommonArgs::default() };
+    let connect = CommonArgs { connect: vec![endpoint], domain_id: Some(domain_id), ..CommonArgs::default() };
     (listen, connect)
 }
 
 async fn wait_until(what: &str, mut cond: impl FnMut() -> bool) {
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     while !cond() {
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "timed out waiting for {what}"
-        );
+        assert!(tokio::time::Instant::now() < deadline, "timed out waiting for {what}");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
@@ -61,29 +49,19 @@ async fn wait_tokens(node: &Node, expected: &[&str]) {
     let pattern = format!("@ros2_lv/{}/**", node.domain_id());
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     loop {
-        let replies = t!(node
-            .session()
-            .liveliness()
-            .get(pattern.clone())
-            .timeout(Duration::from_secs(3)))
-        .unwrap();
+        let replies =
+            t!(node.session().liveliness().get(pattern.clone()).timeout(Duration::from_secs(3))).unwrap();
         let mut keys = Vec::new();
         while let Ok(Ok(reply)) = tokio::time::timeout(TIMEOUT, replies.recv_async()).await {
             if let Ok(sample) = reply.result() {
                 keys.push(sample.key_expr().as_str().to_owned());
             }
         }
-        let missing: Vec<&&str> = expected
-            .iter()
-            .filter(|e| !keys.iter().any(|k| k == **e))
-            .collect();
+        let missing: Vec<&&str> = expected.iter().filter(|e| !keys.iter().any(|k| k == **e)).collect();
         if missing.is_empty() {
             return;
         }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "tokens {missing:#?} not in {keys:#?}"
-        );
+        assert!(tokio::time::Instant::now() < deadline, "tokens {missing:#?} not in {keys:#?}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -100,13 +78,11 @@ fn lens_command(i: u32) -> LensCommand {
 async fn typed_delivery_sequence_matching_and_garbage() {
     let (listen, connect) = args_pair(41);
     let talker = t!(Node::open("talker", &listen)).unwrap();
-    let publisher =
-        t!(talker.publisher::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10))).unwrap();
+    let publisher = t!(talker.publisher::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10))).unwrap();
     assert!(!publisher.is_matched(), "nobody subscribes yet");
 
     let listener = t!(Node::open("listener", &connect)).unwrap();
-    let mut sub =
-        t!(listener.subscriber::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10))).unwrap();
+    let mut sub = t!(listener.subscriber::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10))).unwrap();
     assert_eq!(sub.key_expr(), publisher.raw().key_expr());
     wait_until("publisher matched", || publisher.is_matched()).await;
 
@@ -130,26 +106,14 @@ async fn typed_delivery_sequence_matching_and_garbage() {
     // Garbage on the same key from plain zenoh: no attachment; a valid attachment over a payload
     // that is not a LensCommand; an attachment in a foreign format over a valid payload.
     let key = publisher.raw().key_expr().to_owned();
-    let good_attachment = Attachment {
-        sequence_number: 99,
-        source_timestamp_ns: 1,
-        source_gid: [7; 16],
-    }
-    .encode();
+    let good_attachment =
+        Attachment { sequence_number: 99, source_timestamp_ns: 1, source_gid: [7; 16] }.encode();
     let session = talker.session();
     t!(session.put(key.clone(), coax_msgs::encode(&lens_command(9)))).unwrap();
-    t!(session
-        .put(key.clone(), vec![0x00, 0x01, 0x00, 0x00, 0xde, 0xad])
-        .attachment(good_attachment))
-    .unwrap();
-    t!(session
-        .put(key.clone(), coax_msgs::encode(&lens_command(9)))
-        .attachment(vec![0u8; 12]))
-    .unwrap();
-    t!(session
-        .put(key.clone(), b"not cdr at all".to_vec())
-        .attachment(good_attachment))
-    .unwrap();
+    t!(session.put(key.clone(), vec![0x00, 0x01, 0x00, 0x00, 0xde, 0xad]).attachment(good_attachment))
+        .unwrap();
+    t!(session.put(key.clone(), coax_msgs::encode(&lens_command(9))).attachment(vec![0u8; 12])).unwrap();
+    t!(session.put(key.clone(), b"not cdr at all".to_vec()).attachment(good_attachment)).unwrap();
 
     // the subscriber is still alive and the next valid sample comes through, with seq 4
     let att = t!(publisher.publish(&lens_command(4))).unwrap();
@@ -179,16 +143,13 @@ async fn typed_delivery_sequence_matching_and_garbage() {
         ],
     )
     .await;
-    assert!(publisher.raw().liveliness_token().starts_with(&format!(
-        "@ros2_lv/41/{}/0/1/MP/%/%/talker/%coax%lens%command/",
-        talker.zid()
-    )));
     assert!(
         publisher
             .raw()
             .liveliness_token()
-            .ends_with("/::,10:,:,:,,")
+            .starts_with(&format!("@ros2_lv/41/{}/0/1/MP/%/%/talker/%coax%lens%command/", talker.zid()))
     );
+    assert!(publisher.raw().liveliness_token().ends_with("/::,10:,:,:,,"));
 
     // matching goes back to false when the only subscriber leaves
     t!(sub.close()).unwrap();
@@ -236,25 +197,13 @@ async fn raw_subscriber_learns_topics_and_raw_publisher_feeds_typed_subscriber()
 
     let points = t!(camera.publisher::<PointCloud2>(topics::POINTS, Qos::sensor_data())).unwrap();
     let lens = t!(camera.publisher::<LensCommand>(topics::LENS_COMMAND, Qos::default())).unwrap();
-    wait_until("raw subscriber matched", || {
-        points.is_matched() && lens.is_matched()
-    })
-    .await;
+    wait_until("raw subscriber matched", || points.is_matched() && lens.is_matched()).await;
 
     t!(points.publish_at(&cloud(), 11)).unwrap();
     t!(lens.publish_at(&lens_command(2), 12)).unwrap();
     // a sample under the pattern whose key is not a topic key is dropped and counted
-    let att = Attachment {
-        sequence_number: 1,
-        source_timestamp_ns: 1,
-        source_gid: [1; 16],
-    }
-    .encode();
-    t!(camera
-        .session()
-        .put("42/coax/junk", vec![0u8, 1, 0, 0])
-        .attachment(att))
-    .unwrap();
+    let att = Attachment { sequence_number: 1, source_timestamp_ns: 1, source_gid: [1; 16] }.encode();
+    t!(camera.session().put("42/coax/junk", vec![0u8, 1, 0, 0]).attachment(att)).unwrap();
     t!(points.publish_at(&cloud(), 13)).unwrap();
 
     let mut got = Vec::new();
@@ -264,36 +213,17 @@ async fn raw_subscriber_learns_topics_and_raw_publisher_feeds_typed_subscriber()
     assert_eq!(got[0].key.topic, "/coax/points");
     assert_eq!(got[0].key.topic_type, TopicType::of::<PointCloud2>());
     assert_eq!(got[0].payload, coax_msgs::encode(&cloud()));
-    assert_eq!(
-        (
-            got[0].attachment.sequence_number,
-            got[0].attachment.source_timestamp_ns
-        ),
-        (1, 11)
-    );
+    assert_eq!((got[0].attachment.sequence_number, got[0].attachment.source_timestamp_ns), (1, 11));
     assert_eq!(got[1].key.topic, "/coax/lens/command");
-    assert_eq!(
-        got[1].key.topic_type.ros_name,
-        LensCommand::type_info().ros_name
-    );
+    assert_eq!(got[1].key.topic_type.ros_name, LensCommand::type_info().ros_name);
     assert_eq!(got[1].payload, coax_msgs::encode(&lens_command(2)));
     assert_eq!(got[1].attachment.source_gid, lens.raw().gid());
-    assert_eq!(
-        (
-            got[2].attachment.sequence_number,
-            got[2].attachment.source_timestamp_ns
-        ),
-        (2, 13)
-    );
+    assert_eq!((got[2].attachment.sequence_number, got[2].attachment.source_timestamp_ns), (2, 13));
     let c = raw_sub.counters();
     assert_eq!((c.received, c.dropped_bad_key), (3, 1));
 
     // one MS token per topic seen, visible to the other session
-    let mut tokens: Vec<String> = raw_sub
-        .liveliness_tokens()
-        .into_iter()
-        .map(str::to_owned)
-        .collect();
+    let mut tokens: Vec<String> = raw_sub.liveliness_tokens().into_iter().map(str::to_owned).collect();
     tokens.sort();
     assert_eq!(tokens.len(), 2);
     assert!(tokens.iter().all(|k| k.contains("/MS/%/%/recorder/")));
@@ -304,13 +234,8 @@ async fn raw_subscriber_learns_topics_and_raw_publisher_feeds_typed_subscriber()
     // raw subscriber goes first: it would match the player locally, and matching must mean the
     // remote typed subscriber is known.
     t!(raw_sub.close()).unwrap();
-    let mut typed =
-        t!(camera.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(10))).unwrap();
-    let ty = TopicType::new(
-        &got[0].key.topic_type.ros_name,
-        &got[0].key.topic_type.type_hash,
-    )
-    .unwrap();
+    let mut typed = t!(camera.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(10))).unwrap();
+    let ty = TopicType::new(&got[0].key.topic_type.ros_name, &got[0].key.topic_type.type_hash).unwrap();
     let player = t!(recorder.raw_publisher(&got[0].key.topic, ty, Qos::reliable(10))).unwrap();
     wait_until("player matched", || player.is_matched()).await;
     let att = t!(player.publish_encoded_at(got[0].payload.clone(), 77)).unwrap();
@@ -337,10 +262,7 @@ async fn transient_local_is_refused_and_bad_names_are_errors() {
     };
     assert!(t!(Node::open("bad-name", &args)).is_err());
     let node = t!(Node::open("lonely", &args)).unwrap();
-    let latched = Qos {
-        durability: coax_wire::Durability::TransientLocal,
-        ..Qos::reliable(1)
-    };
+    let latched = Qos { durability: coax_wire::Durability::TransientLocal, ..Qos::reliable(1) };
     assert!(matches!(
         t!(node.publisher::<LensCommand>("/coax/x", latched)),
         Err(coax_wire::WireError::UnsupportedQos { .. })

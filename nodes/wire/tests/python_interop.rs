@@ -29,9 +29,7 @@ const TIMEOUT: Duration = Duration::from_secs(60);
 
 macro_rules! t {
     ($fut:expr) => {
-        tokio::time::timeout(TIMEOUT, $fut)
-            .await
-            .expect(concat!("timed out: ", stringify!($fut)))
+        tokio::time::timeout(TIMEOUT, $fut).await.expect(concat!("timed out: ", stringify!($fut)))
     };
 }
 
@@ -98,12 +96,7 @@ impl Script {
             let _ = err.read_to_string(&mut s);
             s
         }));
-        Self {
-            child,
-            stdout,
-            stderr,
-            lines: Vec::new(),
-        }
+        Self { child, stdout, stderr, lines: Vec::new() }
     }
 
     /// Block until a line equal to `want` arrives (or fail with everything the script said).
@@ -139,9 +132,7 @@ impl Script {
         let status = loop {
             match self.child.try_wait() {
                 Ok(Some(s)) => break Some(s),
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(20))
-                }
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
                 _ => {
                     let _ = self.child.kill();
                     break self.child.wait().ok();
@@ -149,11 +140,7 @@ impl Script {
             }
         };
         self.lines.extend(self.stdout.try_iter());
-        let err = self
-            .stderr
-            .take()
-            .and_then(|h| h.join().ok())
-            .unwrap_or_default();
+        let err = self.stderr.take().and_then(|h| h.join().ok()).unwrap_or_default();
         (status, self.lines.join("\n"), err)
     }
 
@@ -165,9 +152,8 @@ impl Script {
             "script failed (status {status:?})\nstdout:\n{out}\nstderr:\n{err}"
         );
         let last = out.lines().last().unwrap_or_default();
-        serde_json::from_str(last).unwrap_or_else(|e| {
-            panic!("last stdout line is not JSON ({e}): {last}\nstderr:\n{err}")
-        })
+        serde_json::from_str(last)
+            .unwrap_or_else(|e| panic!("last stdout line is not JSON ({e}): {last}\nstderr:\n{err}"))
     }
 }
 
@@ -257,7 +243,8 @@ async fn python_subscriber_receives_coax_pointcloud2() {
         .flat_map(|row| (0..COLS).map(move |col| (row, col)))
         .map(|(row, col)| {
             let ([x, y, z], rgb) = point(row, col);
-            let f = |v: f32| if v.is_nan() { serde_json::Value::Null } else { serde_json::json!(f64::from(v)) };
+            let f =
+                |v: f32| if v.is_nan() { serde_json::Value::Null } else { serde_json::json!(f64::from(v)) };
             serde_json::json!({ "row": row, "col": col, "x": f(x), "y": f(y), "z": f(z), "rgb_u32": rgb })
         })
         .collect();
@@ -291,10 +278,7 @@ async fn python_subscriber_receives_coax_pointcloud2() {
     script.wait_line("READY");
     let deadline = Instant::now() + TIMEOUT;
     while !publisher.is_matched() {
-        assert!(
-            Instant::now() < deadline && !script.exited(),
-            "Python subscriber never matched"
-        );
+        assert!(Instant::now() < deadline && !script.exited(), "Python subscriber never matched");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     // keep publishing until the script has what it needs (it takes the first sample it gets)
@@ -304,10 +288,7 @@ async fn python_subscriber_receives_coax_pointcloud2() {
     }
     let report = script.success_json();
     assert_eq!(report["failures"], serde_json::json!([]));
-    assert_eq!(
-        report["attachment"]["sequence_number"], 1,
-        "first sample after matching has seq 1: {report}"
-    );
+    assert_eq!(report["attachment"]["sequence_number"], 1, "first sample after matching has seq 1: {report}");
     assert_eq!(report["payload_len"], coax_msgs::encode(&msg).len());
 
     t!(publisher.close()).unwrap();
@@ -322,8 +303,7 @@ async fn coax_subscriber_receives_python_lens_command() {
     let gid: [u8; 16] = core::array::from_fn(|i| 0xC0 + i as u8);
     let port = free_port();
     let node = t!(Node::open("lens_controller", &listen_args(port, DOMAIN))).unwrap();
-    let mut sub =
-        t!(node.subscriber::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10))).unwrap();
+    let mut sub = t!(node.subscriber::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10))).unwrap();
 
     let mut script = Script::spawn(
         "zenoh_lens_command_pub.py",
@@ -333,10 +313,7 @@ async fn coax_subscriber_receives_python_lens_command() {
             "--key".into(),
             sub.key_expr().to_owned(),
             "--msg-file".into(),
-            workspace()
-                .join("msgs/ros2/coax_msgs/msg/LensCommand.msg")
-                .display()
-                .to_string(),
+            workspace().join("msgs/ros2/coax_msgs/msg/LensCommand.msg").display().to_string(),
             "--gid-hex".into(),
             hex(&gid),
             "--frame-id".into(),
