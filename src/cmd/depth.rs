@@ -489,7 +489,7 @@ impl OutputBag {
     }
 }
 
-/// Turbo-like colour map of depth (near = red, far = blue), black = no depth.
+/// Rainbow colour map of depth over `range_m` (near = blue, far = red), black = no depth.
 pub fn depth_colormap(depth: &[f32], w: usize, h: usize, range_m: (f32, f32)) -> image::RgbImage {
     let mut img = image::RgbImage::new(w as u32, h as u32);
     for (i, z) in depth.iter().enumerate() {

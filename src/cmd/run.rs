@@ -138,16 +138,19 @@ impl Publishers {
     }
 }
 
+/// ROS puts pixel centres at integer coordinates, contract v1 at u + 0.5: the principal point
+/// moves by half a pixel between the two conventions.
 fn camera_info(stamp_ns: u64, m: &PinholeModel, w: u32, h: u32) -> CameraInfo {
+    let (cx, cy) = (m.cx_px - 0.5, m.cy_px - 0.5);
     CameraInfo {
         header: Header::new(stamp_ns, topics::FRAME_OPTICAL),
         height: h,
         width: w,
         distortion_model: "plumb_bob".into(),
         d: vec![0.0; 5],
-        k: [m.fx_px, 0.0, m.cx_px, 0.0, m.fy_px, m.cy_px, 0.0, 0.0, 1.0],
+        k: [m.fx_px, 0.0, cx, 0.0, m.fy_px, cy, 0.0, 0.0, 1.0],
         r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [m.fx_px, 0.0, m.cx_px, 0.0, 0.0, m.fy_px, m.cy_px, 0.0, 0.0, 0.0, 1.0, 0.0],
+        p: [m.fx_px, 0.0, cx, 0.0, 0.0, m.fy_px, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
         binning_x: 0,
         binning_y: 0,
         roi: RegionOfInterest::default(),
