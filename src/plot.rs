@@ -234,10 +234,10 @@ impl Plot {
                         }
                     }
                 }
-                if matches!(s.style, Style::Line | Style::LinePoints) {
-                    if let Some(q) = prev {
-                        line(&mut img, q, p, c);
-                    }
+                if matches!(s.style, Style::Line | Style::LinePoints)
+                    && let Some(q) = prev
+                {
+                    line(&mut img, q, p, c);
                 }
                 prev = Some(p);
             }

@@ -33,7 +33,10 @@ fn python() -> PathBuf {
         return PathBuf::from(p);
     }
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-    assert!(p.exists(), "Python test clients missing: run tests/run.sh (it creates .venv) or set COAX_PYTHON");
+    assert!(
+        p.exists(),
+        "Python test clients missing: run tests/run.sh (it creates .venv) or set COAX_PYTHON"
+    );
     p
 }
 
@@ -62,7 +65,8 @@ fn calibrate_then_depth_through_bags() {
     // A flat wall at 1 m: the merged depth's median must be 1 m within 1 %.
     let scene_bag = d.join("scene.mcap");
     let mut c = coax();
-    c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--cycles", "2", "--output"]).arg(&scene_bag);
+    c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--cycles", "2", "--output"])
+        .arg(&scene_bag);
     run_ok(c);
     let out = d.join("depth.mcap");
     let preview = d.join("preview");
@@ -102,7 +106,8 @@ fn calibrate_then_depth_through_bags() {
     assert_eq!(cloud["height"], 544);
     assert_eq!(cloud["is_dense"], false);
     assert_eq!(cloud["point_step"], 16);
-    let names: Vec<&str> = cloud["fields"].as_array().unwrap().iter().map(|f| f[0].as_str().unwrap()).collect();
+    let names: Vec<&str> =
+        cloud["fields"].as_array().unwrap().iter().map(|f| f[0].as_str().unwrap()).collect();
     assert_eq!(names, ["x", "y", "z", "rgb"]);
     assert!((cloud["median_z"].as_f64().unwrap() - 1.0).abs() < 0.01);
     assert_eq!(v["color"]["encoding"], "rgb8");
@@ -116,12 +121,22 @@ fn calibrate_then_depth_through_bags() {
     let bad_cal = d.join("bad.json");
     std::fs::write(&bad_cal, head.replacen("\"version\": 1", "\"version\": 99", 1)).unwrap();
     let mut c = coax();
-    c.args(["depth", "--input"]).arg(&scene_bag).arg("--calibration").arg(&bad_cal).arg("--output").arg(d.join("y.mcap"));
+    c.args(["depth", "--input"])
+        .arg(&scene_bag)
+        .arg("--calibration")
+        .arg(&bad_cal)
+        .arg("--output")
+        .arg(d.join("y.mcap"));
     let text = run_err(c);
     assert!(text.contains("version") && text.contains("bad.json"), "{text}");
 
     let mut c = coax();
-    c.args(["depth", "--input"]).arg(&out).arg("--calibration").arg(&cal).arg("--output").arg(d.join("z.mcap"));
+    c.args(["depth", "--input"])
+        .arg(&out)
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--output")
+        .arg(d.join("z.mcap"));
     let text = run_err(c);
     assert!(text.contains("no /coax/camera/raw"), "{text}");
 }

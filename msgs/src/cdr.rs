@@ -186,10 +186,7 @@ impl<'a> CdrReader<'a> {
         if header[0..2] != ENCAPSULATION_CDR_LE[0..2] {
             return Err(CdrError::UnsupportedEncapsulation { found: header });
         }
-        Ok(Self {
-            buf: payload,
-            pos: 4,
-        })
+        Ok(Self { buf: payload, pos: 4 })
     }
 
     /// Current offset into the whole payload.
@@ -207,10 +204,7 @@ impl<'a> CdrReader<'a> {
         if self.pos == self.buf.len() {
             Ok(())
         } else {
-            Err(CdrError::TrailingBytes {
-                offset: self.pos,
-                extra: self.buf.len() - self.pos,
-            })
+            Err(CdrError::TrailingBytes { offset: self.pos, extra: self.buf.len() - self.pos })
         }
     }
 
@@ -222,11 +216,7 @@ impl<'a> CdrReader<'a> {
 
     fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8], CdrError> {
         if self.remaining() < n {
-            return Err(CdrError::Truncated {
-                offset: self.pos,
-                needed: n - self.remaining(),
-                what,
-            });
+            return Err(CdrError::Truncated { offset: self.pos, needed: n - self.remaining(), what });
         }
         let s = &self.buf[self.pos..self.pos + n];
         self.pos += n;
@@ -290,11 +280,7 @@ impl<'a> CdrReader<'a> {
     }
     /// Read a sequence length prefix and check that `count * min_elem_bytes` bytes remain, so a
     /// corrupt prefix can never make the caller allocate more than the payload justifies.
-    pub fn seq_len(
-        &mut self,
-        min_elem_bytes: usize,
-        what: &'static str,
-    ) -> Result<usize, CdrError> {
+    pub fn seq_len(&mut self, min_elem_bytes: usize, what: &'static str) -> Result<usize, CdrError> {
         let offset = self.pos;
         let count = self.u32(what)?;
         let needed = (count as usize).saturating_mul(min_elem_bytes.max(1));

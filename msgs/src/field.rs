@@ -74,11 +74,7 @@ pub trait CdrField: Sized {
         }
     }
     /// Deserialize a run of `n` elements; `n` was already bounded by the caller.
-    fn read_run(
-        r: &mut CdrReader<'_>,
-        n: usize,
-        what: &'static str,
-    ) -> Result<Vec<Self>, CdrError> {
+    fn read_run(r: &mut CdrReader<'_>, n: usize, what: &'static str) -> Result<Vec<Self>, CdrError> {
         let mut out = Vec::with_capacity(n);
         for _ in 0..n {
             out.push(Self::read(r, what)?);
@@ -88,12 +84,7 @@ pub trait CdrField: Sized {
 }
 
 fn primitive(id: u8) -> FieldType {
-    FieldType {
-        type_id: id,
-        capacity: 0,
-        string_capacity: 0,
-        nested_type_name: String::new(),
-    }
+    FieldType { type_id: id, capacity: 0, string_capacity: 0, nested_type_name: String::new() }
 }
 
 macro_rules! impl_numeric {
@@ -121,11 +112,7 @@ macro_rules! impl_numeric {
                     }
                 }
             }
-            fn read_run(
-                r: &mut CdrReader<'_>,
-                n: usize,
-                what: &'static str,
-            ) -> Result<Vec<Self>, CdrError> {
+            fn read_run(r: &mut CdrReader<'_>, n: usize, what: &'static str) -> Result<Vec<Self>, CdrError> {
                 if n == 0 {
                     return Ok(Vec::new());
                 }
@@ -171,11 +158,7 @@ impl CdrField for u8 {
     fn write_run(items: &[Self], w: &mut CdrWriter) {
         w.raw(items);
     }
-    fn read_run(
-        r: &mut CdrReader<'_>,
-        n: usize,
-        what: &'static str,
-    ) -> Result<Vec<Self>, CdrError> {
+    fn read_run(r: &mut CdrReader<'_>, n: usize, what: &'static str) -> Result<Vec<Self>, CdrError> {
         Ok(r.raw(n, what)?.to_vec())
     }
 }

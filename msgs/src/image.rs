@@ -40,17 +40,13 @@ pub enum ImageLayoutError {
 
 fn check(img: &Image, encoding: &'static str, bpp: usize) -> Result<(), ImageLayoutError> {
     if img.encoding != encoding {
-        return Err(ImageLayoutError::Encoding {
-            found: img.encoding.clone(),
-            expected: encoding,
-        });
+        return Err(ImageLayoutError::Encoding { found: img.encoding.clone(), expected: encoding });
     }
     if bpp > 1 && img.is_bigendian != 0 {
         return Err(ImageLayoutError::BigEndian);
     }
     let row = img.width as usize * bpp;
-    let ok =
-        (img.step as usize) >= row && img.data.len() == img.step as usize * img.height as usize;
+    let ok = (img.step as usize) >= row && img.data.len() == img.step as usize * img.height as usize;
     if !ok {
         return Err(ImageLayoutError::Size {
             width: img.width,
@@ -66,9 +62,7 @@ fn check(img: &Image, encoding: &'static str, bpp: usize) -> Result<(), ImageLay
 
 fn rows<'a>(img: &'a Image, bpp: usize) -> impl Iterator<Item = &'a [u8]> + 'a {
     let row = img.width as usize * bpp;
-    img.data
-        .chunks_exact(img.step.max(1) as usize)
-        .map(move |r| &r[..row])
+    img.data.chunks_exact(img.step.max(1) as usize).map(move |r| &r[..row])
 }
 
 /// Build a `mono16` image from samples (row-major, `width * height`).
@@ -77,15 +71,7 @@ pub fn mono16(header: Header, width: u32, height: u32, samples: &[u16]) -> Image
     for s in samples {
         data.extend_from_slice(&s.to_le_bytes());
     }
-    Image {
-        header,
-        height,
-        width,
-        encoding: "mono16".into(),
-        is_bigendian: 0,
-        step: width * 2,
-        data,
-    }
+    Image { header, height, width, encoding: "mono16".into(), is_bigendian: 0, step: width * 2, data }
 }
 
 /// Read the samples of a `mono16` image.
@@ -104,15 +90,7 @@ pub fn float32(header: Header, width: u32, height: u32, values: &[f32]) -> Image
     for v in values {
         data.extend_from_slice(&v.to_le_bytes());
     }
-    Image {
-        header,
-        height,
-        width,
-        encoding: "32FC1".into(),
-        is_bigendian: 0,
-        step: width * 4,
-        data,
-    }
+    Image { header, height, width, encoding: "32FC1".into(), is_bigendian: 0, step: width * 4, data }
 }
 
 /// Read the values of a `32FC1` image.
@@ -120,25 +98,14 @@ pub fn float32_values(img: &Image) -> Result<Vec<f32>, ImageLayoutError> {
     check(img, "32FC1", 4)?;
     let mut out = Vec::with_capacity(img.width as usize * img.height as usize);
     for r in rows(img, 4) {
-        out.extend(
-            r.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
-        );
+        out.extend(r.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
     }
     Ok(out)
 }
 
 /// Build an `rgb8` image from interleaved RGB bytes.
 pub fn rgb8(header: Header, width: u32, height: u32, rgb: Vec<u8>) -> Image {
-    Image {
-        header,
-        height,
-        width,
-        encoding: "rgb8".into(),
-        is_bigendian: 0,
-        step: width * 3,
-        data: rgb,
-    }
+    Image { header, height, width, encoding: "rgb8".into(), is_bigendian: 0, step: width * 3, data: rgb }
 }
 
 /// Check an `rgb8` image and return its tightly packed bytes.

@@ -17,10 +17,7 @@ pub mod builtin_interfaces {
         /// From nanoseconds since the epoch (saturating at the i32 seconds range).
         pub fn from_nanos(ns: u64) -> Self {
             let sec = (ns / 1_000_000_000).min(i32::MAX as u64) as i32;
-            Self {
-                sec,
-                nanosec: (ns % 1_000_000_000) as u32,
-            }
+            Self { sec, nanosec: (ns % 1_000_000_000) as u32 }
         }
         /// Nanoseconds since the epoch (negative seconds clamp to 0).
         pub fn as_nanos(&self) -> u64 {
@@ -45,10 +42,7 @@ pub mod std_msgs {
     impl Header {
         /// A header stamped at `ns` nanoseconds in `frame_id`.
         pub fn new(ns: u64, frame_id: &str) -> Self {
-            Self {
-                stamp: Time::from_nanos(ns),
-                frame_id: frame_id.to_owned(),
-            }
+            Self { stamp: Time::from_nanos(ns), frame_id: frame_id.to_owned() }
         }
     }
 }

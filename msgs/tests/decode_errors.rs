@@ -73,15 +73,8 @@ fn every_prefix_fails<M: RosMessage>(msg: &M) {
 fn truncated_payloads_are_errors() {
     every_prefix_fails(&cloud());
     every_prefix_fails(&raw_frame());
-    every_prefix_fails(&CameraInfo {
-        d: vec![1.0, 2.0],
-        ..Default::default()
-    });
-    every_prefix_fails(&LensCommand {
-        subrange: 2,
-        power_dpt: 0.5,
-        ..Default::default()
-    });
+    every_prefix_fails(&CameraInfo { d: vec![1.0, 2.0], ..Default::default() });
+    every_prefix_fails(&LensCommand { subrange: 2, power_dpt: 0.5, ..Default::default() });
     every_prefix_fails(&SubrangeSchedule {
         subranges: vec![1, 2],
         occupancy: vec![0.5],
@@ -94,10 +87,7 @@ fn trailing_bytes_are_an_error() {
     let mut bytes = encode(&cloud());
     bytes.extend_from_slice(&[0xde, 0xad, 0xbe, 0xef, 0x01]);
     let err = decode::<PointCloud2>(&bytes).unwrap_err();
-    assert!(
-        matches!(err, CdrError::TrailingBytes { extra: 5, .. }),
-        "{err}"
-    );
+    assert!(matches!(err, CdrError::TrailingBytes { extra: 5, .. }), "{err}");
     assert!(err.to_string().contains("trailing"), "{err}");
 }
 
@@ -119,12 +109,7 @@ fn oversized_length_prefix_is_rejected_before_allocating() {
     bytes[count_at..count_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
     let err = decode::<Image>(&bytes).unwrap_err();
     match err {
-        CdrError::LengthTooLarge {
-            count,
-            offset,
-            remaining,
-            ..
-        } => {
+        CdrError::LengthTooLarge { count, offset, remaining, .. } => {
             assert_eq!(count, u64::from(u32::MAX));
             assert_eq!(offset, count_at);
             assert_eq!(remaining, 4);
@@ -138,54 +123,29 @@ fn oversized_length_prefix_is_rejected_before_allocating() {
     assert_eq!(&bytes[count_at..count_at + 4], &4u32.to_le_bytes());
     bytes[count_at..count_at + 4].copy_from_slice(&1_000_000_000u32.to_le_bytes());
     let err = decode::<PointCloud2>(&bytes).unwrap_err();
-    assert!(
-        matches!(
-            err,
-            CdrError::LengthTooLarge {
-                count: 1_000_000_000,
-                offset: 44,
-                ..
-            }
-        ),
-        "{err}"
-    );
+    assert!(matches!(err, CdrError::LengthTooLarge { count: 1_000_000_000, offset: 44, .. }), "{err}");
 }
 
 #[test]
 fn wrong_encapsulation_and_bad_values() {
     let mut bytes = encode(&cloud());
     bytes[1] = 0x00; // CDR big endian
-    assert!(matches!(
-        decode::<PointCloud2>(&bytes),
-        Err(CdrError::UnsupportedEncapsulation { .. })
-    ));
-    assert!(matches!(
-        decode::<PointCloud2>(&[0, 1]),
-        Err(CdrError::MissingHeader { len: 2 })
-    ));
+    assert!(matches!(decode::<PointCloud2>(&bytes), Err(CdrError::UnsupportedEncapsulation { .. })));
+    assert!(matches!(decode::<PointCloud2>(&[0, 1]), Err(CdrError::MissingHeader { len: 2 })));
     // is_dense (the last byte) = 7 is not a bool
     let mut bytes = encode(&cloud());
     let last = bytes.len() - 1;
     bytes[last] = 7;
-    assert!(matches!(
-        decode::<PointCloud2>(&bytes),
-        Err(CdrError::InvalidBool { value: 7, .. })
-    ));
+    assert!(matches!(decode::<PointCloud2>(&bytes), Err(CdrError::InvalidBool { value: 7, .. })));
     // a string without its NUL
     let mut bytes = encode(&Header::new(0, "ab"));
     let n = bytes.len();
     bytes[n - 1] = b'c';
-    assert!(matches!(
-        decode::<Header>(&bytes),
-        Err(CdrError::BadString { .. })
-    ));
+    assert!(matches!(decode::<Header>(&bytes), Err(CdrError::BadString { .. })));
     // invalid UTF-8 in a string
     let mut bytes = encode(&Header::new(0, "ab"));
     bytes[n - 3] = 0xff;
-    assert!(matches!(
-        decode::<Header>(&bytes),
-        Err(CdrError::InvalidUtf8 { .. })
-    ));
+    assert!(matches!(decode::<Header>(&bytes), Err(CdrError::InvalidUtf8 { .. })));
 }
 
 proptest! {

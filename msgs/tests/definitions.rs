@@ -36,24 +36,13 @@ fn same_fields<M: RosMessage>(definition: &str) {
                     | "string"
                     | "wstring"
             );
-            let ty = if !primitive && !base.contains('/') {
-                format!("{pkg}/{ty}")
-            } else {
-                ty
-            };
+            let ty = if !primitive && !base.contains('/') { format!("{pkg}/{ty}") } else { ty };
             (ty, name)
         })
         .collect();
-    let from_rust: Vec<(String, String)> = M::fields()
-        .into_iter()
-        .map(|f| (f.msg_type, f.name.to_owned()))
-        .collect();
-    assert_eq!(
-        from_msg,
-        from_rust,
-        "{}: .msg fields and Rust fields differ",
-        M::ROS_NAME
-    );
+    let from_rust: Vec<(String, String)> =
+        M::fields().into_iter().map(|f| (f.msg_type, f.name.to_owned())).collect();
+    assert_eq!(from_msg, from_rust, "{}: .msg fields and Rust fields differ", M::ROS_NAME);
 }
 
 #[test]
@@ -72,10 +61,7 @@ fn coax_msg_files_match_rust_types() {
     let cmake = std::fs::read_to_string(dir.parent().unwrap().join("CMakeLists.txt")).unwrap();
     for entry in std::fs::read_dir(&dir).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
-        assert!(
-            cmake.contains(&format!("\"msg/{name}\"")),
-            "CMakeLists.txt misses {name}"
-        );
+        assert!(cmake.contains(&format!("\"msg/{name}\"")), "CMakeLists.txt misses {name}");
     }
 }
 
@@ -99,11 +85,7 @@ fn schema_text_lists_dependencies_like_rosbag2() {
     let sections: Vec<&str> = text.lines().filter(|l| l.starts_with("MSG: ")).collect();
     assert_eq!(
         sections,
-        [
-            "MSG: sensor_msgs/PointField",
-            "MSG: std_msgs/Header",
-            "MSG: builtin_interfaces/Time"
-        ]
+        ["MSG: sensor_msgs/PointField", "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
     );
     let sep = "=".repeat(80);
     assert_eq!(text.lines().filter(|l| *l == sep).count(), 3);
@@ -111,17 +93,7 @@ fn schema_text_lists_dependencies_like_rosbag2() {
     let raw = &RawFrame::type_info().schema_text;
     assert!(raw.starts_with("# One exposure of the RGB-NIR mosaic sensor"));
     let deps: Vec<&str> = raw.lines().filter(|l| l.starts_with("MSG: ")).collect();
-    assert_eq!(
-        deps,
-        [
-            "MSG: sensor_msgs/Image",
-            "MSG: std_msgs/Header",
-            "MSG: builtin_interfaces/Time"
-        ]
-    );
+    assert_eq!(deps, ["MSG: sensor_msgs/Image", "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]);
     assert_eq!(short_name("coax_msgs/msg/RawFrame"), "coax_msgs/RawFrame");
-    assert_eq!(
-        RawFrame::type_info().dds_name,
-        "coax_msgs::msg::dds_::RawFrame_"
-    );
+    assert_eq!(RawFrame::type_info().dds_name, "coax_msgs::msg::dds_::RawFrame_");
 }

@@ -2,7 +2,7 @@
 //! (`golden/make_golden.py` → `golden/vectors.json`) must give the same bytes, and decode back.
 //! Type hashes must equal both the REP-2011 values published for the standard types and what
 //! rosbags' `hash_rihs01` computes for coax_msgs.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 
 use coax_msgs::coax_msgs::*;
 use coax_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
@@ -11,23 +11,15 @@ use coax_msgs::std_msgs::Header;
 use coax_msgs::{Octet, RosMessage, builtin_interfaces::Time, decode, encode};
 use std::collections::BTreeMap;
 
-fn vectors() -> (
-    BTreeMap<String, (String, Vec<u8>)>,
-    BTreeMap<String, String>,
-) {
+fn vectors() -> (BTreeMap<String, (String, Vec<u8>)>, BTreeMap<String, String>) {
     let text = include_str!("golden/vectors.json");
     let v: serde_json::Value = serde_json::from_str(text).unwrap();
     let mut out = BTreeMap::new();
     for e in v["vectors"].as_array().unwrap() {
         let hex = e["hex"].as_str().unwrap();
-        let bytes = (0..hex.len())
-            .step_by(2)
-            .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
-            .collect();
-        out.insert(
-            e["name"].as_str().unwrap().to_owned(),
-            (e["type"].as_str().unwrap().to_owned(), bytes),
-        );
+        let bytes =
+            (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap()).collect();
+        out.insert(e["name"].as_str().unwrap().to_owned(), (e["type"].as_str().unwrap().to_owned(), bytes));
     }
     let hashes = v["hashes"]
         .as_object()
@@ -39,10 +31,7 @@ fn vectors() -> (
 }
 
 fn header(sec: i32, nanosec: u32, frame: &str) -> Header {
-    Header {
-        stamp: Time { sec, nanosec },
-        frame_id: frame.into(),
-    }
+    Header { stamp: Time { sec, nanosec }, frame_id: frame.into() }
 }
 
 fn image(h: u32, w: u32, enc: &str, step: u32, data: Vec<u8>, frame: &str) -> Image {
@@ -62,33 +51,18 @@ fn f32le(v: &[f32]) -> Vec<u8> {
 }
 
 fn pf(name: &str, offset: u32) -> PointField {
-    PointField {
-        name: name.into(),
-        offset,
-        datatype: PointField::FLOAT32,
-        count: 1,
-    }
+    PointField { name: name.into(), offset, datatype: PointField::FLOAT32, count: 1 }
 }
 
 /// Compare our bytes with the golden ones and decode the golden bytes back.
 fn check<M: RosMessage>(name: &str, msg: M, golden: &BTreeMap<String, (String, Vec<u8>)>) {
-    let (ty, bytes) = golden
-        .get(name)
-        .unwrap_or_else(|| panic!("no golden vector {name}"));
+    let (ty, bytes) = golden.get(name).unwrap_or_else(|| panic!("no golden vector {name}"));
     assert_eq!(ty, M::ROS_NAME, "{name}: type");
     let ours = encode(&msg);
-    assert_eq!(
-        hex(&ours),
-        hex(bytes),
-        "{name}: encoded bytes differ from rosbags"
-    );
+    assert_eq!(hex(&ours), hex(bytes), "{name}: encoded bytes differ from rosbags");
     let back: M = decode(bytes).unwrap();
     // NaN != NaN, so compare re-encoded bytes rather than values.
-    assert_eq!(
-        encode(&back),
-        *bytes,
-        "{name}: decode(golden) does not re-encode identically"
-    );
+    assert_eq!(encode(&back), *bytes, "{name}: decode(golden) does not re-encode identically");
 }
 
 fn hex(b: &[u8]) -> String {
@@ -98,21 +72,10 @@ fn hex(b: &[u8]) -> String {
 #[test]
 fn cdr_bytes_match_rosbags() {
     let (g, _) = vectors();
-    check(
-        "time",
-        Time {
-            sec: -3,
-            nanosec: 999_999_999,
-        },
-        &g,
-    );
+    check("time", Time { sec: -3, nanosec: 999_999_999 }, &g);
     check("header_empty_frame", header(0, 0, ""), &g);
     check("header_odd_frame", header(1, 2, "abcde"), &g);
-    check(
-        "image_rgb8_2x1",
-        image(1, 2, "rgb8", 6, vec![1, 2, 3, 4, 5, 6], "cam"),
-        &g,
-    );
+    check("image_rgb8_2x1", image(1, 2, "rgb8", 6, vec![1, 2, 3, 4, 5, 6], "cam"), &g);
     check("image_empty", image(0, 0, "mono16", 0, vec![], "x"), &g);
     check(
         "pointcloud_xyz_1",
@@ -144,14 +107,7 @@ fn cdr_bytes_match_rosbags() {
         },
         &g,
     );
-    check(
-        "pointcloud_empty",
-        PointCloud2 {
-            is_dense: true,
-            ..Default::default()
-        },
-        &g,
-    );
+    check("pointcloud_empty", PointCloud2 { is_dense: true, ..Default::default() }, &g);
     let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
     check(
         "camera_info_plumb_bob",
@@ -163,9 +119,7 @@ fn cdr_bytes_match_rosbags() {
             d: vec![0.1, -0.2, 0.001, 0.002, 0.0],
             k: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
             r: identity,
-            p: [
-                500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-            ],
+            p: [500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0],
             binning_x: 0,
             binning_y: 0,
             roi: RegionOfInterest::default(),
@@ -182,18 +136,10 @@ fn cdr_bytes_match_rosbags() {
             d: vec![],
             k: [1762.5, 0.0, 512.0, 0.0, 1762.5, 272.0, 0.0, 0.0, 1.0],
             r: identity,
-            p: [
-                1762.5, 0.0, 512.0, 0.0, 0.0, 1762.5, 272.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-            ],
+            p: [1762.5, 0.0, 512.0, 0.0, 0.0, 1762.5, 272.0, 0.0, 0.0, 0.0, 1.0, 0.0],
             binning_x: 1,
             binning_y: 2,
-            roi: RegionOfInterest {
-                x_offset: 3,
-                y_offset: 4,
-                height: 5,
-                width: 6,
-                do_rectify: true,
-            },
+            roi: RegionOfInterest { x_offset: 3, y_offset: 4, height: 5, width: 6, do_rectify: true },
         },
         &g,
     );
@@ -207,24 +153,15 @@ fn cdr_bytes_match_rosbags() {
                     name: "coax: camera".into(),
                     message: "ok".into(),
                     hardware_id: "sim".into(),
-                    values: vec![KeyValue {
-                        key: "fps".into(),
-                        value: "170.0".into(),
-                    }],
+                    values: vec![KeyValue { key: "fps".into(), value: "170.0".into() }],
                 },
-                DiagnosticStatus {
-                    level: Octet(2),
-                    name: "coax: lens".into(),
-                    ..Default::default()
-                },
+                DiagnosticStatus { level: Octet(2), name: "coax: lens".into(), ..Default::default() },
             ],
         },
         &g,
     );
-    let mono: Vec<u8> = [0u16, 1, 4095, 17, 256, 2048, 3, 65535]
-        .iter()
-        .flat_map(|x| x.to_le_bytes())
-        .collect();
+    let mono: Vec<u8> =
+        [0u16, 1, 4095, 17, 256, 2048, 3, 65535].iter().flat_map(|x| x.to_le_bytes()).collect();
     let mut raw_image = image(2, 4, "mono16", 8, mono, "coax_optical_frame");
     raw_image.header = header(11, 12, "coax_optical_frame");
     check(
@@ -270,11 +207,7 @@ fn cdr_bytes_match_rosbags() {
     );
     check(
         "lens_command",
-        LensCommand {
-            header: header(17, 18, ""),
-            subrange: LensCommand::EXPLICIT_POWER,
-            power_dpt: 1.25,
-        },
+        LensCommand { header: header(17, 18, ""), subrange: LensCommand::EXPLICIT_POWER, power_dpt: 1.25 },
         &g,
     );
     check(
@@ -303,22 +236,8 @@ fn cdr_bytes_match_rosbags() {
             max_depth_m: 0.55,
             valid_pixels: 2,
             signal_pixels: 3,
-            depth: image(
-                1,
-                2,
-                "32FC1",
-                8,
-                f32le(&[0.4, f32::NAN]),
-                "coax_optical_frame",
-            ),
-            sigma: image(
-                1,
-                2,
-                "32FC1",
-                8,
-                f32le(&[0.002, f32::NAN]),
-                "coax_optical_frame",
-            ),
+            depth: image(1, 2, "32FC1", 8, f32le(&[0.4, f32::NAN]), "coax_optical_frame"),
+            sigma: image(1, 2, "32FC1", 8, f32le(&[0.002, f32::NAN]), "coax_optical_frame"),
         },
         &g,
     );
@@ -340,42 +259,16 @@ fn cdr_bytes_match_rosbags() {
 #[test]
 fn standard_type_hashes_match_published_values() {
     let published = [
-        (
-            Time::type_info(),
-            "b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197",
-        ),
-        (
-            Header::type_info(),
-            "f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01",
-        ),
-        (
-            Image::type_info(),
-            "d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
-        ),
-        (
-            PointCloud2::type_info(),
-            "9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5",
-        ),
-        (
-            PointField::type_info(),
-            "5c6a4750728c2bcfbbf7037225b20b02d4429634732146b742dee1726637ef01",
-        ),
-        (
-            CameraInfo::type_info(),
-            "b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275",
-        ),
-        (
-            RegionOfInterest::type_info(),
-            "ad16bcba5f9131dcdba6fbded19f726f5440e3c513b4fb586dd3027eeed8abb1",
-        ),
+        (Time::type_info(), "b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197"),
+        (Header::type_info(), "f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01"),
+        (Image::type_info(), "d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47"),
+        (PointCloud2::type_info(), "9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5"),
+        (PointField::type_info(), "5c6a4750728c2bcfbbf7037225b20b02d4429634732146b742dee1726637ef01"),
+        (CameraInfo::type_info(), "b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275"),
+        (RegionOfInterest::type_info(), "ad16bcba5f9131dcdba6fbded19f726f5440e3c513b4fb586dd3027eeed8abb1"),
     ];
     for (info, hash) in published {
-        assert_eq!(
-            info.type_hash,
-            format!("RIHS01_{hash}"),
-            "{}",
-            info.ros_name
-        );
+        assert_eq!(info.type_hash, format!("RIHS01_{hash}"), "{}", info.ros_name);
     }
 }
 
@@ -404,11 +297,6 @@ fn all_hashes_match_rosbags() {
     ];
     assert_eq!(ours.len(), hashes.len());
     for info in ours {
-        assert_eq!(
-            Some(&info.type_hash),
-            hashes.get(info.ros_name),
-            "{}",
-            info.ros_name
-        );
+        assert_eq!(Some(&info.type_hash), hashes.get(info.ros_name), "{}", info.ros_name);
     }
 }

@@ -72,11 +72,11 @@ fn calibration(a: &RunArgs, sensor: &SensorConfig) -> Result<Arc<Calibration>> {
         file_hash(&a.sensor)?
     );
     let cache = a.out.join("calibration.json");
-    if let Ok(c) = Calibration::load(&cache) {
-        if c.source == tag {
-            println!("using cached calibration {}", cache.display());
-            return Ok(Arc::new(c));
-        }
+    if let Ok(c) = Calibration::load(&cache)
+        && c.source == tag
+    {
+        println!("using cached calibration {}", cache.display());
+        return Ok(Arc::new(c));
     }
     println!(
         "calibrating the simulated sensor from flat targets at 36 distances, 0.30–2.2 m (once; cached)…"
@@ -127,11 +127,11 @@ impl Publishers {
         let node = Node::open("coax_sensor", common).await?;
         let q = Qos::sensor_data();
         Ok(Self {
-            depth: node.publisher(topics::DEPTH_IMAGE, q.clone()).await?,
-            sigma: node.publisher(topics::DEPTH_SIGMA, q.clone()).await?,
-            points: node.publisher(topics::POINTS, q.clone()).await?,
-            color: node.publisher(topics::CAMERA_COLOR, q.clone()).await?,
-            info: node.publisher(topics::CAMERA_INFO, q.clone()).await?,
+            depth: node.publisher(topics::DEPTH_IMAGE, q).await?,
+            sigma: node.publisher(topics::DEPTH_SIGMA, q).await?,
+            points: node.publisher(topics::POINTS, q).await?,
+            color: node.publisher(topics::CAMERA_COLOR, q).await?,
+            info: node.publisher(topics::CAMERA_INFO, q).await?,
             diag: node.publisher(topics::DIAGNOSTICS, Qos::default()).await?,
             node,
         })

@@ -334,7 +334,7 @@ impl CalibrationBuilder {
         let (w, h) = (geometry.nir_width(), geometry.nir_height());
         let mut subranges: BTreeMap<u8, SubrangeCalibration> = BTreeMap::new();
         // Phase shifts move a pattern without changing its frequency: search once per pattern.
-        let mut frequencies: BTreeMap<(u8, u16), ((f64, f64), (f64, f64))> = BTreeMap::new();
+        let mut frequencies: BTreeMap<(u8, u16), GratingFrequencies> = BTreeMap::new();
         for (&(s, p, k), cand) in &self.candidates {
             let (Some(bx), Some(by)) = (&cand.best_x, &cand.best_y) else {
                 continue;
@@ -555,9 +555,9 @@ impl CalibrationBuilder {
 fn erode_rows(mask: &[bool], w: usize, _h: usize, m: usize) -> Vec<bool> {
     let mut out = vec![false; mask.len()];
     for (row_in, row_out) in mask.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
-        for x in 0..w {
+        for (x, out) in row_out.iter_mut().enumerate() {
             let (a, b) = (x.saturating_sub(m), (x + m + 1).min(w));
-            row_out[x] = x >= m && x + m < w && row_in[a..b].iter().all(|&v| v);
+            *out = x >= m && x + m < w && row_in[a..b].iter().all(|&v| v);
         }
     }
     out
@@ -603,6 +603,9 @@ fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
         points.iter().copied().filter(|&(m, v)| v <= 2.0 * first.variance(m)).collect();
     Ok(fit_binned(&kept, 0.5).unwrap_or(first))
 }
+
+/// (α, β) of the x grating and of the y grating, cycles/pixel.
+type GratingFrequencies = ((f64, f64), (f64, f64));
 
 /// Bin medians of (level, residual variance) for plotting the noise model.
 fn noise_bins(points: &[(f64, f64)]) -> Vec<(f64, f64)> {

@@ -4,6 +4,8 @@
 //! Node logic only: no zenoh, no clock. The depth_estimator node, `coax calibrate`, `coax depth`
 //! and `coax bench` all drive this same code.
 #![forbid(unsafe_code)]
+// `!(x >= lo)` is deliberate throughout: a NaN must fail every range and rejection test.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod calib;
 pub mod calibrate;

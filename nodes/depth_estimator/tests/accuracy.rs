@@ -4,7 +4,7 @@
 //! scenes are rendered and estimated. Expected values come from the simulator's truth depth and
 //! from a shot-noise (Cramér–Rao) bound computed from the simulator's optics and noise settings
 //! (`support::shot_noise_bound_m`), never from the estimator's own output.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop, clippy::type_complexity)]
 mod support;
 
 use coax_depth::{DepthError, Estimator, EstimatorConfig, FitBasis, Precision};

@@ -1,5 +1,5 @@
 //! Exploratory probe (ignored): prints calibration and flat-plane error statistics.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop, clippy::type_complexity)]
 mod support;
 
 use coax_depth::{Estimator, EstimatorConfig};

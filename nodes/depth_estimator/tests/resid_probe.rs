@@ -1,5 +1,5 @@
 //! Exploratory probe (ignored): residual of the window fit on a flat target vs the noise model.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::needless_range_loop, clippy::type_complexity)]
 mod support;
 
 use coax_depth::{Calibration, Estimator, EstimatorConfig};

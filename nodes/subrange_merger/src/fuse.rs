@@ -113,14 +113,14 @@ impl Merger {
                 height: map.height,
             });
         }
-        if let Some(o) = self.latest.iter().find(|m| m.subrange != map.subrange) {
-            if o.width != map.width || o.height != map.height {
-                return Err(MergeError::SizeMismatch {
-                    subrange: map.subrange,
-                    found: format!("{}x{}", map.width, map.height),
-                    expected: format!("{}x{}", o.width, o.height),
-                });
-            }
+        if let Some(o) = self.latest.iter().find(|m| m.subrange != map.subrange)
+            && (o.width != map.width || o.height != map.height)
+        {
+            return Err(MergeError::SizeMismatch {
+                subrange: map.subrange,
+                found: format!("{}x{}", map.width, map.height),
+                expected: format!("{}x{}", o.width, o.height),
+            });
         }
         self.latest.retain(|m| m.subrange != map.subrange);
         self.latest.push(map);

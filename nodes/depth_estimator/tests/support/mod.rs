@@ -1,6 +1,6 @@
 //! Shared fixtures: the simulated sensor as a source of contract-v1 RawFrames, and a calibration
 //! built from simulated flat-target captures through the public calibration API.
-#![allow(dead_code, clippy::unwrap_used)]
+#![allow(dead_code, clippy::unwrap_used, clippy::needless_range_loop)]
 
 use coax_depth::{Calibration, CalibrationBuilder, CalibrationConfig};
 use coax_msgs::coax_msgs::RawFrame;
@@ -137,8 +137,10 @@ pub fn settled_frame(
 /// Shot-noise (Cramér–Rao) bound on σ_z for a fronto-parallel plane at `z_m` seen in sub-range
 /// `sub` through an `n × n` window, from the simulator's optics and noise settings alone
 /// (independent of the estimator): known-phase model c + A_x cos φ_x + A_y cos φ_y with Poisson
-/// + read noise, averaged over window phase positions, propagated through dq/dV of the analytic
-/// transfer functions. Vignetting is ignored (use it on the central field only).
+/// and read noise, averaged over window phase positions, propagated through dq/dV of the
+/// analytic transfer functions.
+///
+/// Vignetting is ignored (use the bound on the central field only).
 pub fn shot_noise_bound_m(sensor: &SensorConfig, sub: usize, z_m: f64, albedo: f64, n: usize) -> f64 {
     let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(z_m, albedo), 1).unwrap();
     let pid = sensor.subranges[sub].pattern_id;
