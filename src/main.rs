@@ -36,6 +36,9 @@ enum Command {
     /// The main job: the simulated sensor end to end on a scene (calibrate once, capture,
     /// estimate, merge, publish over zenoh, record, preview, report accuracy).
     Run(cmd::run::RunArgs),
+    /// Sweep the estimator's knobs on simulated scenes: error against run time (Pareto front)
+    /// and against the shot-noise bound; CSV + PNG.
+    Bench(cmd::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +53,7 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cmd::depth::calibrate(a),
         Command::Depth(a) => cmd::depth::depth(a),
         Command::Run(a) => cmd::run::run(a),
+        Command::Bench(a) => cmd::bench::bench(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

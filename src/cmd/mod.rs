@@ -1,6 +1,7 @@
 //! Subcommands of the `coax` tool, one module each.
 
 pub mod bag;
+pub mod bench;
 pub mod depth;
 pub mod run;
 pub mod sim;

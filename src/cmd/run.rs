@@ -61,17 +61,24 @@ fn file_hash(path: &Path) -> Result<String> {
     Ok(Sha256::digest(&bytes).iter().take(8).map(|b| format!("{b:02x}")).collect())
 }
 
-/// Load the cached calibration of this sensor config, or build and cache one.
-fn calibration(a: &RunArgs, sensor: &SensorConfig) -> Result<Arc<Calibration>> {
-    if let Some(p) = &a.calibration {
+/// Load the calibration file given, or the cached calibration of this sensor config in `out`,
+/// or build one from simulated flat targets (36 distances, 0.30–2.2 m) and cache it.
+pub fn sim_calibration(
+    given: Option<&Path>,
+    sensor_path: &Path,
+    sensor: &SensorConfig,
+    out: &Path,
+    seed: u64,
+) -> Result<Arc<Calibration>> {
+    if let Some(p) = given {
         return Ok(Arc::new(Calibration::load(p)?));
     }
     let tag = format!(
         "simulated flat targets, sensor config {} sha256:{}",
-        a.sensor.display(),
-        file_hash(&a.sensor)?
+        sensor_path.display(),
+        file_hash(sensor_path)?
     );
-    let cache = a.out.join("calibration.json");
+    let cache = out.join("calibration.json");
     if let Ok(c) = Calibration::load(&cache)
         && c.source == tag
     {
@@ -85,7 +92,7 @@ fn calibration(a: &RunArgs, sensor: &SensorConfig) -> Result<Arc<Calibration>> {
     let plan = coax_sim::calibration_plan(sensor, 36, 0.30, 2.2, &[0.8, 0.5], 1, PlanOptions::default())?;
     let mut builder = CalibrationBuilder::new(CalibrationConfig::default(), &tag);
     for pass in 0..2u64 {
-        let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(1.0, 0.8), a.seed + 1000 + pass)?;
+        let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(1.0, 0.8), seed + 1000 + pass)?;
         let mut seq = 0;
         for step in &plan {
             sim.set_scene(step.target.scene());
@@ -106,7 +113,7 @@ fn calibration(a: &RunArgs, sensor: &SensorConfig) -> Result<Arc<Calibration>> {
         }
     }
     let cal = builder.finish()?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     cal.save(&cache)?;
     println!("calibrated in {:.0} s → {}", t0.elapsed().as_secs_f64(), cache.display());
     Ok(Arc::new(cal))
@@ -191,7 +198,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let sensor = SensorConfig::from_toml_file(&a.sensor)?;
     let scene = Scene::from_toml_file(&a.scene)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let cal = calibration(&a, &sensor)?;
+    let cal = sim_calibration(a.calibration.as_deref(), &a.sensor, &sensor, &a.out, a.seed)?;
     let model = PinholeModel {
         fx_px: cal.sensor.fx_px,
         fy_px: cal.sensor.fy_px,

@@ -31,6 +31,7 @@
 #![deny(missing_docs)]
 
 pub mod blur;
+pub mod bound;
 pub mod config;
 pub mod error;
 pub mod io;

@@ -136,86 +136,9 @@ pub fn settled_frame(
 
 /// Shot-noise (Cramér–Rao) bound on σ_z for a fronto-parallel plane at `z_m` seen in sub-range
 /// `sub` through an `n × n` window, from the simulator's optics and noise settings alone
-/// (independent of the estimator): known-phase model c + A_x cos φ_x + A_y cos φ_y with Poisson
-/// and read noise, averaged over window phase positions, propagated through dq/dV of the
-/// analytic transfer functions.
-///
-/// Vignetting is ignored (use the bound on the central field only).
+/// (`coax_sim::bound`, independent of the estimator under test). Use on the central field.
 pub fn shot_noise_bound_m(sensor: &SensorConfig, sub: usize, z_m: f64, albedo: f64, n: usize) -> f64 {
-    let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(z_m, albedo), 1).unwrap();
-    let pid = sensor.subranges[sub].pattern_id;
-    let (vo, ve) = sensor.nominal_foci_dpt(sub).unwrap();
-    let pattern = sim.pattern(pid).unwrap();
-    let pitch_rad = 1.0 / sensor.sensor.fx_px; // one NIR pixel subtends 1/f radians
-    let period_o_px = 1.0 / (pattern.o_cpr * pitch_rad);
-    let period_e_px = 1.0 / (pattern.e_cpr * pitch_rad);
-    let s_e = sensor.illumination.projector_mean_e * albedo;
-    let amb = sensor.illumination.ambient_nir_e;
-    let read2 = sensor.sensor.read_noise_e.powi(2);
-    // (ordinary, extraordinary) amplitudes in e⁻; E grating along sensor x (extraordinary_axis
-    // = "x"), so q = (A_E − A_O)/(A_E + A_O).
-    let mut amps = |v: f64| {
-        let t = sim.component_transfer(pid, v, vo, ve).unwrap();
-        (s_e * t[0], s_e * t[1])
-    };
-    let v = 1.0 / z_m;
-    let h = 1e-4;
-    let q = |(ao, ae): (f64, f64)| (ae - ao) / (ae + ao);
-    let dq_dv = (q(amps(v + h)) - q(amps(v - h))) / (2.0 * h);
-    let (ao, ae) = amps(v);
-    let mut var_q_sum = 0.0;
-    let offsets = 6;
-    for oi in 0..offsets {
-        for oj in 0..offsets {
-            let (p0x, p0y) = (
-                std::f64::consts::TAU * oi as f64 / offsets as f64,
-                std::f64::consts::TAU * oj as f64 / offsets as f64,
-            );
-            let mut fisher = [[0.0f64; 3]; 3];
-            for y in 0..n {
-                for x in 0..n {
-                    let cx = (std::f64::consts::TAU * x as f64 / period_e_px + p0x).cos();
-                    let cy = (std::f64::consts::TAU * y as f64 / period_o_px + p0y).cos();
-                    let mu = s_e + amb + ae * cx + ao * cy;
-                    let var = mu.max(1.0) + read2;
-                    let g = [1.0, cx, cy];
-                    for a in 0..3 {
-                        for b in 0..3 {
-                            fisher[a][b] += g[a] * g[b] / var;
-                        }
-                    }
-                }
-            }
-            let cov = invert3(fisher);
-            let sum = ae + ao;
-            // q = (A_x − A_y)/(A_x + A_y), parameters (c, A_x = A_E, A_y = A_O)
-            let grad = [0.0, 2.0 * ao / (sum * sum), -2.0 * ae / (sum * sum)];
-            let mut vq = 0.0;
-            for a in 0..3 {
-                for b in 0..3 {
-                    vq += grad[a] * cov[a][b] * grad[b];
-                }
-            }
-            var_q_sum += vq;
-        }
-    }
-    let sigma_q = (var_q_sum / (offsets * offsets) as f64).sqrt();
-    sigma_q / dq_dv.abs() * z_m * z_m
-}
-
-fn invert3(m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
-    let mut r = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            let (a, b) = ((j + 1) % 3, (j + 2) % 3);
-            let (c, d) = ((i + 1) % 3, (i + 2) % 3);
-            r[i][j] = (m[a][c] * m[b][d] - m[a][d] * m[b][c]) / det;
-        }
-    }
-    r
+    coax_sim::bound::depth_sigma_bound_m(sensor, sub, z_m, albedo, n).unwrap()
 }
 
 /// Error statistics of `depth` against `truth` over pixels where `mask` holds.

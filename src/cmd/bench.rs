@@ -1,0 +1,373 @@
+//! `coax bench`: depth error against run time over the estimator's knobs (window, stride, basis,
+//! precision, single/multi-shot, sub-range count) on a fixed set of simulated scenes, and error
+//! against the shot-noise bound. Writes `bench.csv`, `pareto.png` (median relative error vs
+//! ms per raw frame, Pareto front marked) and `bound.png` (σ_z / bound per configuration).
+//!
+//! Times are medians over `--repeats` runs of the same frames in this process, on one thread;
+//! compare rows of one run, not runs on different days.
+
+use crate::cmd::run::sim_calibration;
+use crate::frames::raw_frame;
+use crate::pipeline::Mode;
+use crate::plot::{PALETTE, Plot, Series, Style};
+use anyhow::{Context, Result};
+use clap::Args;
+use coax_depth::{Estimator, EstimatorConfig, FitBasis, Precision};
+use coax_merge::{DepthMap, Merger, MergerConfig};
+use coax_msgs::coax_msgs::RawFrame;
+use coax_sim::{Scene, SensorConfig, Simulator};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// `coax bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Simulated sensor parameters.
+    #[arg(long, default_value = "config/sensor.toml")]
+    pub sensor: PathBuf,
+    /// Calibration file; built from simulated flat targets (cached in --out) when absent.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Output directory for bench.csv, pareto.png, bound.png (and the cached calibration).
+    #[arg(long, default_value = "out/bench")]
+    pub out: PathBuf,
+    /// Timing repeats per configuration (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Simulation seed.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+struct Knobs {
+    name: String,
+    cfg: EstimatorConfig,
+    mode: Mode,
+    /// sub-ranges used (skipping the others is the "sub-range count" knob)
+    subranges: Vec<usize>,
+}
+
+fn knob_grid(n_sub: usize) -> Vec<Knobs> {
+    let d = EstimatorConfig::default;
+    let all: Vec<usize> = (0..n_sub).collect();
+    let mut v = vec![Knobs {
+        name: "default (auto, w16, s4, f32, single)".into(),
+        cfg: d(),
+        mode: Mode::Single,
+        subranges: all.clone(),
+    }];
+    for w in [8usize, 24, 32, 48] {
+        v.push(Knobs {
+            name: format!("window {w}"),
+            cfg: EstimatorConfig { window_px: w, ..d() },
+            mode: Mode::Single,
+            subranges: all.clone(),
+        });
+    }
+    for s in [1usize, 2, 8] {
+        v.push(Knobs {
+            name: format!("stride {s}"),
+            cfg: EstimatorConfig { stride_px: s, ..d() },
+            mode: Mode::Single,
+            subranges: all.clone(),
+        });
+    }
+    for (n, b) in [
+        ("known_phase", FitBasis::KnownPhase),
+        ("quadrature", FitBasis::Quadrature),
+        ("gradient", FitBasis::KnownPhaseGradient),
+    ] {
+        v.push(Knobs {
+            name: format!("basis {n}"),
+            cfg: EstimatorConfig { basis: b, ..d() },
+            mode: Mode::Single,
+            subranges: all.clone(),
+        });
+    }
+    v.push(Knobs {
+        name: "f64".into(),
+        cfg: EstimatorConfig { precision: Precision::F64, ..d() },
+        mode: Mode::Single,
+        subranges: all.clone(),
+    });
+    for w in [4usize, 8, 16] {
+        v.push(Knobs {
+            name: format!("multi-shot K=5, pool {w}"),
+            cfg: EstimatorConfig { multishot_window_px: w, ..d() },
+            mode: Mode::Multi,
+            subranges: all.clone(),
+        });
+    }
+    if n_sub > 1 {
+        v.push(Knobs {
+            name: "2 sub-ranges (middle, far)".into(),
+            cfg: d(),
+            mode: Mode::Single,
+            subranges: (1..n_sub).collect(),
+        });
+    }
+    v
+}
+
+struct SceneFrames {
+    name: String,
+    /// per sub-range: the K phase-shifted frames
+    frames: Vec<Vec<RawFrame>>,
+    truth: Vec<f32>,
+    /// (sub-range, z) for fronto-parallel planes, for the bound
+    plane: Option<(usize, f64)>,
+}
+
+fn render_scene(
+    sensor: &SensorConfig,
+    name: &str,
+    scene: Scene,
+    seed: u64,
+    plane: Option<(usize, f64)>,
+) -> Result<SceneFrames> {
+    let mut sim = Simulator::new(sensor.clone(), scene, seed)?;
+    let mut frames = Vec::new();
+    let mut seq = 0;
+    for (sub, sr) in sensor.subranges.iter().enumerate() {
+        let k = sensor.patterns.get(usize::from(sr.pattern_id)).map_or(1, |p| p.shift_count);
+        let t0 = sub as f64;
+        sim.command_lens(sub, t0)?;
+        let mut set = Vec::new();
+        for shift in 0..k {
+            let f = sim.render_raw_frame(sub, sr.pattern_id, shift, t0 + 0.05 + 0.006 * f64::from(shift))?;
+            set.push(raw_frame(&f, sub as u8, seq, 0));
+            seq += 1;
+        }
+        frames.push(set);
+    }
+    Ok(SceneFrames { name: name.into(), frames, truth: sim.truth_depth_m(0.0).to_vec(), plane })
+}
+
+struct Row {
+    knobs: usize,
+    scene: usize,
+    ms_per_frame: f64,
+    valid: f64,
+    median_rel: f64,
+    wrong5: f64,
+    sd_over_bound: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Run `coax bench`.
+pub fn bench(a: BenchArgs) -> Result<()> {
+    let sensor = SensorConfig::from_toml_file(&a.sensor)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let cal = sim_calibration(a.calibration.as_deref(), &a.sensor, &sensor, &a.out, a.seed)?;
+    let n_sub = sensor.subranges.len();
+    println!("rendering the benchmark scenes…");
+    let mut scenes = Vec::new();
+    for (sub, z) in [(0usize, 0.42), (1, 0.7), (2, 1.4)] {
+        if sub < n_sub {
+            let name = format!("plane {z} m (sub-range {sub})");
+            scenes.push(render_scene(
+                &sensor,
+                &name,
+                Scene::flat_target(z, 0.8),
+                a.seed + sub as u64,
+                Some((sub, z)),
+            )?);
+        }
+    }
+    for f in ["tilted_plane.toml", "stepped.toml", "textured.toml"] {
+        let p = PathBuf::from("config/scenes").join(f);
+        let scene = Scene::from_toml_file(&p)?;
+        scenes.push(render_scene(&sensor, f.trim_end_matches(".toml"), scene, a.seed, None)?);
+    }
+    let grid = knob_grid(n_sub);
+    let mut rows = Vec::new();
+    for (ki, k) in grid.iter().enumerate() {
+        let mut est = Estimator::new(cal.clone(), k.cfg.clone())?;
+        for (si, sc) in scenes.iter().enumerate() {
+            let mut times = Vec::new();
+            let mut fused = None;
+            // One warm-up (precomputation per pattern is cached), then the timed repeats.
+            for rep in 0..=a.repeats {
+                let mut merger = Merger::new(MergerConfig::default());
+                let t = Instant::now();
+                let mut frames_used = 0usize;
+                for &sub in &k.subranges {
+                    let set = &sc.frames[sub];
+                    let r = match k.mode {
+                        Mode::Multi => {
+                            frames_used += set.len();
+                            let refs: Vec<&RawFrame> = set.iter().collect();
+                            est.estimate_multishot(&refs)?
+                        }
+                        _ => {
+                            frames_used += 1;
+                            est.estimate(&set[0])?
+                        }
+                    };
+                    merger.push(DepthMap {
+                        subrange: r.subrange,
+                        stamp_ns: 0,
+                        width: r.width,
+                        height: r.height,
+                        depth_m: r.depth_m,
+                        sigma_m: r.sigma_m,
+                    })?;
+                }
+                let f = merger.fuse();
+                if rep > 0 {
+                    times.push(t.elapsed().as_secs_f64() * 1e3 / frames_used.max(1) as f64);
+                }
+                fused = f;
+            }
+            let Some(f) = fused else { continue };
+            let (mut rel, mut err, mut considered) = (Vec::new(), Vec::new(), 0usize);
+            let (w, h) = (f.width, f.height);
+            for (i, (z, t)) in f.depth_m.iter().zip(&sc.truth).enumerate() {
+                let (x, y) = (i % w, i / w);
+                let central = x >= w / 4 && x < 3 * w / 4 && y >= h / 4 && y < 3 * h / 4;
+                if !t.is_finite() || (sc.plane.is_some() && !central) {
+                    continue;
+                }
+                considered += 1;
+                if z.is_finite() {
+                    rel.push(f64::from(((z - t) / t).abs()));
+                    err.push(f64::from(z - t));
+                }
+            }
+            let sd_over_bound = match sc.plane {
+                Some((sub, z)) if !err.is_empty() && k.mode != Mode::Multi => {
+                    let window = est.effective_window(&sc.frames[sub][0]);
+                    let bound = coax_sim::bound::depth_sigma_bound_m(&sensor, sub, z, 0.8, window)?;
+                    let m = err.iter().sum::<f64>() / err.len() as f64;
+                    (err.iter().map(|e| (e - m).powi(2)).sum::<f64>() / err.len() as f64).sqrt() / bound
+                }
+                _ => f64::NAN,
+            };
+            let wrong = rel.iter().filter(|r| **r > 0.05).count();
+            rows.push(Row {
+                knobs: ki,
+                scene: si,
+                ms_per_frame: median(times),
+                valid: rel.len() as f64 / considered.max(1) as f64,
+                median_rel: median(rel.clone()),
+                wrong5: wrong as f64 / considered.max(1) as f64,
+                sd_over_bound,
+            });
+        }
+        println!("  {:<40} done", k.name);
+    }
+    // CSV
+    let mut csv = String::from(
+        "config,scene,ms_per_raw_frame,valid_fraction,median_rel_error,wrong_over_5pct,sd_over_bound\n",
+    );
+    for r in &rows {
+        let _ = writeln!(
+            csv,
+            "\"{}\",\"{}\",{:.3},{:.4},{:.5},{:.5},{:.3}",
+            grid[r.knobs].name,
+            scenes[r.scene].name,
+            r.ms_per_frame,
+            r.valid,
+            r.median_rel,
+            r.wrong5,
+            r.sd_over_bound
+        );
+    }
+    let csv_path = a.out.join("bench.csv");
+    std::fs::write(&csv_path, &csv).with_context(|| format!("cannot write {}", csv_path.display()))?;
+    // Per configuration: median over scenes of time and error; Pareto front of (time, error).
+    let mut summary: Vec<(usize, f64, f64, f64, f64)> = grid
+        .iter()
+        .enumerate()
+        .map(|(ki, _)| {
+            let mine: Vec<&Row> = rows.iter().filter(|r| r.knobs == ki).collect();
+            let t = median(mine.iter().map(|r| r.ms_per_frame).collect());
+            let e = median(mine.iter().map(|r| r.median_rel).collect());
+            let wrong = mine.iter().map(|r| r.wrong5).fold(0.0, f64::max);
+            let b = median(mine.iter().map(|r| r.sd_over_bound).filter(|x| x.is_finite()).collect());
+            (ki, t, e, wrong, b)
+        })
+        .collect();
+    summary.sort_by(|x, y| x.1.total_cmp(&y.1));
+    let mut front = Vec::new();
+    let mut best = f64::INFINITY;
+    for s in &summary {
+        if s.2 < best {
+            best = s.2;
+            front.push(s.0);
+        }
+    }
+    let plot = Plot {
+        title: "DEPTH ERROR AGAINST RUN TIME (MEDIAN OVER SCENES)".into(),
+        x_label: "MS PER RAW FRAME".into(),
+        y_label: "MEDIAN RELATIVE ERROR".into(),
+        series: vec![
+            Series {
+                label: "configurations".into(),
+                color: PALETTE[0],
+                points: summary.iter().map(|s| (s.1, s.2)).collect(),
+                style: Style::Points,
+            },
+            Series {
+                label: "pareto front".into(),
+                color: PALETTE[3],
+                points: summary.iter().filter(|s| front.contains(&s.0)).map(|s| (s.1, s.2)).collect(),
+                style: Style::LinePoints,
+            },
+        ],
+        log_x: true,
+        log_y: false,
+    };
+    plot.save(&a.out.join("pareto.png"))?;
+    let bound = Plot {
+        title: "SIGMA Z OVER THE SHOT-NOISE BOUND (FRONTO-PARALLEL PLANES)".into(),
+        x_label: "CONFIGURATION".into(),
+        y_label: "SD / BOUND".into(),
+        series: vec![Series {
+            label: "median over planes".into(),
+            color: PALETTE[2],
+            points: grid
+                .iter()
+                .enumerate()
+                .map(|(ki, _)| {
+                    (
+                        ki as f64,
+                        median(
+                            rows.iter()
+                                .filter(|r| r.knobs == ki)
+                                .map(|r| r.sd_over_bound)
+                                .filter(|x| x.is_finite())
+                                .collect(),
+                        ),
+                    )
+                })
+                .collect(),
+            style: Style::Points,
+        }],
+        log_x: false,
+        log_y: false,
+    };
+    bound.save(&a.out.join("bound.png"))?;
+    println!(
+        "\n| configuration | ms / raw frame | median rel. error | worst wrong > 5 % | σ / bound | Pareto |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for s in summary.iter() {
+        println!(
+            "| {} | {:.1} | {:.3} % | {:.3} % | {} | {} |",
+            grid[s.0].name,
+            s.1,
+            s.2 * 100.0,
+            s.3 * 100.0,
+            if s.4.is_finite() { format!("{:.2}", s.4) } else { "–".into() },
+            if front.contains(&s.0) { "yes" } else { "" }
+        );
+    }
+    println!("\nwrote {}, pareto.png, bound.png in {}", csv_path.display(), a.out.display());
+    Ok(())
+}
