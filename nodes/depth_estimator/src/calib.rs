@@ -111,15 +111,7 @@ impl FlatField {
 
     /// Gain at pixel centre (x, y).
     pub fn at(&self, x: f64, y: f64) -> f64 {
-        let t = self.tile_px as f64;
-        let fx = (x / t - 0.5).clamp(0.0, (self.tiles_x - 1) as f64);
-        let fy = (y / t - 0.5).clamp(0.0, (self.tiles_y - 1) as f64);
-        let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
-        let (ix1, iy1) = ((ix + 1).min(self.tiles_x - 1), (iy + 1).min(self.tiles_y - 1));
-        let (ax, ay) = (fx - ix as f64, fy - iy as f64);
-        let g = |i: usize, j: usize| self.gain[j * self.tiles_x + i];
-        (1.0 - ay) * ((1.0 - ax) * g(ix, iy) + ax * g(ix1, iy))
-            + ay * ((1.0 - ax) * g(ix, iy1) + ax * g(ix1, iy1))
+        crate::linalg::bilinear_tiles(&self.gain, self.tiles_x, self.tiles_y, self.tile_px, x, y)
     }
 
     /// The gain at every pixel.

@@ -76,6 +76,21 @@ pub fn invert_sym3(g: &[f64; 6]) -> Option<[f64; 6]> {
     Some([c00 * inv, c01 * inv, c11 * inv, c02 * inv, c12 * inv, c22 * inv])
 }
 
+/// Bilinear interpolation of a row-major `nx × ny` table of values at tile centres
+/// (`tile_px` apart, first centre at `tile_px / 2`), at pixel-centre coordinates (x, y); clamped
+/// to the table at its borders.
+pub fn bilinear_tiles(table: &[f64], nx: usize, ny: usize, tile_px: usize, x: f64, y: f64) -> f64 {
+    let t = tile_px as f64;
+    let fx = (x / t - 0.5).clamp(0.0, (nx - 1) as f64);
+    let fy = (y / t - 0.5).clamp(0.0, (ny - 1) as f64);
+    let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
+    let (ix1, iy1) = ((ix + 1).min(nx - 1), (iy + 1).min(ny - 1));
+    let (ax, ay) = (fx - ix as f64, fy - iy as f64);
+    let g = |i: usize, j: usize| table[j * nx + i];
+    (1.0 - ay) * ((1.0 - ax) * g(ix, iy) + ax * g(ix1, iy))
+        + ay * ((1.0 - ax) * g(ix, iy1) + ax * g(ix1, iy1))
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]

@@ -266,16 +266,15 @@ impl GratingModel {
 
     /// Phase at pixel centre (x, y), with the bilinear tile correction.
     pub fn phase(&self, x: f64, y: f64) -> f64 {
-        let t = self.tile_px as f64;
-        let fx = (x / t - 0.5).clamp(0.0, (self.tiles_x - 1) as f64);
-        let fy = (y / t - 0.5).clamp(0.0, (self.tiles_y - 1) as f64);
-        let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
-        let (ix1, iy1) = ((ix + 1).min(self.tiles_x - 1), (iy + 1).min(self.tiles_y - 1));
-        let (ax, ay) = (fx - ix as f64, fy - iy as f64);
-        let c = |i: usize, j: usize| self.correction_rad[j * self.tiles_x + i];
         // Corrections are small (|δ| ≪ π), so plain bilinear interpolation needs no unwrapping.
-        let d = (1.0 - ay) * ((1.0 - ax) * c(ix, iy) + ax * c(ix1, iy))
-            + ay * ((1.0 - ax) * c(ix, iy1) + ax * c(ix1, iy1));
+        let d = crate::linalg::bilinear_tiles(
+            &self.correction_rad,
+            self.tiles_x,
+            self.tiles_y,
+            self.tile_px,
+            x,
+            y,
+        );
         self.global_phase(x, y) + d
     }
 
