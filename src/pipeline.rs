@@ -9,7 +9,7 @@
 
 use coax_depth::Estimator;
 use coax_depth::mosaic::RawMosaic;
-use coax_merge::{DepthMap, FusedDepth, Merger, MergerConfig, PinholeModel, points_from_depth};
+use coax_merge::{DepthMap, FusedDepth, Merger, MergerConfig, PinholeModel, points_from_fused};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::sensor_msgs::{Image, PointCloud2};
 use coax_msgs::std_msgs::Header;
@@ -33,8 +33,10 @@ pub enum Mode {
 pub struct CycleOutput {
     /// stamp of the newest frame used, ns
     pub stamp_ns: u64,
-    /// fused depth and σ (NIR resolution)
+    /// fused depth and σ (per estimator output cell)
     pub fused: FusedDepth,
+    /// fused depth at NIR resolution, metres, NaN = none (what `/coax/depth/image` carries)
+    pub depth_px: Vec<f32>,
     /// interleaved RGB of the cycle (NIR resolution)
     pub rgb: Vec<u8>,
     /// camera sequence numbers used
@@ -51,22 +53,43 @@ impl CycleOutput {
     /// `/coax/depth/image`
     pub fn depth_image(&self) -> Image {
         let h = Header::new(self.stamp_ns, FRAME_OPTICAL);
-        coax_msgs::image::float32(h, self.fused.width as u32, self.fused.height as u32, &self.fused.depth_m)
+        coax_msgs::image::float32(h, self.width() as u32, self.height() as u32, &self.depth_px)
     }
     /// `/coax/depth/sigma`
     pub fn sigma_image(&self) -> Image {
         let h = Header::new(self.stamp_ns, FRAME_OPTICAL);
-        coax_msgs::image::float32(h, self.fused.width as u32, self.fused.height as u32, &self.fused.sigma_m)
+        coax_msgs::image::float32(h, self.width() as u32, self.height() as u32, &self.fused.sigma_image())
     }
     /// `/coax/camera/color/image_raw`
     pub fn color_image(&self) -> Image {
         let h = Header::new(self.stamp_ns, FRAME_OPTICAL);
-        coax_msgs::image::rgb8(h, self.fused.width as u32, self.fused.height as u32, self.rgb.clone())
+        coax_msgs::image::rgb8(h, self.width() as u32, self.height() as u32, self.rgb.clone())
     }
     /// `/coax/points`
     pub fn points(&self, model: &PinholeModel) -> PointCloud2 {
         let h = Header::new(self.stamp_ns, FRAME_OPTICAL);
-        points_from_depth(h, &self.fused.depth_m, &self.rgb, self.fused.width, self.fused.height, model)
+        points_from_fused(h, &self.fused, &self.rgb, model)
+    }
+    /// NIR columns.
+    pub fn width(&self) -> usize {
+        self.fused.width()
+    }
+    /// NIR rows.
+    pub fn height(&self) -> usize {
+        self.fused.height()
+    }
+}
+
+/// The merger's view of an estimator result.
+pub fn depth_map(r: coax_depth::SubrangeResult) -> DepthMap {
+    DepthMap {
+        subrange: r.subrange,
+        stamp_ns: r.stamp_ns,
+        width: r.width,
+        height: r.height,
+        stride_px: r.stride_px,
+        depth_m: r.depth_m,
+        sigma_m: r.sigma_m,
     }
 }
 
@@ -141,25 +164,18 @@ impl Pipeline {
                 list.iter().filter(|f| f.pattern_id != RawFrame::PATTERN_DARK).collect();
             let results = self.estimate_subrange(*sub, &lit, &mut estimated);
             for r in results {
-                let map = DepthMap {
-                    subrange: r.subrange,
-                    stamp_ns: r.stamp_ns,
-                    width: r.width,
-                    height: r.height,
-                    depth_m: r.depth_m,
-                    sigma_m: r.sigma_m,
-                };
-                if let Err(e) = self.merger.push(map) {
+                if let Err(e) = self.merger.push(depth_map(r)) {
                     self.skipped.push(e.to_string());
                 }
             }
         }
         let estimate_time = t0.elapsed();
         let fused = self.merger.fuse()?;
-        let (w, h) = (fused.width, fused.height);
+        let (w, h) = (fused.width(), fused.height());
         let rgb = self.rgb.clone().filter(|c| c.len() == w * h * 3).unwrap_or_else(|| vec![0; w * h * 3]);
         Some(CycleOutput {
             stamp_ns: stamp,
+            depth_px: fused.depth_image(),
             fused,
             rgb,
             sequences: (seq_lo, seq_hi),

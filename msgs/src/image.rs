@@ -74,6 +74,12 @@ pub fn mono16(header: Header, width: u32, height: u32, samples: &[u16]) -> Image
     Image { header, height, width, encoding: "mono16".into(), is_bigendian: 0, step: width * 2, data }
 }
 
+/// Check that a `mono16` image is little endian and its `step`/`data` hold its rows, without
+/// copying the samples (the zero-copy readers then index `data` row by row).
+pub fn check_mono16(img: &Image) -> Result<(), ImageLayoutError> {
+    check(img, "mono16", 2)
+}
+
 /// Read the samples of a `mono16` image.
 pub fn mono16_samples(img: &Image) -> Result<Vec<u16>, ImageLayoutError> {
     check(img, "mono16", 2)?;
@@ -86,9 +92,9 @@ pub fn mono16_samples(img: &Image) -> Result<Vec<u16>, ImageLayoutError> {
 
 /// Build a `32FC1` image (metres for depth; NaN = no value).
 pub fn float32(header: Header, width: u32, height: u32, values: &[f32]) -> Image {
-    let mut data = Vec::with_capacity(values.len() * 4);
-    for v in values {
-        data.extend_from_slice(&v.to_le_bytes());
+    let mut data = vec![0u8; values.len() * 4];
+    for (out, v) in data.chunks_exact_mut(4).zip(values) {
+        out.copy_from_slice(&v.to_le_bytes());
     }
     Image { header, height, width, encoding: "32FC1".into(), is_bigendian: 0, step: width * 4, data }
 }

@@ -8,7 +8,7 @@
 
 use crate::cmd::run::sim_calibration;
 use crate::frames::raw_frame;
-use crate::pipeline::Mode;
+use crate::pipeline::{Mode, depth_map};
 use crate::plot::{PALETTE, Plot, Series, Style};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -209,14 +209,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                             est.estimate(&set[0])?
                         }
                     };
-                    merger.push(DepthMap {
-                        subrange: r.subrange,
-                        stamp_ns: 0,
-                        width: r.width,
-                        height: r.height,
-                        depth_m: r.depth_m,
-                        sigma_m: r.sigma_m,
-                    })?;
+                    merger.push(DepthMap { stamp_ns: 0, ..depth_map(r) })?;
                 }
                 let f = merger.fuse();
                 if rep > 0 {
@@ -226,8 +219,8 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             }
             let Some(f) = fused else { continue };
             let (mut rel, mut err, mut considered) = (Vec::new(), Vec::new(), 0usize);
-            let (w, h) = (f.width, f.height);
-            for (i, (z, t)) in f.depth_m.iter().zip(&sc.truth).enumerate() {
+            let (w, h) = (f.width(), f.height());
+            for (i, (z, t)) in f.depth_image().iter().zip(&sc.truth).enumerate() {
                 let (x, y) = (i % w, i / w);
                 let central = x >= w / 4 && x < 3 * w / 4 && y >= h / 4 && y < 3 * h / 4;
                 if !t.is_finite() || (sc.plane.is_some() && !central) {

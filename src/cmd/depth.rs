@@ -375,7 +375,7 @@ pub fn depth(a: DepthArgs) -> Result<()> {
             let p = dir.join(format!("depth_{:04}.png", *cycles));
             write_depth_png(&p, &c)?;
         }
-        let valid = c.fused.valid_pixels as f64 / (c.fused.width * c.fused.height) as f64;
+        let valid = c.fused.valid_pixels as f64 / (c.width() * c.height()) as f64;
         println!(
             "cycle {}: frames {}–{}, {:.1} % valid, {} conflicts, {:.2} ms per raw frame",
             *cycles,
@@ -508,9 +508,9 @@ pub fn depth_colormap(depth: &[f32], w: usize, h: usize, range_m: (f32, f32)) ->
 }
 
 fn write_depth_png(path: &Path, c: &CycleOutput) -> Result<()> {
-    let (w, h) = (c.fused.width, c.fused.height);
+    let (w, h) = (c.width(), c.height());
     // depth | RGB side by side
-    let d = depth_colormap(&c.fused.depth_m, w, h, (0.3, 2.2));
+    let d = depth_colormap(&c.depth_px, w, h, (0.3, 2.2));
     let mut img = image::RgbImage::new(2 * w as u32, h as u32);
     for y in 0..h as u32 {
         for x in 0..w as u32 {
@@ -523,11 +523,11 @@ fn write_depth_png(path: &Path, c: &CycleOutput) -> Result<()> {
 }
 
 fn write_ply(path: &Path, c: &CycleOutput, model: &PinholeModel) -> Result<()> {
-    let (w, h) = (c.fused.width, c.fused.height);
+    let (w, h) = (c.width(), c.height());
     let mut pts = Vec::new();
     for v in 0..h {
         for u in 0..w {
-            let z = c.fused.depth_m[v * w + u];
+            let z = c.depth_px[v * w + u];
             if z.is_finite() {
                 let x = ((u as f64 + 0.5 - model.cx_px) / model.fx_px) as f32 * z;
                 let y = ((v as f64 + 0.5 - model.cy_px) / model.fy_px) as f32 * z;

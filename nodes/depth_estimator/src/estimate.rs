@@ -9,6 +9,7 @@
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
 use crate::error::DepthError;
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
+use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums};
 use crate::mosaic::RawMosaic;
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
@@ -176,10 +177,9 @@ impl CellFit {
 struct Prepared {
     grid: Grid,
     basis: FitBasis,
-    /// basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
-    /// F·sin φ_x, F·sin φ_y (quadrature) or F·x, F·y (gradient)
-    planes: Vec<Vec<f32>>,
-    planes64: Vec<Vec<f64>>,
+    /// per-pixel basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
+    /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
+    planes: Vec<QuantPlane>,
     /// packed symmetric Gram inverses per cell
     ginv: Vec<f64>,
     /// `Auto`: inverses of the leading 3 × 3 block (the known-phase fit without gradient)
@@ -195,6 +195,10 @@ fn unknowns(basis: FitBasis) -> usize {
         FitBasis::KnownPhase => 3,
         FitBasis::Quadrature | FitBasis::KnownPhaseGradient | FitBasis::Auto => 5,
     }
+}
+
+fn has_moments(basis: FitBasis) -> bool {
+    matches!(basis, FitBasis::KnownPhaseGradient | FitBasis::Auto)
 }
 
 impl Prepared {
@@ -214,17 +218,32 @@ impl Prepared {
         // folding it into the basis keeps the model exact on flat targets, where a constant DC
         // would leak the vignetting slope into the amplitudes when a window spans < 1 period.
         let flat = pc.flat_field.plane(w, h);
-        let xs: Vec<f32> = (0..w * h).map(|i| ((i % w) as f32 + 0.5) / w as f32 - 0.5).collect();
-        let ys: Vec<f32> = (0..w * h).map(|i| ((i / w) as f32 + 0.5) / h as f32 - 0.5).collect();
-        let raw_basis: Vec<Vec<f32>> = match cfg.basis {
-            FitBasis::KnownPhase => vec![vec![1.0; w * h], cx, cy],
-            FitBasis::Quadrature => vec![vec![1.0; w * h], cx, cy, sx, sy],
-            FitBasis::KnownPhaseGradient | FitBasis::Auto => vec![vec![1.0; w * h], cx, cy, xs, ys],
-        };
-        let planes: Vec<Vec<f32>> =
-            raw_basis.into_iter().map(|b| b.iter().zip(&flat).map(|(v, f)| v * f).collect()).collect();
+        let mut pixel_planes = vec![&flat, &cx, &cy];
+        if cfg.basis == FitBasis::Quadrature {
+            pixel_planes.extend([&sx, &sy]);
+        }
+        let planes: Vec<QuantPlane> = pixel_planes
+            .iter()
+            .enumerate()
+            .map(|(k, b)| {
+                let v: Vec<f64> = if k == 0 {
+                    flat.iter().map(|&f| f64::from(f)).collect()
+                } else {
+                    b.iter().zip(&flat).map(|(&v, &f)| f64::from(v) * f64::from(f)).collect()
+                };
+                QuantPlane::new(&v)
+            })
+            .collect();
+        // The Gram matrices come from the quantized basis the kernel actually sums against.
+        let mut b64: Vec<Vec<f64>> = planes.iter().map(|p| (0..w * h).map(|i| p.value(i)).collect()).collect();
+        if has_moments(cfg.basis) {
+            let xs: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i % w, w)).collect();
+            let ys: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i / w, h)).collect();
+            b64.push(xs);
+            b64.push(ys);
+        }
         let p = unknowns(cfg.basis);
-        let b64: Vec<Vec<f64>> = planes.iter().map(|pl| pl.iter().map(|&v| f64::from(v)).collect()).collect();
+        debug_assert_eq!(b64.len(), p);
         let mut gram_planes: Vec<Vec<f64>> = Vec::new();
         for i in 0..p {
             for j in 0..=i {
@@ -261,24 +280,126 @@ impl Prepared {
                 inside.push(pc.illuminated.contains_window(grid.x0(i), grid.y0(j), grid.window));
             }
         }
-        Self { inside, grid, basis: cfg.basis, planes, planes64: b64, ginv, ginv3, zones }
+        Self { inside, grid, basis: cfg.basis, planes, ginv, ginv3, zones }
+    }
+
+    fn kernel_basis(&self) -> KernelBasis<'_> {
+        KernelBasis { planes: &self.planes, moments: has_moments(self.basis) }
+    }
+
+    /// The window sums of every cell of `raw`, one output row at a time.
+    fn window_sums(&self, raw: &RawMosaic, precision: Precision, emit: impl FnMut(usize, &[f64])) {
+        match precision {
+            Precision::F32 => window_sums::<f32>(raw, &self.kernel_basis(), &self.grid, emit),
+            Precision::F64 => window_sums::<f64>(raw, &self.kernel_basis(), &self.grid, emit),
+        }
+    }
+
+    /// Least-squares fit of one cell from its window sums (`None` when the fit is singular).
+    fn fit(&self, cell: usize, s: &[f64], noise: &NoiseModel, gradient_chi2: f64) -> Option<CellFit> {
+        let p = unknowns(self.basis);
+        let pk = packed_len(p);
+        let n = (self.grid.window * self.grid.window) as f64;
+        let mut gi = &self.ginv[cell * pk..][..pk];
+        if gi[0].is_nan() {
+            return None;
+        }
+        let solve = |gi: &[f64], b: &[f64], q: usize| -> ([f64; 5], f64) {
+            let mut beta = [0.0f64; 5];
+            for (i, bi) in beta.iter_mut().enumerate().take(q) {
+                *bi = (0..q).map(|k| gi[idx(i, k)] * b[k]).sum();
+            }
+            let fitted: f64 = (0..q).map(|k| beta[k] * b[k]).sum();
+            (beta, fitted)
+        };
+        let (s_ii, mean) = (s[p + 1], s[p] / n);
+        let var_i = noise.variance(mean);
+        let (mut beta, fitted) = solve(gi, &s[..p], p);
+        let mut rss = (s_ii - fitted).max(0.0);
+        let mut used = p;
+        if self.basis == FitBasis::Auto {
+            // Keep the 3-term fit unless the gradient terms explain significantly more.
+            let gi3 = &self.ginv3[cell * 6..][..6];
+            if !gi3[0].is_nan() {
+                let (beta3, fitted3) = solve(gi3, &s[..3], 3);
+                let rss3 = (s_ii - fitted3).max(0.0);
+                if (rss3 - rss) / var_i <= gradient_chi2 {
+                    beta = beta3;
+                    rss = rss3;
+                    gi = gi3;
+                    used = 3;
+                }
+            }
+        }
+        let dof = (n - used as f64).max(1.0);
+        let residual_var = rss / dof;
+        // Unknown order: [F, F·cos x, F·cos y, …]: A_x = β1, A_y = β2.
+        let (ax, ay) = (beta[1], beta[2]);
+        let (g11, g22, g12) = (gi[idx(1, 1)], gi[idx(2, 2)], gi[idx(1, 2)]);
+        let var_sum = var_i * (g11 + g22 + 2.0 * g12);
+        let sum = ax + ay;
+        let (dqx, dqy) = (2.0 * ay / (sum * sum), -2.0 * ax / (sum * sum));
+        let var_q = var_i * (dqx * dqx * g11 + dqy * dqy * g22 + 2.0 * dqx * dqy * g12);
+        Some(CellFit {
+            dc: beta[0],
+            a_x: ax,
+            a_y: ay,
+            var_sum,
+            var_q,
+            residual_ratio: residual_var / var_i,
+            saturated: s[p + 2] / n,
+            mean,
+            residual_var,
+        })
     }
 }
 
-/// Depth of one sub-range, at NIR resolution.
+/// Depth per output cell and the pixel counts, filled cell by cell.
+struct CellMaps {
+    depth: Vec<f32>,
+    sigma: Vec<f32>,
+    valid: u32,
+    signal: u32,
+}
+
+impl CellMaps {
+    fn new(grid: &Grid) -> Self {
+        Self { depth: vec![f32::NAN; grid.cells()], sigma: vec![f32::NAN; grid.cells()], valid: 0, signal: 0 }
+    }
+
+    /// Record one cell: `signal` when it had pattern signal, its depth and σ when accepted.
+    fn record(&mut self, grid: &Grid, cell: usize, signal: bool, out: Option<(f64, f64)>) {
+        let n_px = grid.block_pixels(cell) as u32;
+        if signal {
+            self.signal += n_px;
+        }
+        if let Some((z, s)) = out {
+            self.valid += n_px;
+            self.depth[cell] = z as f32;
+            self.sigma[cell] = s as f32;
+        }
+    }
+}
+
+/// Depth of one sub-range, one value per output cell: cell (i, j) covers the NIR pixels
+/// `i·stride .. (i+1)·stride` × `j·stride .. (j+1)·stride` (clipped at the image edge). Kept at
+/// cell resolution because that is the information there is; the merger expands once, after
+/// fusion, to the NIR-resolution images it publishes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SubrangeResult {
     /// sub-range index
     pub subrange: u8,
     /// lens power of the frame, diopters
     pub lens_power_dpt: f64,
-    /// NIR width
+    /// NIR width, pixels
     pub width: usize,
-    /// NIR height
+    /// NIR height, pixels
     pub height: usize,
-    /// metres along the optical axis, NaN = no depth
+    /// output cell side, NIR pixels
+    pub stride_px: usize,
+    /// metres along the optical axis, NaN = no depth (`cells` long, row-major)
     pub depth_m: Vec<f32>,
-    /// one-sigma uncertainty, metres, NaN = no depth
+    /// one-sigma uncertainty, metres, NaN = no depth (`cells` long, row-major)
     pub sigma_m: Vec<f32>,
     /// pixels with depth
     pub valid_pixels: u32,
@@ -292,6 +413,21 @@ pub struct SubrangeResult {
     pub first_sequence: u64,
     /// stamp of the frame, ns
     pub stamp_ns: u64,
+}
+
+impl SubrangeResult {
+    /// Output cells per row.
+    pub fn cols(&self) -> usize {
+        self.width.div_ceil(self.stride_px)
+    }
+    /// Output cell rows.
+    pub fn rows(&self) -> usize {
+        self.height.div_ceil(self.stride_px)
+    }
+    /// Index of the cell holding NIR pixel (u, v).
+    pub fn cell_of(&self, u: usize, v: usize) -> usize {
+        (v / self.stride_px) * self.cols() + u / self.stride_px
+    }
 }
 
 /// Counts of why cells were rejected (diagnostics).
@@ -313,6 +449,16 @@ pub struct RejectCounts {
     pub singular: u32,
     /// window not inside the projected field
     pub outside_field: u32,
+}
+
+fn pattern_calibration<'a>(cal: &'a Calibration, frame: &RawFrame) -> Result<&'a PatternCalibration, DepthError> {
+    cal.pattern(frame.subrange, frame.pattern_id).ok_or_else(|| DepthError::NotCalibrated {
+        sequence: frame.sequence,
+        subrange: frame.subrange,
+        pattern_id: frame.pattern_id,
+        pattern_shift: frame.pattern_shift,
+        calibrated: cal.describe(),
+    })
 }
 
 /// The estimator: a calibration plus knobs, with per-pattern precomputation cached.
@@ -422,28 +568,40 @@ impl Estimator {
         let raw = RawMosaic::from_raw_frame(frame)?;
         self.check_geometry(frame, &raw)?;
         let (prep, _) = self.prepared(frame, window)?;
-        let fits = fit_cells(&raw, &prep, &self.cal.noise, self.cfg.precision, self.cfg.gradient_chi2);
+        let (cols, m) = (prep.grid.cols(), prep.kernel_basis().channels());
+        let mut fits = Vec::with_capacity(prep.grid.cells());
+        let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
+        prep.window_sums(&raw, self.cfg.precision, |j, row| {
+            fits.extend((0..cols).map(|i| prep.fit(j * cols + i, &row[i * m..][..m], &noise, chi2)));
+        });
         Ok((prep.grid, fits))
     }
 
-    /// Depth of one raw frame.
+    /// Depth of one raw frame: the fused window-sum kernel feeds fit, rejection rules and curve
+    /// one output row at a time, so no full-resolution intermediate plane is ever stored.
     pub fn estimate(&mut self, frame: &RawFrame) -> Result<SubrangeResult, DepthError> {
         let raw = RawMosaic::from_raw_frame(frame)?;
         self.check_geometry(frame, &raw)?;
         let window = self.effective_window(frame);
         let (prep, _) = self.prepared(frame, window)?;
-        let fits = fit_cells(&raw, &prep, &self.cal.noise, self.cfg.precision, self.cfg.gradient_chi2);
         let cal = self.cal.clone();
-        let pc = cal.pattern(frame.subrange, frame.pattern_id).ok_or_else(|| DepthError::NotCalibrated {
-            sequence: frame.sequence,
-            subrange: frame.subrange,
-            pattern_id: frame.pattern_id,
-            pattern_shift: frame.pattern_shift,
-            calibrated: cal.describe(),
-        })?;
-        let (w, h) = (raw.nir_width(), raw.nir_height());
+        let pc = pattern_calibration(&cal, frame)?;
         let grid = prep.grid;
-        Ok(self.build_result(frame, pc, &grid, &prep.zones, &prep.inside, &fits, w, h))
+        let (cols, m) = (grid.cols(), prep.kernel_basis().channels());
+        let mut maps = CellMaps::new(&grid);
+        let mut rejects = RejectCounts::default();
+        let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
+        prep.window_sums(&raw, self.cfg.precision, |j, row| {
+            for i in 0..cols {
+                let cell = j * cols + i;
+                // Outside the projected field there is no pattern: skip the fit altogether.
+                let fit = if prep.inside[cell] { prep.fit(cell, &row[i * m..][..m], &noise, chi2) } else { None };
+                let out = self.decide(fit.as_ref(), prep.inside[cell], pc, &prep.zones[cell], &mut rejects);
+                maps.record(&grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
+            }
+        });
+        self.last_rejects = rejects;
+        Ok(self.result(frame, pc, &grid, maps))
     }
 
     /// Multi-shot depth from K phase-shifted frames of one sub-range and pattern: amplitudes are
@@ -491,29 +649,17 @@ impl Estimator {
             planes.push(raw.nir_plane());
             bases.push(prep);
         }
-        let cal = self.cal.clone();
-        let pc = cal.pattern(first.subrange, first.pattern_id).ok_or_else(|| DepthError::NotCalibrated {
-            sequence: first.sequence,
-            subrange: first.subrange,
-            pattern_id: first.pattern_id,
-            pattern_shift: first.pattern_shift,
-            calibrated: cal.describe(),
-        })?;
-        let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
+        let (w, h) = (self.cal.sensor.nir_width(), self.cal.sensor.nir_height());
         let npx = w * h;
         // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count.
         // + A_x², A_y², A_x·A_y for the homogeneity test of the pooled window.
         let mut out: Vec<Vec<f64>> = vec![vec![0.0; npx]; 11];
-        let noise = cal.noise;
+        let noise = self.cal.noise;
         for px in 0..npx {
             let (mut g, mut b, mut s2, mut sat) = ([0.0f64; 6], [0.0f64; 3], 0.0f64, 0.0f64);
             for (plane, prep) in planes.iter().zip(&bases) {
                 let i = f64::from(plane[px]);
-                let f = [
-                    f64::from(prep.planes[0][px]),
-                    f64::from(prep.planes[1][px]),
-                    f64::from(prep.planes[2][px]),
-                ];
+                let f = [prep.planes[0].value(px), prep.planes[1].value(px), prep.planes[2].value(px)];
                 for r in 0..3 {
                     b[r] += f[r] * i;
                     for c in 0..=r {
@@ -531,7 +677,7 @@ impl Estimator {
             };
             let beta: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum());
             let rss = (s2 - (0..3).map(|r| beta[r] * b[r]).sum::<f64>()).max(0.0);
-            let var = noise.variance(beta[0] * f64::from(bases[0].planes[0][px]));
+            let var = noise.variance(beta[0] * bases[0].planes[0].value(px));
             out[0][px] = beta[1];
             out[1][px] = beta[2];
             out[2][px] = beta[0];
@@ -589,74 +735,59 @@ impl Estimator {
                 })
             })
             .collect();
-        let zones = bases[0].zones.clone();
+        let cal = self.cal.clone();
+        let pc = pattern_calibration(&cal, first)?;
         let last = frames.iter().max_by_key(|f| f.sequence).copied().unwrap_or(first);
-        let inside = bases[0].inside.clone();
-        let mut result = self.build_result(last, pc, &grid, &zones, &inside, &fits, w, h);
+        let prep = &bases[0];
+        let mut maps = CellMaps::new(&grid);
+        let mut rejects = RejectCounts::default();
+        for (cell, fit) in fits.iter().enumerate() {
+            let out = self.decide(fit.as_ref(), prep.inside[cell], pc, &prep.zones[cell], &mut rejects);
+            maps.record(&grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
+        }
+        self.last_rejects = rejects;
+        let mut result = self.result(last, pc, &grid, maps);
         result.first_sequence = frames.iter().map(|f| f.sequence).min().unwrap_or(last.sequence);
         Ok(result)
     }
 
-    /// Turn cell fits into a depth map (replicated over each stride block).
-    #[allow(clippy::too_many_arguments)]
-    fn build_result(
-        &mut self,
-        frame: &RawFrame,
-        pc: &PatternCalibration,
-        g: &Grid,
-        zones: &[[(usize, f64); 4]],
-        inside: &[bool],
-        fits: &[Option<CellFit>],
-        w: usize,
-        h: usize,
-    ) -> SubrangeResult {
-        let mut depth = vec![f32::NAN; w * h];
-        let mut sigma = vec![f32::NAN; w * h];
-        let mut rejects = RejectCounts::default();
-        let (mut valid, mut signal) = (0u32, 0u32);
-        for j in 0..g.rows() {
-            for i in 0..g.cols() {
-                let cell = j * g.cols() + i;
-                let out = match fits[cell] {
-                    _ if !inside[cell] => {
-                        rejects.outside_field += 1;
-                        None
-                    }
-                    None => {
-                        rejects.singular += 1;
-                        None
-                    }
-                    Some(f) => self.judge(&f, pc, &zones[cell], &mut rejects),
-                };
-                let (x0, y0) = (i * g.stride, j * g.stride);
-                let (x1, y1) = ((x0 + g.stride).min(w), (y0 + g.stride).min(h));
-                let n_px = ((x1 - x0) * (y1 - y0)) as u32;
-                if fits[cell].is_some_and(|f| f.snr() >= self.cfg.min_snr) {
-                    signal += n_px;
-                }
-                if let Some((z, s)) = out {
-                    valid += n_px;
-                    for y in y0..y1 {
-                        depth[y * w + x0..y * w + x1].fill(z as f32);
-                        sigma[y * w + x0..y * w + x1].fill(s as f32);
-                    }
-                }
-            }
-        }
-        self.last_rejects = rejects;
+    fn result(&self, frame: &RawFrame, pc: &PatternCalibration, g: &Grid, maps: CellMaps) -> SubrangeResult {
         SubrangeResult {
             subrange: frame.subrange,
             lens_power_dpt: frame.lens_power_dpt,
-            width: w,
-            height: h,
-            depth_m: depth,
-            sigma_m: sigma,
-            valid_pixels: valid,
-            signal_pixels: signal,
+            width: g.width,
+            height: g.height,
+            stride_px: g.stride,
+            depth_m: maps.depth,
+            sigma_m: maps.sigma,
+            valid_pixels: maps.valid,
+            signal_pixels: maps.signal,
             depth_range_m: pc.depth_range_m,
             sequence: frame.sequence,
             first_sequence: frame.sequence,
             stamp_ns: frame.header.stamp.as_nanos(),
+        }
+    }
+
+    /// One cell's answer: the rejection rules and the curve, with the reason counted.
+    fn decide(
+        &self,
+        fit: Option<&CellFit>,
+        inside: bool,
+        pc: &PatternCalibration,
+        zones: &[(usize, f64); 4],
+        rejects: &mut RejectCounts,
+    ) -> Option<(f64, f64)> {
+        match fit {
+            _ if !inside => {
+                rejects.outside_field += 1;
+                None
+            }
+            None => {
+                rejects.singular += 1;
+                None
+            }
+            Some(f) => self.judge(f, pc, zones, rejects),
         }
     }
 
@@ -720,116 +851,4 @@ impl Estimator {
         }
         Some((z, sigma_z))
     }
-}
-
-/// Fit every cell of a frame.
-fn fit_cells(
-    raw: &RawMosaic,
-    prep: &Prepared,
-    noise: &NoiseModel,
-    precision: Precision,
-    gradient_chi2: f64,
-) -> Vec<Option<CellFit>> {
-    let (w, h) = (raw.nir_width(), raw.nir_height());
-    let max = f32::from(raw.max_value());
-    let nir = raw.nir_plane();
-    let g = &prep.grid;
-    let p = unknowns(prep.basis);
-    // channels: I·basis_k (p of them), I, I², saturated
-    let m = p + 3;
-    let mut sums = vec![0.0f64; g.cells() * m];
-    match precision {
-        Precision::F32 => {
-            let mut chans: Vec<Vec<f32>> = Vec::with_capacity(m);
-            for b in &prep.planes {
-                chans.push(nir.iter().zip(b).map(|(i, c)| i * c).collect());
-            }
-            chans.push(nir.clone());
-            let refs: Vec<&[f32]> = chans.iter().map(|v| v.as_slice()).collect();
-            let mut s32 = vec![0.0f64; g.cells() * (p + 1)];
-            box_sums(&refs, g, &mut s32);
-            // Σ I² feeds the residual, a small difference of large sums: f32 column sums would
-            // cost it ~1e-6 relative, i.e. several noise variances. It runs in f64.
-            let sq: Vec<f64> = nir.iter().map(|&i| f64::from(i) * f64::from(i)).collect();
-            let sat: Vec<f64> = nir.iter().map(|&i| if i >= max { 1.0 } else { 0.0 }).collect();
-            let mut s64 = vec![0.0f64; g.cells() * 2];
-            box_sums(&[sq.as_slice(), sat.as_slice()], g, &mut s64);
-            for cell in 0..g.cells() {
-                sums[cell * m..cell * m + p + 1].copy_from_slice(&s32[cell * (p + 1)..][..p + 1]);
-                sums[cell * m + p + 1] = s64[cell * 2];
-                sums[cell * m + p + 2] = s64[cell * 2 + 1];
-            }
-        }
-        Precision::F64 => {
-            let n64: Vec<f64> = nir.iter().map(|&v| f64::from(v)).collect();
-            let mut chans: Vec<Vec<f64>> = Vec::with_capacity(m);
-            for b in &prep.planes64 {
-                chans.push(n64.iter().zip(b).map(|(i, c)| i * c).collect());
-            }
-            chans.push(n64.clone());
-            chans.push(n64.iter().map(|i| i * i).collect());
-            chans.push(n64.iter().map(|&i| if i >= f64::from(max) { 1.0 } else { 0.0 }).collect());
-            let refs: Vec<&[f64]> = chans.iter().map(|v| v.as_slice()).collect();
-            box_sums(&refs, g, &mut sums);
-        }
-    }
-    let _ = (w, h);
-    let n = (g.window * g.window) as f64;
-    let pk = packed_len(p);
-    let solve = |gi: &[f64], b: &[f64], q: usize| -> ([f64; 5], f64) {
-        let mut beta = [0.0f64; 5];
-        for (i, bi) in beta.iter_mut().enumerate().take(q) {
-            *bi = (0..q).map(|k| gi[idx(i, k)] * b[k]).sum();
-        }
-        let fitted: f64 = (0..q).map(|k| beta[k] * b[k]).sum();
-        (beta, fitted)
-    };
-    (0..g.cells())
-        .map(|cell| {
-            let s = &sums[cell * m..][..m];
-            let mut gi = &prep.ginv[cell * pk..][..pk];
-            if gi[0].is_nan() {
-                return None;
-            }
-            let (s_ii, mean) = (s[p + 1], s[p] / n);
-            let var_i = noise.variance(mean);
-            let (mut beta, fitted) = solve(gi, &s[..p], p);
-            let mut rss = (s_ii - fitted).max(0.0);
-            let mut used = p;
-            if prep.basis == FitBasis::Auto {
-                // Keep the 3-term fit unless the gradient terms explain significantly more.
-                let gi3 = &prep.ginv3[cell * 6..][..6];
-                if !gi3[0].is_nan() {
-                    let (beta3, fitted3) = solve(gi3, &s[..3], 3);
-                    let rss3 = (s_ii - fitted3).max(0.0);
-                    if (rss3 - rss) / var_i <= gradient_chi2 {
-                        beta = beta3;
-                        rss = rss3;
-                        gi = gi3;
-                        used = 3;
-                    }
-                }
-            }
-            let dof = (n - used as f64).max(1.0);
-            let residual_var = rss / dof;
-            // Unknown order: [F, F·cos x, F·cos y, …]: A_x = β1, A_y = β2.
-            let (ax, ay) = (beta[1], beta[2]);
-            let (g11, g22, g12) = (gi[idx(1, 1)], gi[idx(2, 2)], gi[idx(1, 2)]);
-            let var_sum = var_i * (g11 + g22 + 2.0 * g12);
-            let sum = ax + ay;
-            let (dqx, dqy) = (2.0 * ay / (sum * sum), -2.0 * ax / (sum * sum));
-            let var_q = var_i * (dqx * dqx * g11 + dqy * dqy * g22 + 2.0 * dqx * dqy * g12);
-            Some(CellFit {
-                dc: beta[0],
-                a_x: ax,
-                a_y: ay,
-                var_sum,
-                var_q,
-                residual_ratio: residual_var / var_i,
-                saturated: s[p + 2] / n,
-                mean,
-                residual_var,
-            })
-        })
-        .collect()
 }

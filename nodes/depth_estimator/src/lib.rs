@@ -12,6 +12,7 @@ pub mod calibrate;
 pub mod curve;
 pub mod error;
 pub mod estimate;
+pub mod kernel;
 pub mod linalg;
 pub mod mosaic;
 pub mod phase;

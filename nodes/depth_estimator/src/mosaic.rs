@@ -36,9 +36,11 @@ impl MosaicLayout {
     }
 }
 
-/// A raw frame checked against the contract, with its samples as u16.
-#[derive(Debug, Clone)]
-pub struct RawMosaic {
+/// A raw frame checked against the contract: a zero-copy view of its little-endian samples
+/// (the image bytes are read in place, row by row; a 4.5 MB copy per frame would cost as much as
+/// the whole depth estimate is allowed to).
+#[derive(Debug, Clone, Copy)]
+pub struct RawMosaic<'a> {
     /// raw columns
     pub width: usize,
     /// raw rows
@@ -47,13 +49,15 @@ pub struct RawMosaic {
     pub bit_depth: u8,
     /// channel positions
     pub layout: MosaicLayout,
-    /// row-major samples
-    pub samples: Vec<u16>,
+    /// image bytes, `step` per row, little endian
+    data: &'a [u8],
+    /// bytes per row
+    step: usize,
 }
 
-impl RawMosaic {
+impl<'a> RawMosaic<'a> {
     /// Validate a RawFrame's image (encoding, size, step, even dimensions, bit depth, mosaic).
-    pub fn from_raw_frame(frame: &RawFrame) -> Result<Self, DepthError> {
+    pub fn from_raw_frame(frame: &'a RawFrame) -> Result<Self, DepthError> {
         let img = &frame.image;
         if img.encoding != "mono16" {
             return Err(DepthError::BadImage {
@@ -68,7 +72,7 @@ impl RawMosaic {
                 reason: format!("bit_depth {} is outside 1..=16", frame.bit_depth),
             });
         }
-        let samples = coax_msgs::image::mono16_samples(img)
+        coax_msgs::image::check_mono16(img)
             .map_err(|e| DepthError::BadImage { sequence: frame.sequence, reason: e.to_string() })?;
         let (width, height) = (img.width as usize, img.height as usize);
         if width % 2 != 0 || height % 2 != 0 || width == 0 || height == 0 {
@@ -77,7 +81,7 @@ impl RawMosaic {
                 reason: format!("mosaic image {width}x{height} must have even, non-zero dimensions"),
             });
         }
-        Ok(Self { width, height, bit_depth: frame.bit_depth, layout, samples })
+        Ok(Self { width, height, bit_depth: frame.bit_depth, layout, data: &img.data, step: img.step as usize })
     }
 
     /// NIR channel width.
@@ -95,6 +99,24 @@ impl RawMosaic {
         ((1u32 << self.bit_depth) - 1) as u16
     }
 
+    /// The bytes of raw row `r` (2 per sample).
+    fn raw_row(&self, r: usize) -> &'a [u8] {
+        &self.data[r * self.step..][..2 * self.width]
+    }
+
+    /// Samples of channel `(dr, dc)` in mosaic row `v`, written to `out` (`nir_width` long).
+    fn channel_row_into(&self, (dr, dc): (usize, usize), v: usize, out: &mut [u16]) {
+        let row = self.raw_row(2 * v + dr);
+        for (o, cell) in out.iter_mut().zip(row.chunks_exact(4)) {
+            *o = u16::from_le_bytes([cell[2 * dc], cell[2 * dc + 1]]);
+        }
+    }
+
+    /// NIR samples of mosaic row `v` into `out` (`nir_width` long).
+    pub fn nir_row_into(&self, v: usize, out: &mut [u16]) {
+        self.channel_row_into(self.layout.nir, v, out);
+    }
+
     /// Extract the NIR plane as f32 (row-major, `nir_width × nir_height`).
     pub fn nir_plane(&self) -> Vec<f32> {
         let mut out = vec![0.0f32; self.nir_width() * self.nir_height()];
@@ -104,13 +126,13 @@ impl RawMosaic {
 
     /// Extract the NIR plane into a preallocated buffer.
     pub fn nir_into(&self, out: &mut [f32]) {
-        let (dr, dc) = self.layout.nir;
         let w = self.nir_width();
         assert_eq!(out.len(), w * self.nir_height(), "NIR buffer size");
+        let mut row = vec![0u16; w];
         for (v, row_out) in out.chunks_exact_mut(w).enumerate() {
-            let row = &self.samples[(2 * v + dr) * self.width..][..self.width];
-            for (o, pair) in row_out.iter_mut().zip(row.chunks_exact(2)) {
-                *o = f32::from(pair[dc]);
+            self.nir_row_into(v, &mut row);
+            for (o, &s) in row_out.iter_mut().zip(&row) {
+                *o = f32::from(s);
             }
         }
     }
@@ -122,13 +144,14 @@ impl RawMosaic {
         let to8 = |s: u16| -> u8 {
             if shift >= 0 { (s >> shift).min(255) as u8 } else { (s << (-shift)).min(255) as u8 }
         };
-        let mut out = Vec::with_capacity(w * self.nir_height() * 3);
-        for v in 0..self.nir_height() {
-            for u in 0..w {
-                let at = |(dr, dc): (usize, usize)| self.samples[(2 * v + dr) * self.width + 2 * u + dc];
-                out.push(to8(at(self.layout.r)));
-                out.push(to8(at(self.layout.g)));
-                out.push(to8(at(self.layout.b)));
+        let mut out = vec![0u8; w * self.nir_height() * 3];
+        let (mut r, mut g, mut b) = (vec![0u16; w], vec![0u16; w], vec![0u16; w]);
+        for (v, out_row) in out.chunks_exact_mut(3 * w).enumerate() {
+            self.channel_row_into(self.layout.r, v, &mut r);
+            self.channel_row_into(self.layout.g, v, &mut g);
+            self.channel_row_into(self.layout.b, v, &mut b);
+            for (u, px) in out_row.chunks_exact_mut(3).enumerate() {
+                px.copy_from_slice(&[to8(r[u]), to8(g[u]), to8(b[u])]);
             }
         }
         out

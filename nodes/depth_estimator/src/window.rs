@@ -56,6 +56,13 @@ impl Grid {
     pub fn y0(&self, j: usize) -> usize {
         self.start(j, self.height)
     }
+    /// NIR pixels in the stride block of `cell` (blocks at the right and bottom edge are clipped).
+    pub fn block_pixels(&self, cell: usize) -> usize {
+        let (i, j) = (cell % self.cols(), cell / self.cols());
+        let bw = (self.width - i * self.stride).min(self.stride);
+        let bh = (self.height - j * self.stride).min(self.stride);
+        bw * bh
+    }
     /// Centre of the window of cell (i, j) in pixel coordinates (pixel centres at +0.5).
     pub fn centre(&self, i: usize, j: usize) -> (f64, f64) {
         let h = self.window as f64 / 2.0;

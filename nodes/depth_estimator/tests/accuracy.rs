@@ -8,7 +8,7 @@
 mod support;
 
 use coax_depth::{DepthError, Estimator, EstimatorConfig, FitBasis, Precision};
-use coax_merge::{DepthMap, Merger, MergerConfig};
+use coax_merge::{Merger, MergerConfig};
 use coax_sim::{Scene, Simulator};
 use support::{error_stats, settled_frame};
 
@@ -43,7 +43,9 @@ fn fronto_parallel_planes_meet_the_shot_noise_bound() {
             let window = est.effective_window(&frame);
             let r = est.estimate(&frame).unwrap();
             let truth = sim.truth_depth_m(0.05);
-            let s = error_stats(&r.depth_m, &r.sigma_m, &truth, central(r.width, r.height));
+            let m = support::depth_map(r);
+            let (depth, sigma) = (m.layout().expand(&m.depth_m), m.layout().expand(&m.sigma_m));
+            let s = error_stats(&depth, &sigma, &truth, central(m.width, m.height));
             let bound = support::shot_noise_bound_m(&sensor, sub, z, 0.8, window);
             table += &format!(
                 "{sub}    {z:.2}  {window:>6}  {:.3}  {:+7.2}  {:5.2}  {:8.2}  {:5.2}  {:.2}\n",
@@ -90,14 +92,7 @@ fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_merge::FusedDe
         let frame = settled_frame(&mut sim, sub, pid, 0, 0.1 * sub as f64, sub as u64);
         let r = est.estimate(&frame).unwrap();
         merger
-            .push(DepthMap {
-                subrange: r.subrange,
-                stamp_ns: 0,
-                width: r.width,
-                height: r.height,
-                depth_m: r.depth_m,
-                sigma_m: r.sigma_m,
-            })
+            .push(support::depth_map(r))
             .unwrap();
     }
     let fused = merger.fuse().unwrap();
@@ -106,7 +101,7 @@ fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_merge::FusedDe
 
 fn check_scene(name: &str, min_valid: f64) {
     let (f, truth) = merged(support::scene(name), 5, EstimatorConfig::default());
-    let s = error_stats(&f.depth_m, &f.sigma_m, &truth, |_| true);
+    let s = error_stats(&f.depth_image(), &f.sigma_image(), &truth, |_| true);
     eprintln!("{name}: {s:?}");
     assert!(s.valid_fraction >= min_valid, "{name}: valid fraction {:.3} < {min_valid}", s.valid_fraction);
     assert!(s.median_rel <= 0.01, "{name}: median relative error {:.4} > 1 %", s.median_rel);
@@ -131,7 +126,7 @@ fn stepped_scene_median_error_below_one_percent() {
 #[test]
 fn out_of_range_wall_gives_no_wrong_depth() {
     let (f, truth) = merged(support::scene("wall_3m.toml"), 6, EstimatorConfig::default());
-    let s = error_stats(&f.depth_m, &f.sigma_m, &truth, |_| true);
+    let s = error_stats(&f.depth_image(), &f.sigma_image(), &truth, |_| true);
     eprintln!("wall_3m: {s:?}");
     assert!(
         s.wrong_5pct_fraction <= 0.005,
@@ -144,7 +139,7 @@ fn out_of_range_wall_gives_no_wrong_depth() {
 #[test]
 fn low_albedo_is_correct_or_absent() {
     let (f, truth) = merged(support::scene("low_albedo.toml"), 7, EstimatorConfig::default());
-    let s = error_stats(&f.depth_m, &f.sigma_m, &truth, |_| true);
+    let s = error_stats(&f.depth_image(), &f.sigma_image(), &truth, |_| true);
     eprintln!("low_albedo: {s:?}");
     assert!(s.wrong_5pct_fraction <= 0.005, "3 % albedo: {:.4} wrong by > 5 %", s.wrong_5pct_fraction);
     if s.count > 1000 {
@@ -198,21 +193,14 @@ fn textured_scene_single_shot_rejects_multishot_recovers() {
         let refs: Vec<_> = frames.iter().collect();
         let rk = est.estimate_multishot(&refs).unwrap();
         for (m, r) in [(&mut single, r1), (&mut multi, rk)] {
-            m.push(DepthMap {
-                subrange: r.subrange,
-                stamp_ns: 0,
-                width: r.width,
-                height: r.height,
-                depth_m: r.depth_m,
-                sigma_m: r.sigma_m,
-            })
+            m.push(support::depth_map(r))
             .unwrap();
         }
     }
     let s1 = single.fuse().unwrap();
     let sk = multi.fuse().unwrap();
-    let e1 = error_stats(&s1.depth_m, &s1.sigma_m, &truth, |_| true);
-    let ek = error_stats(&sk.depth_m, &sk.sigma_m, &truth, |_| true);
+    let e1 = error_stats(&s1.depth_image(), &s1.sigma_image(), &truth, |_| true);
+    let ek = error_stats(&sk.depth_image(), &sk.sigma_image(), &truth, |_| true);
     eprintln!("textured single-shot: {e1:?}\ntextured multi-shot: {ek:?}");
     assert!(e1.wrong_5pct_fraction <= 0.005, "single shot lies on texture: {:.4}", e1.wrong_5pct_fraction);
     assert!(ek.wrong_5pct_fraction <= 0.005, "multi-shot lies on texture: {:.4}", ek.wrong_5pct_fraction);
@@ -289,8 +277,8 @@ fn f32_and_f64_agree() {
             _ => differ += 1,
         }
     }
-    assert!(both > 10_000, "{both}");
-    assert!((differ as f64) < 0.005 * ra.depth_m.len() as f64, "valid masks differ at {differ} pixels");
+    assert!(both * ra.stride_px * ra.stride_px > 10_000, "{both} cells");
+    assert!((differ as f64) < 0.005 * ra.depth_m.len() as f64, "valid masks differ at {differ} cells");
     assert!(worst < 0.05, "f32 and f64 depths differ by {worst:.3} σ");
 }
 

@@ -1,43 +1,54 @@
-//! Criterion benchmarks: fusing three sub-range maps and building the organized XYZRGB cloud at
-//! NIR resolution (1024 × 544), against a plain copy of the same bytes (the bandwidth floor).
+//! Criterion benchmarks: fusing three sub-range maps at the estimator's cell resolution (stride 4
+//! on the 1024 × 544 NIR grid), expanding the fused map to the published NIR-resolution depth and
+//! σ images, and building the organized XYZRGB cloud, against a plain copy of the cloud's bytes
+//! (the bandwidth floor). `merge_and_cloud_total` is everything the merger does per output.
 
-use coax_merge::{DepthMap, Merger, MergerConfig, PinholeModel, points_from_depth};
+use coax_merge::{DepthMap, Merger, MergerConfig, PinholeModel, points_from_fused};
+use coax_msgs::image::float32;
 use coax_msgs::std_msgs::Header;
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {
-    let (w, h) = (1024usize, 544usize);
+    let (w, h, stride) = (1024usize, 544usize, 4usize);
+    let (cols, rows) = (w / stride, h / stride);
     let mut merger = Merger::new(MergerConfig::default());
     for s in 0..3u8 {
-        // Overlapping coverage: each sub-range holds depth on 60 % of the pixels, NaN elsewhere.
-        let depth: Vec<f32> = (0..w * h)
+        // Overlapping coverage: each sub-range holds depth on 60 % of the cells, NaN elsewhere.
+        let depth: Vec<f32> = (0..cols * rows)
             .map(|i| {
                 if (i / 7 + usize::from(s) * 3) % 5 < 3 {
-                    0.5 + 0.5 * f32::from(s) + (i % w) as f32 * 1e-4
+                    0.5 + 0.5 * f32::from(s) + (i % cols) as f32 * 1e-4
                 } else {
                     f32::NAN
                 }
             })
             .collect();
-        let sigma = vec![0.002 * (1.0 + f32::from(s)); w * h];
-        merger
-            .push(DepthMap { subrange: s, stamp_ns: 0, width: w, height: h, depth_m: depth, sigma_m: sigma })
-            .expect("push");
+        let sigma = vec![0.002 * (1.0 + f32::from(s)); cols * rows];
+        let map =
+            DepthMap { subrange: s, stamp_ns: 0, width: w, height: h, stride_px: stride, depth_m: depth, sigma_m: sigma };
+        merger.push(map).expect("push");
     }
     let rgb = vec![128u8; w * h * 3];
     let fused = merger.fuse().expect("fuse");
-    c.bench_function("fuse_3_subranges", |b| b.iter(|| black_box(&merger).fuse()));
-    c.bench_function("cloud_xyzrgb_organized", |b| {
+    let header = || Header::new(0, "coax_optical_frame");
+    c.bench_function("fuse_3_subranges_cells", |b| b.iter(|| black_box(&merger).fuse()));
+    c.bench_function("depth_and_sigma_images", |b| {
         b.iter(|| {
-            points_from_depth(
-                Header::new(0, "coax_optical_frame"),
-                black_box(&fused.depth_m),
-                &rgb,
-                w,
-                h,
-                &PinholeModel::CONTRACT_V1,
-            )
+            let f = black_box(&fused);
+            (float32(header(), w as u32, h as u32, &f.depth_image()), float32(header(), w as u32, h as u32, &f.sigma_image()))
+        })
+    });
+    c.bench_function("cloud_xyzrgb_organized", |b| {
+        b.iter(|| points_from_fused(header(), black_box(&fused), &rgb, &PinholeModel::CONTRACT_V1))
+    });
+    c.bench_function("merge_and_cloud_total", |b| {
+        b.iter(|| {
+            let f = black_box(&merger).fuse().expect("fuse");
+            let d = float32(header(), w as u32, h as u32, &f.depth_image());
+            let s = float32(header(), w as u32, h as u32, &f.sigma_image());
+            let p = points_from_fused(header(), &f, &rgb, &PinholeModel::CONTRACT_V1);
+            (d, s, p)
         })
     });
     let bytes = vec![1u8; w * h * 16];

@@ -4,6 +4,8 @@
 use coax_msgs::sensor_msgs::{PointCloud2, PointField};
 use coax_msgs::std_msgs::Header;
 
+use crate::fuse::FusedDepth;
+
 /// Pinhole model of the NIR/RGB grid (pixel centres at u + 0.5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PinholeModel {
@@ -30,7 +32,7 @@ pub fn pack_rgb(r: u8, g: u8, b: u8) -> f32 {
     f32::from_bits((u32::from(r) << 16) | (u32::from(g) << 8) | u32::from(b))
 }
 
-/// Scalar reference: organized cloud (height × width), NaN x/y/z where depth is NaN.
+/// Organized cloud (height × width) from a per-pixel depth image, NaN x/y/z where depth is NaN.
 pub fn points_from_depth(
     header: Header,
     depth_m: &[f32],
@@ -40,6 +42,26 @@ pub fn points_from_depth(
     model: &PinholeModel,
 ) -> PointCloud2 {
     assert_eq!(depth_m.len(), width * height, "depth size");
+    build_cloud(header, rgb, width, height, model, |v, row| {
+        row.copy_from_slice(&depth_m[v * width..][..width]);
+    })
+}
+
+/// Organized cloud at NIR resolution straight from a fused cell map (no expanded depth image is
+/// read back: each row is expanded into a small buffer that stays in cache).
+pub fn points_from_fused(header: Header, fused: &FusedDepth, rgb: &[u8], model: &PinholeModel) -> PointCloud2 {
+    let l = fused.layout;
+    build_cloud(header, rgb, l.width, l.height, model, |v, row| l.expand_row(&fused.depth_m, v, row))
+}
+
+fn build_cloud(
+    header: Header,
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    model: &PinholeModel,
+    mut depth_row: impl FnMut(usize, &mut [f32]),
+) -> PointCloud2 {
     assert_eq!(rgb.len(), width * height * 3, "rgb size");
     let mut data = vec![0u8; width * height * POINT_STEP];
     let inv_fx = (1.0 / model.fx_px) as f32;
@@ -47,21 +69,24 @@ pub fn points_from_depth(
     // Per-column and per-row ray slopes, computed once.
     let xs: Vec<f32> = (0..width).map(|u| ((u as f64 + 0.5 - model.cx_px) as f32) * inv_fx).collect();
     let ys: Vec<f32> = (0..height).map(|v| ((v as f64 + 0.5 - model.cy_px) as f32) * inv_fy).collect();
-    for (v, (row_out, (row_z, row_rgb))) in data
-        .chunks_exact_mut(width * POINT_STEP)
-        .zip(depth_m.chunks_exact(width).zip(rgb.chunks_exact(width * 3)))
-        .enumerate()
-    {
-        let ry = ys[v];
-        for (u, (p, (&z, c))) in
-            row_out.chunks_exact_mut(POINT_STEP).zip(row_z.iter().zip(row_rgb.chunks_exact(3))).enumerate()
+    let mut z_row = vec![0.0f32; width];
+    if width > 0 {
+        for (v, (row_out, row_rgb)) in
+            data.chunks_exact_mut(width * POINT_STEP).zip(rgb.chunks_exact(width * 3)).enumerate()
         {
-            let (x, y, zz) =
-                if z.is_finite() { (xs[u] * z, ry * z, z) } else { (f32::NAN, f32::NAN, f32::NAN) };
-            p[0..4].copy_from_slice(&x.to_le_bytes());
-            p[4..8].copy_from_slice(&y.to_le_bytes());
-            p[8..12].copy_from_slice(&zz.to_le_bytes());
-            p[12..16].copy_from_slice(&pack_rgb(c[0], c[1], c[2]).to_le_bytes());
+            depth_row(v, &mut z_row);
+            let ry = ys[v];
+            for (p, ((&z, &rx), c)) in
+                row_out.chunks_exact_mut(POINT_STEP).zip(z_row.iter().zip(&xs).zip(row_rgb.chunks_exact(3)))
+            {
+                // NaN depth propagates into x and y: no branch, "no point" is all-NaN.
+                let mut point = [0u8; POINT_STEP];
+                point[0..4].copy_from_slice(&(rx * z).to_le_bytes());
+                point[4..8].copy_from_slice(&(ry * z).to_le_bytes());
+                point[8..12].copy_from_slice(&z.to_le_bytes());
+                point[12..16].copy_from_slice(&pack_rgb(c[0], c[1], c[2]).to_le_bytes());
+                p.copy_from_slice(&point);
+            }
         }
     }
     let field = |name: &str, offset: u32| PointField {
@@ -104,5 +129,25 @@ mod tests {
         assert_eq!(f(0, 12).to_bits(), 0x00ff0000);
         assert_eq!(c.row_step, 48);
         assert!(!c.is_dense);
+    }
+
+    #[test]
+    fn fused_cells_give_the_same_cloud_as_their_expanded_image() {
+        use crate::fuse::CellLayout;
+        let layout = CellLayout { width: 5, height: 3, stride_px: 2 };
+        let fused = FusedDepth {
+            stamp_ns: 0,
+            layout,
+            depth_m: vec![1.0, f32::NAN, 2.0, 0.5, 0.7, 3.0],
+            sigma_m: vec![0.01; 6],
+            conflicts: 0,
+            valid_pixels: 0,
+            used_subranges: vec![0],
+        };
+        let rgb: Vec<u8> = (0..45).map(|i| i as u8).collect();
+        let m = PinholeModel { fx_px: 10.0, fy_px: 12.0, cx_px: 2.5, cy_px: 1.5 };
+        let a = points_from_fused(Header::new(0, "f"), &fused, &rgb, &m);
+        let b = points_from_depth(Header::new(0, "f"), &fused.depth_image(), &rgb, 5, 3, &m);
+        assert_eq!(a, b);
     }
 }

@@ -11,7 +11,7 @@ pub struct Coverage {
     pub occupancy: Vec<f32>,
     /// fraction of pixels with pattern signal but no valid depth in that sub-range
     pub signal_without_depth: Vec<f32>,
-    /// histogram of valid depth per sub-range: `bins` counts over [0, max_depth_m)
+    /// histogram of valid depth per sub-range: `bins` pixel counts over [0, max_depth_m)
     pub histograms: Vec<Vec<u32>>,
     /// histogram upper edge, metres
     pub max_depth_m: f32,
@@ -41,15 +41,17 @@ pub fn coverage_from_maps(maps: &[(&DepthMap, u32)], bins: usize, max_depth_m: f
         max_depth_m,
     };
     for (m, signal_pixels) in maps {
+        let layout = m.layout();
         let n = (m.width * m.height).max(1) as f32;
         let mut hist = vec![0u32; bins.max(1)];
         let mut valid = 0u32;
-        for &z in &m.depth_m {
+        for (cell, &z) in m.depth_m.iter().enumerate() {
             if z.is_finite() {
-                valid += 1;
+                let px = layout.block_pixels(cell) as u32;
+                valid += px;
                 let b = ((z / max_depth_m) * bins as f32) as usize;
                 if let Some(slot) = hist.get_mut(b) {
-                    *slot += 1;
+                    *slot += px;
                 }
             }
         }
@@ -73,6 +75,7 @@ mod tests {
             stamp_ns: 0,
             width: 4,
             height: 1,
+            stride_px: 1,
             depth_m: vec![0.4; 4],
             sigma_m: vec![0.01; 4],
         };
@@ -81,6 +84,7 @@ mod tests {
             stamp_ns: 0,
             width: 4,
             height: 1,
+            stride_px: 1,
             depth_m: vec![f32::NAN; 4],
             sigma_m: vec![f32::NAN; 4],
         };

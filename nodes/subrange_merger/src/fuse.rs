@@ -1,6 +1,9 @@
 //! Inverse-variance fusion of per-sub-range depth maps.
 //!
-//! Per pixel, the valid estimates of the sub-ranges that are fresh (younger than `max_age_ns`
+//! Maps come at the estimator's output-cell resolution (one value per `stride_px` block of NIR
+//! pixels): fusion runs per cell, and the NIR-resolution images are expanded once, afterwards.
+//!
+//! Per cell, the valid estimates of the sub-ranges that are fresh (younger than `max_age_ns`
 //! relative to the newest input) are fused when they agree within `agreement_sigma` combined
 //! standard deviations; when they disagree, the pixel is "no depth": two confident answers that
 //! contradict each other mean at least one of them is wrong, and a wrong depth is worse than none.
@@ -8,21 +11,82 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// A per-sub-range depth map (metres, NaN = none) with its σ.
+/// How a map's cells tile the NIR image: cell (i, j) covers pixels `i·stride .. (i+1)·stride` ×
+/// `j·stride .. (j+1)·stride`, clipped at the right and bottom edges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellLayout {
+    /// image columns, pixels
+    pub width: usize,
+    /// image rows, pixels
+    pub height: usize,
+    /// cell side, pixels (1 = one cell per pixel)
+    pub stride_px: usize,
+}
+
+impl CellLayout {
+    /// Cells per row.
+    pub fn cols(&self) -> usize {
+        self.width.div_ceil(self.stride_px.max(1))
+    }
+    /// Cell rows.
+    pub fn rows(&self) -> usize {
+        self.height.div_ceil(self.stride_px.max(1))
+    }
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.cols() * self.rows()
+    }
+    /// Pixels covered by `cell`.
+    pub fn block_pixels(&self, cell: usize) -> usize {
+        let s = self.stride_px.max(1);
+        let (i, j) = (cell % self.cols(), cell / self.cols());
+        (self.width - i * s).min(s) * (self.height - j * s).min(s)
+    }
+    /// Cell values expanded to one value per pixel (`width × height`, row-major).
+    pub fn expand(&self, cells: &[f32]) -> Vec<f32> {
+        let mut out = vec![0.0f32; self.width * self.height];
+        for (v, row) in out.chunks_exact_mut(self.width.max(1)).enumerate() {
+            self.expand_row(cells, v, row);
+        }
+        out
+    }
+    /// Pixel row `v` of the expanded cell values into `row` (`width` long).
+    pub fn expand_row(&self, cells: &[f32], v: usize, row: &mut [f32]) {
+        let s = self.stride_px.max(1);
+        let cell_row = &cells[(v / s) * self.cols()..][..self.cols()];
+        for (block, &z) in row.chunks_mut(s).zip(cell_row) {
+            block.fill(z);
+        }
+    }
+    fn describe(&self) -> String {
+        format!("{}x{} in {}-pixel cells", self.width, self.height, self.stride_px)
+    }
+}
+
+/// A per-sub-range depth map (metres, NaN = none) with its σ, one value per cell.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthMap {
     /// sub-range index
     pub subrange: u8,
     /// stamp, ns
     pub stamp_ns: u64,
-    /// columns
+    /// image columns, pixels
     pub width: usize,
-    /// rows
+    /// image rows, pixels
     pub height: usize,
-    /// metres along the optical axis
+    /// cell side, pixels (1 = per-pixel map)
+    pub stride_px: usize,
+    /// metres along the optical axis, per cell (row-major)
     pub depth_m: Vec<f32>,
-    /// one-sigma, metres
+    /// one-sigma, metres, per cell
     pub sigma_m: Vec<f32>,
+}
+
+impl DepthMap {
+    /// The map's cell layout.
+    pub fn layout(&self) -> CellLayout {
+        CellLayout { width: self.width, height: self.height, stride_px: self.stride_px }
+    }
 }
 
 /// Merger knobs.
@@ -54,32 +118,30 @@ pub enum MergeError {
         /// size of the others
         expected: String,
     },
-    /// depth/sigma buffers do not match width × height.
-    #[error("depth map of sub-range {subrange}: {len} values for {width}x{height}")]
+    /// depth/sigma buffers do not hold one value per cell.
+    #[error("depth map of sub-range {subrange}: {len} values for {layout} ({cells} cells)")]
     BadBuffer {
         /// sub-range
         subrange: u8,
         /// buffer length
         len: usize,
-        /// columns
-        width: usize,
-        /// rows
-        height: usize,
+        /// the map's layout
+        layout: String,
+        /// cells of that layout
+        cells: usize,
     },
 }
 
-/// The fused map.
+/// The fused map, per cell of `layout`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FusedDepth {
     /// newest input stamp, ns
     pub stamp_ns: u64,
-    /// columns
-    pub width: usize,
-    /// rows
-    pub height: usize,
-    /// metres, NaN = none
+    /// cell layout (the inputs')
+    pub layout: CellLayout,
+    /// metres, NaN = none, per cell
     pub depth_m: Vec<f32>,
-    /// metres, NaN = none
+    /// metres, NaN = none, per cell
     pub sigma_m: Vec<f32>,
     /// pixels where sub-ranges disagreed (rejected)
     pub conflicts: u32,
@@ -87,6 +149,25 @@ pub struct FusedDepth {
     pub valid_pixels: u32,
     /// sub-ranges that contributed
     pub used_subranges: Vec<u8>,
+}
+
+impl FusedDepth {
+    /// Image columns, pixels.
+    pub fn width(&self) -> usize {
+        self.layout.width
+    }
+    /// Image rows, pixels.
+    pub fn height(&self) -> usize {
+        self.layout.height
+    }
+    /// Depth at NIR resolution (`width × height`, metres, NaN = none): the published image.
+    pub fn depth_image(&self) -> Vec<f32> {
+        self.layout.expand(&self.depth_m)
+    }
+    /// σ at NIR resolution (`width × height`, metres, NaN = none).
+    pub fn sigma_image(&self) -> Vec<f32> {
+        self.layout.expand(&self.sigma_m)
+    }
 }
 
 /// Holds the latest map of each sub-range.
@@ -104,22 +185,23 @@ impl Merger {
 
     /// Replace the latest map of its sub-range.
     pub fn push(&mut self, map: DepthMap) -> Result<(), MergeError> {
-        let n = map.width * map.height;
-        if map.depth_m.len() != n || map.sigma_m.len() != n {
+        let layout = map.layout();
+        let n = layout.cells();
+        if map.stride_px == 0 || map.depth_m.len() != n || map.sigma_m.len() != n {
             return Err(MergeError::BadBuffer {
                 subrange: map.subrange,
                 len: map.depth_m.len().min(map.sigma_m.len()),
-                width: map.width,
-                height: map.height,
+                layout: layout.describe(),
+                cells: n,
             });
         }
         if let Some(o) = self.latest.iter().find(|m| m.subrange != map.subrange)
-            && (o.width != map.width || o.height != map.height)
+            && o.layout() != layout
         {
             return Err(MergeError::SizeMismatch {
                 subrange: map.subrange,
-                found: format!("{}x{}", map.width, map.height),
-                expected: format!("{}x{}", o.width, o.height),
+                found: layout.describe(),
+                expected: o.layout().describe(),
             });
         }
         self.latest.retain(|m| m.subrange != map.subrange);
@@ -138,15 +220,14 @@ impl Merger {
         let newest = self.latest.iter().map(|m| m.stamp_ns).max()?;
         let fresh: Vec<&DepthMap> =
             self.latest.iter().filter(|m| newest.saturating_sub(m.stamp_ns) <= self.cfg.max_age_ns).collect();
-        let first = fresh.first()?;
-        let (w, h) = (first.width, first.height);
-        Some(fuse_maps(&fresh, w, h, newest, self.cfg.agreement_sigma))
+        let layout = fresh.first()?.layout();
+        Some(fuse_maps(&fresh, layout, newest, self.cfg.agreement_sigma))
     }
 }
 
-/// Scalar fusion of `maps` (all w × h).
-pub fn fuse_maps(maps: &[&DepthMap], w: usize, h: usize, stamp_ns: u64, k: f64) -> FusedDepth {
-    let n = w * h;
+/// Fusion of `maps` (all of `layout`), cell by cell.
+pub fn fuse_maps(maps: &[&DepthMap], layout: CellLayout, stamp_ns: u64, k: f64) -> FusedDepth {
+    let n = layout.cells();
     let mut depth = vec![f32::NAN; n];
     let mut sigma = vec![f32::NAN; n];
     let (mut conflicts, mut valid) = (0u32, 0u32);
@@ -186,17 +267,16 @@ pub fn fuse_maps(maps: &[&DepthMap], w: usize, h: usize, stamp_ns: u64, k: f64) 
             count += 1;
         }
         if conflict {
-            conflicts += 1;
+            conflicts += layout.block_pixels(px) as u32;
         } else if count > 0 {
             depth[px] = swz / sw;
             sigma[px] = 1.0 / sw.sqrt();
-            valid += 1;
+            valid += layout.block_pixels(px) as u32;
         }
     }
     FusedDepth {
         stamp_ns,
-        width: w,
-        height: h,
+        layout,
         depth_m: depth,
         sigma_m: sigma,
         conflicts,
@@ -216,6 +296,7 @@ mod tests {
             stamp_ns: t,
             width: z.len(),
             height: 1,
+            stride_px: 1,
             depth_m: z.to_vec(),
             sigma_m: sg.to_vec(),
         }
@@ -258,9 +339,33 @@ mod tests {
             stamp_ns: 0,
             width: 2,
             height: 1,
+            stride_px: 1,
             depth_m: vec![1.0],
             sigma_m: vec![0.1],
         };
         assert!(matches!(m.push(bad), Err(MergeError::BadBuffer { .. })));
+    }
+
+    #[test]
+    fn cells_expand_to_clipped_blocks() {
+        let l = CellLayout { width: 5, height: 3, stride_px: 2 };
+        assert_eq!((l.cols(), l.rows(), l.cells()), (3, 2, 6));
+        assert_eq!((l.block_pixels(0), l.block_pixels(2), l.block_pixels(5)), (4, 2, 1));
+        let e = l.expand(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(e, vec![1.0, 1.0, 2.0, 2.0, 3.0, 1.0, 1.0, 2.0, 2.0, 3.0, 4.0, 4.0, 5.0, 5.0, 6.0]);
+        let mut m = Merger::new(MergerConfig::default());
+        let cell = |s| DepthMap {
+            subrange: s,
+            stamp_ns: 0,
+            width: 5,
+            height: 3,
+            stride_px: 2,
+            depth_m: vec![1.0; 6],
+            sigma_m: vec![0.01; 6],
+        };
+        m.push(cell(0)).unwrap();
+        assert_eq!(m.fuse().unwrap().valid_pixels, 15, "valid counts pixels, not cells");
+        let per_pixel = DepthMap { stride_px: 1, depth_m: vec![1.0; 15], sigma_m: vec![0.01; 15], ..cell(1) };
+        assert!(matches!(m.push(per_pixel), Err(MergeError::SizeMismatch { .. })));
     }
 }

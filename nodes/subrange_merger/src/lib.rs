@@ -7,6 +7,6 @@ pub mod cloud;
 pub mod coverage;
 pub mod fuse;
 
-pub use cloud::{PinholeModel, points_from_depth};
+pub use cloud::{PinholeModel, points_from_depth, points_from_fused};
 pub use coverage::{Coverage, coverage_from_maps};
-pub use fuse::{DepthMap, FusedDepth, Merger, MergerConfig};
+pub use fuse::{CellLayout, DepthMap, FusedDepth, Merger, MergerConfig};

@@ -154,6 +154,19 @@ pub struct ErrorStats {
     pub count: usize,
 }
 
+/// The merger's view of an estimator result (cell resolution).
+pub fn depth_map(r: coax_depth::SubrangeResult) -> coax_merge::DepthMap {
+    coax_merge::DepthMap {
+        subrange: r.subrange,
+        stamp_ns: 0,
+        width: r.width,
+        height: r.height,
+        stride_px: r.stride_px,
+        depth_m: r.depth_m,
+        sigma_m: r.sigma_m,
+    }
+}
+
 pub fn error_stats(depth: &[f32], sigma: &[f32], truth: &[f32], mask: impl Fn(usize) -> bool) -> ErrorStats {
     let (mut errs, mut rels, mut zs, mut sigs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut considered = 0usize;
