@@ -101,6 +101,7 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("frame_to_subrange_depth");
     for (name, cfg) in [
         ("default_auto_f32_w16_s4", EstimatorConfig::default()),
+        ("default_auto_f32_w16_s4_2_threads", EstimatorConfig { threads: 2, ..Default::default() }),
         ("known_phase_f32_w16_s4", EstimatorConfig { basis: FitBasis::KnownPhase, ..Default::default() }),
         (
             "known_phase_f64_w16_s4",

@@ -206,6 +206,80 @@ impl Curve {
     }
 }
 
+/// A [`Curve`] prepared for per-cell evaluation: the knot interval comes from a uniform lookup
+/// table instead of a binary search, and each interval's Hermite cubic is stored as polynomial
+/// coefficients. Same values as [`Curve::eval`] to rounding.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FastCurve {
+    q_min: f64,
+    q_max: f64,
+    q_knots: Vec<f64>,
+    /// per interval: V(t) = c0 + c1·t + c2·t² + c3·t³ with t = q − q_k, and contrast c4 + c5·t
+    coeffs: Vec<[f64; 6]>,
+    /// first knot and inverse bin width of `lut`
+    lut_origin: f64,
+    lut_scale: f64,
+    /// interval holding the start of each bin
+    lut: Vec<u16>,
+}
+
+impl FastCurve {
+    /// Prepare `c` (bins: 4 per knot interval, so the lookup lands on or just before the
+    /// right interval).
+    pub fn new(c: &Curve) -> Self {
+        let n = c.q_knots.len();
+        let coeffs: Vec<[f64; 6]> = (0..n.saturating_sub(1))
+            .map(|i| {
+                let h = c.q_knots[i + 1] - c.q_knots[i];
+                let (y0, y1) = (c.v_knots[i], c.v_knots[i + 1]);
+                let (m0, m1) = (c.slopes[i], c.slopes[i + 1]);
+                let d = (y1 - y0) / h;
+                let c2 = (3.0 * d - 2.0 * m0 - m1) / h;
+                let c3 = (m0 + m1 - 2.0 * d) / (h * h);
+                let k0 = c.contrast_knots[i];
+                [y0, m0, c2, c3, k0, (c.contrast_knots[i + 1] - k0) / h]
+            })
+            .collect();
+        let (lo, hi) = (c.q_knots[0], c.q_knots[n - 1]);
+        let bins = (4 * n).max(1);
+        let lut_scale = if hi > lo { bins as f64 / (hi - lo) } else { 0.0 };
+        let lut = (0..=bins)
+            .map(|b| {
+                let q = lo + b as f64 / lut_scale.max(f64::MIN_POSITIVE);
+                let p = c.q_knots.partition_point(|&k| k <= q);
+                p.saturating_sub(1).min(n.saturating_sub(2)) as u16
+            })
+            .collect();
+        Self {
+            q_min: c.q_min,
+            q_max: c.q_max,
+            q_knots: c.q_knots.clone(),
+            coeffs,
+            lut_origin: lo,
+            lut_scale,
+            lut,
+        }
+    }
+
+    /// Like [`Curve::eval_inside`].
+    #[inline]
+    pub fn eval_inside(&self, q: f64, margin: f64) -> Option<(f64, f64, f64)> {
+        if !(q - margin >= self.q_min && q + margin <= self.q_max) {
+            return None;
+        }
+        let bin = (((q - self.lut_origin) * self.lut_scale) as usize).min(self.lut.len() - 1);
+        let mut i = usize::from(self.lut[bin]);
+        while i + 1 < self.coeffs.len() && q >= self.q_knots[i + 1] {
+            i += 1;
+        }
+        let [c0, c1, c2, c3, k0, k1] = self.coeffs[i];
+        let t = q - self.q_knots[i];
+        let v = ((c3 * t + c2) * t + c1) * t + c0;
+        let dv = (3.0 * c3 * t + 2.0 * c2) * t + c1;
+        Some((v, dv, k0 + k1 * t))
+    }
+}
+
 /// Fritsch–Carlson monotone slopes.
 pub fn pchip_slopes(x: &[f64], y: &[f64]) -> Vec<f64> {
     let n = x.len();
@@ -236,6 +310,38 @@ pub fn pchip_slopes(x: &[f64], y: &[f64]) -> Vec<f64> {
     m[0] = end(x[1] - x[0], x[2] - x[1], d[0], d[1]);
     m[n - 1] = end(x[n - 1] - x[n - 2], x[n - 2] - x[n - 3], d[n - 2], d[n - 3]);
     m
+}
+
+#[cfg(test)]
+mod fast_tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn fast_curve_matches_curve(steps in prop::collection::vec(0.01f64..0.3, 3..25), q in -1.5f64..1.5, seed in 0u64..1000) {
+            let mut qs = vec![-0.9];
+            for s in &steps { let l = *qs.last().unwrap(); qs.push(l + s); }
+            let v: Vec<f64> = qs.iter().enumerate().map(|(i, &x)| 1.0 + x + 0.1 * (x * 3.0 + seed as f64).sin() * (i as f64 * 0.1)).collect();
+            let v = isotonic_increasing(&v, &vec![1.0; v.len()]);
+            let mut vs = v.clone();
+            for i in 1..vs.len() { if vs[i] <= vs[i - 1] { vs[i] = vs[i - 1] + 1e-3; } }
+            let slopes = pchip_slopes(&qs, &vs);
+            let contrast: Vec<f64> = qs.iter().map(|x| 0.3 + 0.1 * x).collect();
+            let c = Curve { q_min: qs[0] + 0.01, q_max: qs[qs.len() - 1] - 0.01, q_knots: qs, v_knots: vs, slopes, contrast_knots: contrast };
+            let f = FastCurve::new(&c);
+            match (c.eval_inside(q, 0.0), f.eval_inside(q, 0.0)) {
+                (None, None) => {}
+                (Some(a), Some(b)) => {
+                    prop_assert!((a.0 - b.0).abs() <= 1e-9 * a.0.abs().max(1.0), "{:?} {:?}", a, b);
+                    prop_assert!((a.1 - b.1).abs() <= 1e-7 * a.1.abs().max(1.0), "{:?} {:?}", a, b);
+                    prop_assert!((a.2 - b.2).abs() <= 1e-9, "{:?} {:?}", a, b);
+                }
+                (a, b) => prop_assert!(false, "{:?} vs {:?}", a, b),
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -7,9 +7,10 @@
 //! inverse precomputed from the calibrated phase maps.
 
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
+use crate::curve::FastCurve;
 use crate::error::DepthError;
+use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
-use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums};
 use crate::mosaic::RawMosaic;
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
@@ -36,7 +37,7 @@ pub enum FitBasis {
     Auto,
 }
 
-/// Estimator knobs (documented defaults: window 16, stride 4, known phase, f32).
+/// Estimator knobs (defaults: window 16, stride 4, `Auto` basis, f32, one thread).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
@@ -73,6 +74,8 @@ pub struct EstimatorConfig {
     pub gradient_chi2: f64,
     /// multi-shot mode: window over which per-pixel amplitudes are pooled, pixels
     pub multishot_window_px: usize,
+    /// threads per frame (row strips; 1 = the calling thread only)
+    pub threads: usize,
     /// frames whose lens power differs from the calibrated power of their sub-range by more
     /// than this are refused, diopters (a 0.01 D error is 10 mm at 1 m, 40 mm at 2 m)
     pub lens_power_tolerance_dpt: f64,
@@ -95,6 +98,7 @@ impl Default for EstimatorConfig {
             interval_sigma: 2.0,
             gradient_chi2: 13.8,
             multishot_window_px: 8,
+            threads: 1,
             lens_power_tolerance_dpt: 0.01,
         }
     }
@@ -124,6 +128,9 @@ impl EstimatorConfig {
         }
         if !(1..=64).contains(&self.multishot_window_px) {
             return bad("multishot_window_px", self.multishot_window_px.to_string(), "must be 1..=64");
+        }
+        if !(1..=64).contains(&self.threads) {
+            return bad("threads", self.threads.to_string(), "must be 1..=64");
         }
         if !(self.lens_power_tolerance_dpt >= 0.0) {
             return bad("lens_power_tolerance_dpt", self.lens_power_tolerance_dpt.to_string(), "must be ≥ 0");
@@ -180,12 +187,19 @@ struct Prepared {
     /// per-pixel basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
     /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
     planes: Vec<QuantPlane>,
-    /// packed symmetric Gram inverses per cell
-    ginv: Vec<f64>,
+    /// packed symmetric Gram inverses per cell, f32 to halve the bytes streamed per frame (their
+    /// 6e-8 rounding moves the fitted energy by < 1e-3 of the residual it is compared with)
+    ginv: Vec<f32>,
     /// `Auto`: inverses of the leading 3 × 3 block (the known-phase fit without gradient)
-    ginv3: Vec<f64>,
-    /// field-zone interpolation weights per cell
-    zones: Vec<[(usize, f64); 4]>,
+    ginv3: Vec<f32>,
+    /// per grid column / row: the two neighbouring field zones along that axis and the weight of
+    /// the second (zone interpolation is separable)
+    zone_cols: Vec<(usize, usize, f64)>,
+    zone_rows: Vec<(usize, usize, f64)>,
+    /// zone columns of the calibration
+    zones_x: usize,
+    /// the calibration curves per field zone, prepared for fast evaluation
+    curves: Vec<Option<FastCurve>>,
     /// the cell's window lies inside the projected field
     inside: Vec<bool>,
 }
@@ -235,7 +249,8 @@ impl Prepared {
             })
             .collect();
         // The Gram matrices come from the quantized basis the kernel actually sums against.
-        let mut b64: Vec<Vec<f64>> = planes.iter().map(|p| (0..w * h).map(|i| p.value(i)).collect()).collect();
+        let mut b64: Vec<Vec<f64>> =
+            planes.iter().map(|p| (0..w * h).map(|i| p.value(i)).collect()).collect();
         if has_moments(cfg.basis) {
             let xs: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i % w, w)).collect();
             let ys: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i / w, h)).collect();
@@ -254,33 +269,81 @@ impl Prepared {
         let mut sums = vec![0.0; grid.cells() * refs.len()];
         box_sums(&refs, &grid, &mut sums);
         let m = packed_len(p);
-        let mut ginv = vec![f64::NAN; grid.cells() * m];
+        let mut ginv = vec![f32::NAN; grid.cells() * m];
         let mut ginv3 = Vec::new();
         if cfg.basis == FitBasis::Auto {
-            ginv3 = vec![f64::NAN; grid.cells() * 6];
+            ginv3 = vec![f32::NAN; grid.cells() * 6];
         }
+        let narrow = |out: &mut [f32], inv: &[f64]| out.iter_mut().zip(inv).for_each(|(o, &v)| *o = v as f32);
         for cell in 0..grid.cells() {
             let g = &sums[cell * m..][..m];
             if let Some(inv) = invert_symmetric(g, p) {
-                ginv[cell * m..][..m].copy_from_slice(&inv);
+                narrow(&mut ginv[cell * m..][..m], &inv);
             }
             if cfg.basis == FitBasis::Auto {
                 // packed storage: the leading 3 × 3 block is the first 6 entries
                 if let Some(inv) = invert_symmetric(&g[..6], 3) {
-                    ginv3[cell * 6..][..6].copy_from_slice(&inv);
+                    narrow(&mut ginv3[cell * 6..][..6], &inv);
                 }
             }
         }
-        let mut zones = Vec::with_capacity(grid.cells());
         let mut inside = Vec::with_capacity(grid.cells());
         for j in 0..grid.rows() {
             for i in 0..grid.cols() {
-                let (x, y) = grid.centre(i, j);
-                zones.push(zone_weights(x, y, w, h, pc.zones_x, pc.zones_y));
                 inside.push(pc.illuminated.contains_window(grid.x0(i), grid.y0(j), grid.window));
             }
         }
-        Self { inside, grid, basis: cfg.basis, planes, ginv, ginv3, zones }
+        // zone_weights is separable: the x part depends on the grid column only, the y part on the row.
+        let axis = |weights: [(usize, f64); 4], zones_x: usize, along_x: bool| {
+            let (a, b) = if along_x { (weights[0].0, weights[1].0) } else { (weights[0].0, weights[2].0) };
+            let w_second = if along_x { weights[1].1 + weights[3].1 } else { weights[2].1 + weights[3].1 };
+            if along_x { (a % zones_x, b % zones_x, w_second) } else { (a / zones_x, b / zones_x, w_second) }
+        };
+        let zone_cols = (0..grid.cols())
+            .map(|i| {
+                axis(
+                    zone_weights(grid.centre(i, 0).0, h as f64 / 2.0, w, h, pc.zones_x, pc.zones_y),
+                    pc.zones_x,
+                    true,
+                )
+            })
+            .collect();
+        let zone_rows = (0..grid.rows())
+            .map(|j| {
+                axis(
+                    zone_weights(w as f64 / 2.0, grid.centre(0, j).1, w, h, pc.zones_x, pc.zones_y),
+                    pc.zones_x,
+                    false,
+                )
+            })
+            .collect();
+        let curves = pc.curves.iter().map(|c| c.as_ref().map(FastCurve::new)).collect();
+        Self {
+            inside,
+            grid,
+            basis: cfg.basis,
+            planes,
+            ginv,
+            ginv3,
+            zone_cols,
+            zone_rows,
+            zones_x: pc.zones_x,
+            curves,
+        }
+    }
+
+    /// Field-zone interpolation weights of a cell, as [`zone_weights`] gives them.
+    fn zones(&self, cell: usize) -> [(usize, f64); 4] {
+        let cols = self.grid.cols();
+        let (x0, x1, ax) = self.zone_cols[cell % cols];
+        let (y0, y1, ay) = self.zone_rows[cell / cols];
+        let zx = self.zones_x;
+        [
+            (y0 * zx + x0, (1.0 - ax) * (1.0 - ay)),
+            (y0 * zx + x1, ax * (1.0 - ay)),
+            (y1 * zx + x0, (1.0 - ax) * ay),
+            (y1 * zx + x1, ax * ay),
+        ]
     }
 
     fn kernel_basis(&self) -> KernelBasis<'_> {
@@ -297,74 +360,102 @@ impl Prepared {
 
     /// Least-squares fit of one cell from its window sums (`None` when the fit is singular).
     fn fit(&self, cell: usize, s: &[f64], noise: &NoiseModel, gradient_chi2: f64) -> Option<CellFit> {
-        let p = unknowns(self.basis);
-        let pk = packed_len(p);
         let n = (self.grid.window * self.grid.window) as f64;
-        let mut gi = &self.ginv[cell * pk..][..pk];
-        if gi[0].is_nan() {
-            return None;
-        }
-        let solve = |gi: &[f64], b: &[f64], q: usize| -> ([f64; 5], f64) {
-            let mut beta = [0.0f64; 5];
-            for (i, bi) in beta.iter_mut().enumerate().take(q) {
-                *bi = (0..q).map(|k| gi[idx(i, k)] * b[k]).sum();
+        match self.basis {
+            FitBasis::KnownPhase => {
+                let gi = &self.ginv[cell * 6..][..6];
+                let (s_ii, mean) = (s[4], s[3] / n);
+                let fit = Solve::<3>::new(gi, s)?;
+                Some(fit.cell_fit(s_ii, mean, n, s[5] / n, noise))
             }
-            let fitted: f64 = (0..q).map(|k| beta[k] * b[k]).sum();
-            (beta, fitted)
-        };
-        let (s_ii, mean) = (s[p + 1], s[p] / n);
-        let var_i = noise.variance(mean);
-        let (mut beta, fitted) = solve(gi, &s[..p], p);
-        let mut rss = (s_ii - fitted).max(0.0);
-        let mut used = p;
-        if self.basis == FitBasis::Auto {
-            // Keep the 3-term fit unless the gradient terms explain significantly more.
-            let gi3 = &self.ginv3[cell * 6..][..6];
-            if !gi3[0].is_nan() {
-                let (beta3, fitted3) = solve(gi3, &s[..3], 3);
-                let rss3 = (s_ii - fitted3).max(0.0);
-                if (rss3 - rss) / var_i <= gradient_chi2 {
-                    beta = beta3;
-                    rss = rss3;
-                    gi = gi3;
-                    used = 3;
+            FitBasis::Quadrature | FitBasis::KnownPhaseGradient => {
+                let gi = &self.ginv[cell * 15..][..15];
+                let (s_ii, mean) = (s[6], s[5] / n);
+                let fit = Solve::<5>::new(gi, s)?;
+                Some(fit.cell_fit(s_ii, mean, n, s[7] / n, noise))
+            }
+            FitBasis::Auto => {
+                let (s_ii, mean) = (s[6], s[5] / n);
+                let full = Solve::<5>::new(&self.ginv[cell * 15..][..15], s);
+                let reduced = Solve::<3>::new(&self.ginv3[cell * 6..][..6], s);
+                let var_i = noise.variance(mean);
+                let saturated = s[7] / n;
+                match (full, reduced) {
+                    // Keep the 3-term fit unless the gradient terms explain significantly more.
+                    (Some(f), Some(r)) if (f.fitted - r.fitted) / var_i <= gradient_chi2 => {
+                        Some(r.cell_fit(s_ii, mean, n, saturated, noise))
+                    }
+                    (Some(f), _) => Some(f.cell_fit(s_ii, mean, n, saturated, noise)),
+                    (None, Some(r)) => Some(r.cell_fit(s_ii, mean, n, saturated, noise)),
+                    (None, None) => None,
                 }
             }
         }
-        let dof = (n - used as f64).max(1.0);
-        let residual_var = rss / dof;
+    }
+}
+
+/// One window's least-squares solution with P unknowns from a packed f32 Gram inverse.
+struct Solve<const P: usize> {
+    beta: [f64; P],
+    /// βᵀb: the energy the model explains
+    fitted: f64,
+    /// (G⁻¹)₁₁, (G⁻¹)₂₂, (G⁻¹)₁₂: the amplitudes' covariance per unit noise variance
+    g11: f64,
+    g22: f64,
+    g12: f64,
+}
+
+impl<const P: usize> Solve<P> {
+    fn new(gi: &[f32], b: &[f64]) -> Option<Self> {
+        if gi[0].is_nan() {
+            return None;
+        }
+        let mut beta = [0.0f64; P];
+        for (i, bi) in beta.iter_mut().enumerate() {
+            *bi = (0..P).map(|k| f64::from(gi[idx(i, k)]) * b[k]).sum();
+        }
+        let fitted = (0..P).map(|k| beta[k] * b[k]).sum();
+        let g = |i, j| f64::from(gi[idx(i, j)]);
+        Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2) })
+    }
+
+    fn cell_fit(&self, s_ii: f64, mean: f64, n: f64, saturated: f64, noise: &NoiseModel) -> CellFit {
+        let var_i = noise.variance(mean);
+        let rss = (s_ii - self.fitted).max(0.0);
+        let residual_var = rss / (n - P as f64).max(1.0);
         // Unknown order: [F, F·cos x, F·cos y, …]: A_x = β1, A_y = β2.
-        let (ax, ay) = (beta[1], beta[2]);
-        let (g11, g22, g12) = (gi[idx(1, 1)], gi[idx(2, 2)], gi[idx(1, 2)]);
-        let var_sum = var_i * (g11 + g22 + 2.0 * g12);
+        let (ax, ay) = (self.beta[1], self.beta[2]);
+        let (g11, g22, g12) = (self.g11, self.g22, self.g12);
         let sum = ax + ay;
         let (dqx, dqy) = (2.0 * ay / (sum * sum), -2.0 * ax / (sum * sum));
-        let var_q = var_i * (dqx * dqx * g11 + dqy * dqy * g22 + 2.0 * dqx * dqy * g12);
-        Some(CellFit {
-            dc: beta[0],
+        CellFit {
+            dc: self.beta[0],
             a_x: ax,
             a_y: ay,
-            var_sum,
-            var_q,
+            var_sum: var_i * (g11 + g22 + 2.0 * g12),
+            var_q: var_i * (dqx * dqx * g11 + dqy * dqy * g22 + 2.0 * dqx * dqy * g12),
             residual_ratio: residual_var / var_i,
-            saturated: s[p + 2] / n,
+            saturated,
             mean,
             residual_var,
-        })
+        }
     }
 }
 
 /// Depth per output cell and the pixel counts, filled cell by cell.
-struct CellMaps {
-    depth: Vec<f32>,
-    sigma: Vec<f32>,
+/// (For a row strip: the slices start at cell `first_cell`.)
+struct CellMaps<'a> {
+    depth: &'a mut [f32],
+    sigma: &'a mut [f32],
+    first_cell: usize,
     valid: u32,
     signal: u32,
+    rejects: RejectCounts,
 }
 
-impl CellMaps {
-    fn new(grid: &Grid) -> Self {
-        Self { depth: vec![f32::NAN; grid.cells()], sigma: vec![f32::NAN; grid.cells()], valid: 0, signal: 0 }
+impl<'a> CellMaps<'a> {
+    fn new(depth: &'a mut [f32], sigma: &'a mut [f32], first_cell: usize) -> Self {
+        Self { depth, sigma, first_cell, valid: 0, signal: 0, rejects: RejectCounts::default() }
     }
 
     /// Record one cell: `signal` when it had pattern signal, its depth and σ when accepted.
@@ -375,9 +466,22 @@ impl CellMaps {
         }
         if let Some((z, s)) = out {
             self.valid += n_px;
-            self.depth[cell] = z as f32;
-            self.sigma[cell] = s as f32;
+            self.depth[cell - self.first_cell] = z as f32;
+            self.sigma[cell - self.first_cell] = s as f32;
         }
+    }
+}
+
+impl RejectCounts {
+    fn add(&mut self, o: &Self) {
+        self.low_snr += o.low_snr;
+        self.residual += o.residual;
+        self.saturated += o.saturated;
+        self.out_of_range += o.out_of_range;
+        self.contrast += o.contrast;
+        self.sigma += o.sigma;
+        self.singular += o.singular;
+        self.outside_field += o.outside_field;
     }
 }
 
@@ -451,7 +555,10 @@ pub struct RejectCounts {
     pub outside_field: u32,
 }
 
-fn pattern_calibration<'a>(cal: &'a Calibration, frame: &RawFrame) -> Result<&'a PatternCalibration, DepthError> {
+fn pattern_calibration<'a>(
+    cal: &'a Calibration,
+    frame: &RawFrame,
+) -> Result<&'a PatternCalibration, DepthError> {
     cal.pattern(frame.subrange, frame.pattern_id).ok_or_else(|| DepthError::NotCalibrated {
         sequence: frame.sequence,
         subrange: frame.subrange,
@@ -578,7 +685,8 @@ impl Estimator {
     }
 
     /// Depth of one raw frame: the fused window-sum kernel feeds fit, rejection rules and curve
-    /// one output row at a time, so no full-resolution intermediate plane is ever stored.
+    /// one output row at a time, so no full-resolution intermediate plane is ever stored. With
+    /// `threads` > 1 the output rows are cut into that many strips, one per thread.
     pub fn estimate(&mut self, frame: &RawFrame) -> Result<SubrangeResult, DepthError> {
         let raw = RawMosaic::from_raw_frame(frame)?;
         self.check_geometry(frame, &raw)?;
@@ -587,21 +695,80 @@ impl Estimator {
         let cal = self.cal.clone();
         let pc = pattern_calibration(&cal, frame)?;
         let grid = prep.grid;
+        let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
+        let strips = self.cfg.threads.clamp(1, grid.rows());
+        let per_strip = grid.rows().div_ceil(strips);
+        let this = &*self;
+        let parts: Vec<CellMaps> = std::thread::scope(|scope| {
+            let mut handles = Vec::new();
+            let mut pieces =
+                depth.chunks_mut(per_strip * grid.cols()).zip(sigma.chunks_mut(per_strip * grid.cols()));
+            let mut mine = None;
+            for k in 0..strips {
+                let Some((d, s)) = pieces.next() else { break };
+                let rows = k * per_strip..((k + 1) * per_strip).min(grid.rows());
+                let mut maps = CellMaps::new(d, s, rows.start * grid.cols());
+                let (prep, raw) = (&prep, &raw);
+                if k == 0 {
+                    // the calling thread does the first strip
+                    mine = Some((rows, maps));
+                    continue;
+                }
+                handles.push(scope.spawn(move || {
+                    this.estimate_rows(raw, prep, rows, &mut maps);
+                    maps
+                }));
+            }
+            let mut parts = Vec::new();
+            if let Some((rows, mut maps)) = mine {
+                this.estimate_rows(&raw, &prep, rows, &mut maps);
+                parts.push(maps);
+            }
+            parts.extend(handles.into_iter().filter_map(|h| h.join().ok()));
+            parts
+        });
+        let (mut valid, mut signal, mut rejects) = (0, 0, RejectCounts::default());
+        for p in &parts {
+            valid += p.valid;
+            signal += p.signal;
+            rejects.add(&p.rejects);
+        }
+        drop(parts);
+        self.last_rejects = rejects;
+        Ok(self.result(frame, pc, &grid, depth, sigma, valid, signal))
+    }
+
+    /// Fit, judge and record the cells of output rows `rows`.
+    fn estimate_rows(
+        &self,
+        raw: &RawMosaic,
+        prep: &Prepared,
+        rows: std::ops::Range<usize>,
+        maps: &mut CellMaps,
+    ) {
+        let grid = prep.grid;
         let (cols, m) = (grid.cols(), prep.kernel_basis().channels());
-        let mut maps = CellMaps::new(&grid);
-        let mut rejects = RejectCounts::default();
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
-        prep.window_sums(&raw, self.cfg.precision, |j, row| {
+        let emit = |j: usize, row: &[f64]| {
             for i in 0..cols {
                 let cell = j * cols + i;
                 // Outside the projected field there is no pattern: skip the fit altogether.
-                let fit = if prep.inside[cell] { prep.fit(cell, &row[i * m..][..m], &noise, chi2) } else { None };
-                let out = self.decide(fit.as_ref(), prep.inside[cell], pc, &prep.zones[cell], &mut rejects);
+                let fit =
+                    if prep.inside[cell] { prep.fit(cell, &row[i * m..][..m], &noise, chi2) } else { None };
+                let out = self.decide(
+                    fit.as_ref(),
+                    prep.inside[cell],
+                    &prep.curves,
+                    &prep.zones(cell),
+                    &mut maps.rejects,
+                );
                 maps.record(&grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
             }
-        });
-        self.last_rejects = rejects;
-        Ok(self.result(frame, pc, &grid, maps))
+        };
+        match self.cfg.precision {
+            Precision::F32 => window_sums_rows::<f32>(raw, &prep.kernel_basis(), &grid, rows, emit),
+            Precision::F64 => window_sums_rows::<f64>(raw, &prep.kernel_basis(), &grid, rows, emit),
+        }
     }
 
     /// Multi-shot depth from K phase-shifted frames of one sub-range and pattern: amplitudes are
@@ -739,29 +906,46 @@ impl Estimator {
         let pc = pattern_calibration(&cal, first)?;
         let last = frames.iter().max_by_key(|f| f.sequence).copied().unwrap_or(first);
         let prep = &bases[0];
-        let mut maps = CellMaps::new(&grid);
-        let mut rejects = RejectCounts::default();
+        let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
+        let mut maps = CellMaps::new(&mut depth, &mut sigma, 0);
         for (cell, fit) in fits.iter().enumerate() {
-            let out = self.decide(fit.as_ref(), prep.inside[cell], pc, &prep.zones[cell], &mut rejects);
+            let out = self.decide(
+                fit.as_ref(),
+                prep.inside[cell],
+                &prep.curves,
+                &prep.zones(cell),
+                &mut maps.rejects,
+            );
             maps.record(&grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
         }
-        self.last_rejects = rejects;
-        let mut result = self.result(last, pc, &grid, maps);
+        let (valid, signal) = (maps.valid, maps.signal);
+        self.last_rejects = maps.rejects;
+        let mut result = self.result(last, pc, &grid, depth, sigma, valid, signal);
         result.first_sequence = frames.iter().map(|f| f.sequence).min().unwrap_or(last.sequence);
         Ok(result)
     }
 
-    fn result(&self, frame: &RawFrame, pc: &PatternCalibration, g: &Grid, maps: CellMaps) -> SubrangeResult {
+    #[allow(clippy::too_many_arguments)]
+    fn result(
+        &self,
+        frame: &RawFrame,
+        pc: &PatternCalibration,
+        g: &Grid,
+        depth_m: Vec<f32>,
+        sigma_m: Vec<f32>,
+        valid_pixels: u32,
+        signal_pixels: u32,
+    ) -> SubrangeResult {
         SubrangeResult {
             subrange: frame.subrange,
             lens_power_dpt: frame.lens_power_dpt,
             width: g.width,
             height: g.height,
             stride_px: g.stride,
-            depth_m: maps.depth,
-            sigma_m: maps.sigma,
-            valid_pixels: maps.valid,
-            signal_pixels: maps.signal,
+            depth_m,
+            sigma_m,
+            valid_pixels,
+            signal_pixels,
             depth_range_m: pc.depth_range_m,
             sequence: frame.sequence,
             first_sequence: frame.sequence,
@@ -774,7 +958,7 @@ impl Estimator {
         &self,
         fit: Option<&CellFit>,
         inside: bool,
-        pc: &PatternCalibration,
+        curves: &[Option<FastCurve>],
         zones: &[(usize, f64); 4],
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
@@ -787,7 +971,7 @@ impl Estimator {
                 rejects.singular += 1;
                 None
             }
-            Some(f) => self.judge(f, pc, zones, rejects),
+            Some(f) => self.judge(f, curves, zones, rejects),
         }
     }
 
@@ -795,7 +979,7 @@ impl Estimator {
     fn judge(
         &self,
         f: &CellFit,
-        pc: &PatternCalibration,
+        curves: &[Option<FastCurve>],
         zones: &[(usize, f64); 4],
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
@@ -819,7 +1003,7 @@ impl Estimator {
             if wt <= 0.0 {
                 continue;
             }
-            if let Some((vz, dvz, cz)) = pc.curves[z].as_ref().and_then(|cv| cv.eval_inside(q, margin)) {
+            if let Some((vz, dvz, cz)) = curves[z].as_ref().and_then(|cv| cv.eval_inside(q, margin)) {
                 v += wt * vz;
                 dv += wt * dvz;
                 cexp += wt * cz;

@@ -6,8 +6,8 @@
 //! Why it is shaped like this: per frame the estimator may touch each byte of the frame and of
 //! the basis once (the bandwidth floor), so the products are never stored as planes, the basis is
 //! stored as i16 (half the bytes of f32), the integer channels (Σ I, Σ I², saturated count) run in
-//! exact wrapping integer arithmetic, and rows leave the running sums by being recomputed from
-//! rows still in cache rather than being kept.
+//! exact wrapping integer arithmetic, and every row is read and multiplied exactly once (running
+//! prefix sums over rows, differenced per window).
 
 use crate::mosaic::RawMosaic;
 use crate::window::Grid;
@@ -82,198 +82,286 @@ pub trait Accum:
     + From<i16>
     + Into<f64>
 {
-    /// rounding error accumulates in running sums of this type (rebuild them now and then)
-    const DRIFTS: bool;
     /// narrow from f64
     fn from_f64(v: f64) -> Self;
 }
 impl Accum for f32 {
-    const DRIFTS: bool = true;
     fn from_f64(v: f64) -> Self {
         v as f32
     }
 }
 impl Accum for f64 {
-    const DRIFTS: bool = false;
     fn from_f64(v: f64) -> Self {
         v
     }
 }
 
-/// f32 running column sums are rebuilt from scratch this often (output rows). Between rebuilds
-/// a column sum of ~1e5 DN sees at most a few hundred roundings of 2^-24 relative: a few
-/// thousandths of a DN against a shot noise of ~1e3 DN on the window sum.
-const REBUILD_ROWS: usize = 32;
-
 /// Most channels a window can have (5 unknowns + 3).
 pub const MAX_CHANNELS: usize = 8;
 
-/// Running column sums over the current window rows.
-struct Columns<T> {
-    /// Σ I·B_k per plane, then Σ I·B_0·ŷ (moments)
-    products: Vec<Vec<T>>,
+/// Rows summed in the accumulator type before being folded into the f64 prefix sums: short
+/// enough that f32 partial sums (≤ 8·I·B) round at ~1e-3 DN, long enough that the f64 work is a
+/// small fraction of the per-pixel work.
+const BLOCK_ROWS: usize = 8;
+
+/// Integer column sums (exact, wrapping: differences of two prefix sums are exact whatever the
+/// wrap in between).
+#[derive(Clone)]
+struct IntSums {
     sum_i: Vec<u32>,
     sum_ii: Vec<u64>,
     saturated: Vec<u32>,
-    row: Vec<u16>,
-    row_t: Vec<T>,
 }
 
-impl<T: Accum> Columns<T> {
-    fn new(w: usize, basis: &KernelBasis) -> Self {
-        let n_products = basis.planes.len() + usize::from(basis.moments);
+/// Prefix column sums of every channel over the rows read so far.
+struct Prefix<T> {
+    /// f64 sums of the rows up to the current block, per product channel (Σ I·B_k per plane,
+    /// then Σ I·B_0·ŷ with moments)
+    base: Vec<Vec<f64>>,
+    /// the current block's rows, in the accumulator type
+    partial: Vec<Vec<T>>,
+    rows_in_partial: usize,
+    ints: IntSums,
+}
+
+/// The prefix sums at one row (products combined into f64).
+struct Snapshot {
+    products: Vec<Vec<f64>>,
+    ints: IntSums,
+}
+
+impl<T: Accum> Prefix<T> {
+    fn new(w: usize, n_products: usize) -> Self {
         Self {
-            products: vec![vec![T::default(); w]; n_products],
-            sum_i: vec![0; w],
-            sum_ii: vec![0; w],
-            saturated: vec![0; w],
-            row: vec![0; w],
-            row_t: vec![T::default(); w],
+            base: vec![vec![0.0; w]; n_products],
+            partial: vec![vec![T::default(); w]; n_products],
+            rows_in_partial: 0,
+            ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
         }
     }
 
-    fn clear(&mut self) {
-        self.products.iter_mut().for_each(|p| p.fill(T::default()));
-        self.sum_i.fill(0);
-        self.sum_ii.fill(0);
-        self.saturated.fill(0);
-    }
-
-    /// Add (or remove) NIR row `v` to the column sums. Integer channels wrap: a removal undoes
-    /// its addition exactly, whatever happened in between.
-    fn update<const ADD: bool>(&mut self, raw: &RawMosaic, basis: &KernelBasis, v: usize, y_hat: T, max: u16) {
-        let w = self.row.len();
-        raw.nir_row_into(v, &mut self.row);
-        for (t, &s) in self.row_t.iter_mut().zip(&self.row) {
-            *t = T::from(s);
-        }
-        for (acc, plane) in self.products.iter_mut().zip(basis.planes) {
+    /// Add one NIR row (`row`, its samples as `row_t`).
+    fn add_row(&mut self, basis: &KernelBasis, v: usize, row: &[u16], row_t: &[T], y_hat: T, max: u16) {
+        let w = row.len();
+        for (acc, plane) in self.partial.iter_mut().zip(basis.planes) {
             let q = &plane.q[v * w..][..w];
-            if ADD {
-                acc.iter_mut().zip(&self.row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q));
-            } else {
-                acc.iter_mut().zip(&self.row_t).zip(q).for_each(|((a, &i), &q)| *a -= i * T::from(q));
-            }
+            acc.iter_mut().zip(row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q));
         }
         if basis.moments {
             let q = &basis.planes[0].q[v * w..][..w];
-            let acc = &mut self.products[basis.planes.len()];
-            if ADD {
-                acc.iter_mut().zip(&self.row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q) * y_hat);
-            } else {
-                acc.iter_mut().zip(&self.row_t).zip(q).for_each(|((a, &i), &q)| *a -= i * T::from(q) * y_hat);
-            }
+            let acc = &mut self.partial[basis.planes.len()];
+            acc.iter_mut().zip(row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q) * y_hat);
         }
-        let row = &self.row;
-        if ADD {
-            self.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i)));
-            self.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u64::from(i) * u64::from(i)));
-            self.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
-        } else {
-            self.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_sub(u32::from(i)));
-            self.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_sub(u64::from(i) * u64::from(i)));
-            self.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_sub(u32::from(i >= max)));
+        let ints = &mut self.ints;
+        ints.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i)));
+        ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u64::from(i) * u64::from(i)));
+        ints.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
+        self.rows_in_partial += 1;
+        if self.rows_in_partial == BLOCK_ROWS {
+            for (b, p) in self.base.iter_mut().zip(&mut self.partial) {
+                b.iter_mut().zip(p.iter_mut()).for_each(|(b, p)| {
+                    *b += (*p).into();
+                    *p = T::default();
+                });
+            }
+            self.rows_in_partial = 0;
         }
     }
+
+    /// The prefix sums now, into `snap`.
+    fn snapshot_into(&self, snap: &mut Snapshot) {
+        for ((out, b), p) in snap.products.iter_mut().zip(&self.base).zip(&self.partial) {
+            out.iter_mut().zip(b.iter().zip(p)).for_each(|(o, (&b, &p))| *o = b + p.into());
+        }
+        snap.ints.clone_from(&self.ints);
+    }
+}
+
+/// Window column sums of one output row, planar: the product channels in the accumulator type
+/// (planes, then the x and y moments), the integer channels exact.
+struct Columns<T> {
+    products: Vec<Vec<T>>,
+    ints: IntSums,
 }
 
 /// Window sums of every cell of `grid` over the NIR channel of `raw`, one output row at a time:
 /// `emit(j, sums)` gets row `j` with `sums[i * channels + c]` for column `i`, channel `c` (order of
 /// [`KernelBasis`]). Same result as [`window_sums_reference`] to rounding (exact for the integer
 /// channels).
+///
+/// Vertically it keeps prefix sums over rows, so each row is read and multiplied once, and
+/// snapshots them at the rows where windows start; a window's column sums are the prefix sums at
+/// its end minus the snapshot at its start, differenced in f64. Horizontally the column sums
+/// slide in the accumulator type: in f32 a window sum of ~1e6 DN drifts by a few DN over a
+/// 1024-pixel row, against a shot noise of ~1e3 DN.
 pub fn window_sums<T: Accum>(
     raw: &RawMosaic,
     basis: &KernelBasis,
     grid: &Grid,
+    emit: impl FnMut(usize, &[f64]),
+) {
+    window_sums_rows::<T>(raw, basis, grid, 0..grid.rows(), emit);
+}
+
+/// [`window_sums`] for the output rows `rows` only (a row strip: strips run on separate threads,
+/// each reading the image rows its windows cover).
+pub fn window_sums_rows<T: Accum>(
+    raw: &RawMosaic,
+    basis: &KernelBasis,
+    grid: &Grid,
+    rows: std::ops::Range<usize>,
     mut emit: impl FnMut(usize, &[f64]),
 ) {
     let (w, h, n) = (grid.width, grid.height, grid.window);
+    let rows = rows.start..rows.end.min(grid.rows());
+    if rows.is_empty() {
+        return;
+    }
     assert_eq!((raw.nir_width(), raw.nir_height()), (w, h), "grid size");
     for p in basis.planes {
         assert_eq!(p.q.len(), w * h, "basis plane size");
     }
     let m = basis.channels();
     assert!(m <= MAX_CHANNELS, "too many channels");
-    let np = basis.planes.len();
+    let n_products = basis.planes.len() + usize::from(basis.moments);
     let max = raw.max_value();
-    let y_hat: Vec<T> = (0..h).map(|y| T::from_f64(centred(y, h))).collect();
     let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
-    let mut cols: Columns<T> = Columns::new(w, basis);
-    // Column sums widened to f64 and interleaved per column, then the horizontal slide.
-    let mut wide = vec![0.0f64; w * m];
+    let new_ints = || IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] };
+    let new_snapshot = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: new_ints() };
+    let mut prefix: Prefix<T> = Prefix::new(w, n_products);
+    // Snapshots at window-start rows still needed, oldest first (row 0's is all zeros), spares.
+    let mut snaps: std::collections::VecDeque<(usize, Snapshot)> = std::collections::VecDeque::new();
+    let mut spare: Vec<Snapshot> = Vec::new();
+    let zero = new_snapshot();
+    let mut columns = Columns { products: vec![vec![T::default(); w]; basis.unknowns()], ints: new_ints() };
+    let mut scales = [1.0f64; MAX_CHANNELS];
+    for (k, p) in basis.planes.iter().enumerate() {
+        scales[k] = p.scale;
+    }
+    if basis.moments {
+        scales[basis.planes.len()] = basis.planes[0].scale;
+        scales[basis.planes.len() + 1] = basis.planes[0].scale;
+    }
+    let (mut row, mut row_t) = (vec![0u16; w], vec![T::default(); w]);
     let mut out = vec![0.0f64; grid.cols() * m];
-    let mut prev_y0: Option<usize> = None;
-    for j in 0..grid.rows() {
-        let y0 = grid.y0(j);
-        let rebuild = match prev_y0 {
-            None => true,
-            Some(p) => y0 - p >= n || (T::DRIFTS && j % REBUILD_ROWS == 0),
-        };
-        if rebuild {
-            cols.clear();
-            for y in y0..y0 + n {
-                cols.update::<true>(raw, basis, y, y_hat[y], max);
-            }
-        } else if let Some(p) = prev_y0 {
-            for y in p..y0 {
-                cols.update::<false>(raw, basis, y, y_hat[y], max);
-                cols.update::<true>(raw, basis, y + n, y_hat[y + n], max);
-            }
-        }
-        prev_y0 = Some(y0);
-        for (k, acc) in cols.products.iter().take(np).enumerate() {
-            let s = basis.planes[k].scale;
-            for (x, &a) in acc.iter().enumerate() {
-                wide[x * m + k] = a.into() * s;
+    // The prefix starts at the first row of the strip's first window (`zero` is its snapshot).
+    let first_row = grid.y0(rows.start);
+    let last_row = grid.y0(rows.end - 1) + n;
+    let rows_end = rows.end;
+    let (mut next_emit, mut next_start) = (rows.start, rows.start);
+    for y in first_row..=last_row.min(h) {
+        // Windows ending here: the prefix holds rows first_row..y.
+        while next_emit < rows_end && grid.y0(next_emit) + n == y {
+            let a = grid.y0(next_emit);
+            let start = snaps.iter().find(|(r, _)| *r == a).map_or(&zero, |(_, s)| s);
+            prefix.columns_since(start, basis, &x_hat, &mut columns);
+            slide_rows(&columns, &scales, grid, &mut out);
+            emit(next_emit, &out);
+            next_emit += 1;
+            if next_emit < rows_end {
+                let keep_from = grid.y0(next_emit);
+                while snaps.front().is_some_and(|(r, _)| *r < keep_from) {
+                    if let Some((_, s)) = snaps.pop_front() {
+                        spare.push(s);
+                    }
+                }
             }
         }
-        let mut c = np;
-        if basis.moments {
-            let s = basis.planes[0].scale;
-            for x in 0..w {
-                wide[x * m + c] = cols.products[0][x].into() * s * x_hat[x];
-                wide[x * m + c + 1] = cols.products[np][x].into() * s;
-            }
-            c += 2;
+        if y == last_row.min(h) {
+            break;
         }
-        for x in 0..w {
-            wide[x * m + c] = f64::from(cols.sum_i[x]);
-            wide[x * m + c + 1] = cols.sum_ii[x] as f64;
-            wide[x * m + c + 2] = f64::from(cols.saturated[x]);
+        while next_start < rows_end && grid.y0(next_start) < y {
+            next_start += 1;
         }
-        slide_rows(&wide, m, grid, &mut out);
-        emit(j, &out);
+        if y > first_row && next_start < rows_end && grid.y0(next_start) == y {
+            let mut s = spare.pop().unwrap_or_else(new_snapshot);
+            prefix.snapshot_into(&mut s);
+            snaps.push_back((y, s));
+        }
+        raw.nir_row_into(y, &mut row);
+        for (t, &v) in row_t.iter_mut().zip(&row) {
+            *t = T::from(v);
+        }
+        prefix.add_row(basis, y, &row, &row_t, T::from_f64(centred(y, h)), max);
     }
 }
 
-/// Horizontal sliding sums of the interleaved column sums `wide` (`width × m`) into `out`
-/// (`cols × m`). The m channels are independent chains, so they run side by side.
-fn slide_rows(wide: &[f64], m: usize, grid: &Grid, out: &mut [f64]) {
+impl<T: Accum> Prefix<T> {
+    /// Column sums of the rows from the snapshot `start` to now, into `out`.
+    fn columns_since(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
+        let np = basis.planes.len();
+        for k in 0..self.base.len() {
+            // product channel k lands at k for the planes; the y moment (last product) at np + 1
+            let slot = if k < np { k } else { np + 1 };
+            let diff = self.base[k].iter().zip(&self.partial[k]).zip(&start.products[k]);
+            for (o, ((&b, &p), &s)) in out.products[slot].iter_mut().zip(diff) {
+                *o = T::from_f64(b + p.into() - s);
+            }
+        }
+        if basis.moments {
+            let (head, tail) = out.products.split_at_mut(np);
+            for ((o, &c0), &xh) in tail[0].iter_mut().zip(head[0].iter()).zip(x_hat) {
+                *o = T::from_f64(c0.into() * xh);
+            }
+        }
+        let (e, s, o) = (&self.ints, &start.ints, &mut out.ints);
+        o.sum_i.iter_mut().zip(e.sum_i.iter().zip(&s.sum_i)).for_each(|(o, (e, s))| *o = e.wrapping_sub(*s));
+        o.sum_ii
+            .iter_mut()
+            .zip(e.sum_ii.iter().zip(&s.sum_ii))
+            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s));
+        o.saturated
+            .iter_mut()
+            .zip(e.saturated.iter().zip(&s.saturated))
+            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s));
+    }
+}
+
+/// Horizontal sliding window sums of one row of column sums into `out` (`cols × m`, product
+/// channels scaled to basis units). All channels advance in one loop: independent chains.
+fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
     let n = grid.window;
-    let mut s = [0.0f64; MAX_CHANNELS];
+    let np = cols.products.len();
+    let m = np + 3;
+    let p = &cols.products;
+    let ints = &cols.ints;
+    let mut s = [T::default(); MAX_CHANNELS];
+    let (mut si, mut sii, mut ssat) = (0u32, 0u64, 0u32);
     let mut prev_x0: Option<usize> = None;
     for (i, cell) in out.chunks_exact_mut(m).enumerate() {
         let x0 = grid.x0(i);
         match prev_x0 {
-            Some(p) if x0 - p < n => {
-                for x in p..x0 {
-                    let (add, sub) = (&wide[(x + n) * m..][..m], &wide[x * m..][..m]);
-                    for c in 0..m {
-                        s[c] += add[c] - sub[c];
+            Some(q) if x0 - q < n => {
+                for x in q..x0 {
+                    for c in 0..np {
+                        s[c] += p[c][x + n];
+                        s[c] -= p[c][x];
                     }
+                    si = si.wrapping_add(ints.sum_i[x + n]).wrapping_sub(ints.sum_i[x]);
+                    sii = sii.wrapping_add(ints.sum_ii[x + n]).wrapping_sub(ints.sum_ii[x]);
+                    ssat = ssat.wrapping_add(ints.saturated[x + n]).wrapping_sub(ints.saturated[x]);
                 }
             }
             _ => {
-                s = [0.0; MAX_CHANNELS];
+                s = [T::default(); MAX_CHANNELS];
+                (si, sii, ssat) = (0, 0, 0);
                 for x in x0..x0 + n {
-                    for c in 0..m {
-                        s[c] += wide[x * m + c];
+                    for c in 0..np {
+                        s[c] += p[c][x];
                     }
+                    si = si.wrapping_add(ints.sum_i[x]);
+                    sii = sii.wrapping_add(ints.sum_ii[x]);
+                    ssat = ssat.wrapping_add(ints.saturated[x]);
                 }
             }
         }
         prev_x0 = Some(x0);
-        cell.copy_from_slice(&s[..m]);
+        for c in 0..np {
+            cell[c] = s[c].into() * scales[c];
+        }
+        cell[np] = f64::from(si);
+        cell[np + 1] = sii as f64;
+        cell[np + 2] = f64::from(ssat);
     }
 }
 
@@ -385,7 +473,14 @@ mod tests {
                 let mut sink = |j: usize, row: &[f64]| {
                     fast[j * grid.cols() * m..][..row.len()].copy_from_slice(row);
                 };
-                if precision == 0 { window_sums::<f32>(&raw, &basis, &grid, &mut sink) } else { window_sums::<f64>(&raw, &basis, &grid, &mut sink) }
+                if precision == 0 {
+                    // in two strips: the split must not change the sums
+                    let split = grid.rows() / 2;
+                    window_sums_rows::<f32>(&raw, &basis, &grid, 0..split, &mut sink);
+                    window_sums_rows::<f32>(&raw, &basis, &grid, split..grid.rows(), &mut sink);
+                } else {
+                    window_sums::<f64>(&raw, &basis, &grid, &mut sink)
+                }
                 for (cell, (a, b)) in reference.chunks_exact(m).zip(fast.chunks_exact(m)).enumerate() {
                     // integer channels are exact
                     prop_assert_eq!(&a[m - 3..], &b[m - 3..], "cell {}", cell);

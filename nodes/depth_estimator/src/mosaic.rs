@@ -81,7 +81,14 @@ impl<'a> RawMosaic<'a> {
                 reason: format!("mosaic image {width}x{height} must have even, non-zero dimensions"),
             });
         }
-        Ok(Self { width, height, bit_depth: frame.bit_depth, layout, data: &img.data, step: img.step as usize })
+        Ok(Self {
+            width,
+            height,
+            bit_depth: frame.bit_depth,
+            layout,
+            data: &img.data,
+            step: img.step as usize,
+        })
     }
 
     /// NIR channel width.
@@ -107,8 +114,12 @@ impl<'a> RawMosaic<'a> {
     /// Samples of channel `(dr, dc)` in mosaic row `v`, written to `out` (`nir_width` long).
     fn channel_row_into(&self, (dr, dc): (usize, usize), v: usize, out: &mut [u16]) {
         let row = self.raw_row(2 * v + dr);
-        for (o, cell) in out.iter_mut().zip(row.chunks_exact(4)) {
-            *o = u16::from_le_bytes([cell[2 * dc], cell[2 * dc + 1]]);
+        // Constant offsets per branch let the compiler turn the gather into shuffles.
+        let cells = out.iter_mut().zip(row.chunks_exact(4));
+        if dc == 0 {
+            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[0], cell[1]]));
+        } else {
+            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[2], cell[3]]));
         }
     }
 

@@ -91,9 +91,7 @@ fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_merge::FusedDe
         let pid = sensor.subranges[sub].pattern_id;
         let frame = settled_frame(&mut sim, sub, pid, 0, 0.1 * sub as f64, sub as u64);
         let r = est.estimate(&frame).unwrap();
-        merger
-            .push(support::depth_map(r))
-            .unwrap();
+        merger.push(support::depth_map(r)).unwrap();
     }
     let fused = merger.fuse().unwrap();
     (fused, sim.truth_depth_m(0.0).to_vec())
@@ -193,8 +191,7 @@ fn textured_scene_single_shot_rejects_multishot_recovers() {
         let refs: Vec<_> = frames.iter().collect();
         let rk = est.estimate_multishot(&refs).unwrap();
         for (m, r) in [(&mut single, r1), (&mut multi, rk)] {
-            m.push(support::depth_map(r))
-            .unwrap();
+            m.push(support::depth_map(r)).unwrap();
         }
     }
     let s1 = single.fuse().unwrap();
@@ -351,4 +348,19 @@ fn bad_config_names_the_field() {
         let err = Estimator::new(cal.clone(), cfg).unwrap_err();
         assert!(err.to_string().contains(field), "{err}");
     }
+}
+
+/// Row strips on several threads give exactly the single-thread result.
+#[test]
+fn threads_give_the_single_thread_result() {
+    let sensor = support::sensor();
+    let mut sim = Simulator::new(sensor.clone(), support::scene("stepped.toml"), 8).unwrap();
+    let frame = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
+    let one = estimator(EstimatorConfig::default()).estimate(&frame).unwrap();
+    let three = estimator(EstimatorConfig { threads: 3, ..Default::default() }).estimate(&frame).unwrap();
+    assert!(one.valid_pixels > 0);
+    assert_eq!(one.valid_pixels, three.valid_pixels);
+    assert_eq!(one.signal_pixels, three.signal_pixels);
+    let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+    assert!(same(&one.depth_m, &three.depth_m) && same(&one.sigma_m, &three.sigma_m));
 }

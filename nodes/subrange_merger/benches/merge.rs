@@ -25,8 +25,15 @@ fn benches(c: &mut Criterion) {
             })
             .collect();
         let sigma = vec![0.002 * (1.0 + f32::from(s)); cols * rows];
-        let map =
-            DepthMap { subrange: s, stamp_ns: 0, width: w, height: h, stride_px: stride, depth_m: depth, sigma_m: sigma };
+        let map = DepthMap {
+            subrange: s,
+            stamp_ns: 0,
+            width: w,
+            height: h,
+            stride_px: stride,
+            depth_m: depth,
+            sigma_m: sigma,
+        };
         merger.push(map).expect("push");
     }
     let rgb = vec![128u8; w * h * 3];
@@ -36,7 +43,10 @@ fn benches(c: &mut Criterion) {
     c.bench_function("depth_and_sigma_images", |b| {
         b.iter(|| {
             let f = black_box(&fused);
-            (float32(header(), w as u32, h as u32, &f.depth_image()), float32(header(), w as u32, h as u32, &f.sigma_image()))
+            (
+                float32(header(), w as u32, h as u32, &f.depth_image()),
+                float32(header(), w as u32, h as u32, &f.sigma_image()),
+            )
         })
     });
     c.bench_function("cloud_xyzrgb_organized", |b| {

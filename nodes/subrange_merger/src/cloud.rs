@@ -49,7 +49,12 @@ pub fn points_from_depth(
 
 /// Organized cloud at NIR resolution straight from a fused cell map (no expanded depth image is
 /// read back: each row is expanded into a small buffer that stays in cache).
-pub fn points_from_fused(header: Header, fused: &FusedDepth, rgb: &[u8], model: &PinholeModel) -> PointCloud2 {
+pub fn points_from_fused(
+    header: Header,
+    fused: &FusedDepth,
+    rgb: &[u8],
+    model: &PinholeModel,
+) -> PointCloud2 {
     let l = fused.layout;
     build_cloud(header, rgb, l.width, l.height, model, |v, row| l.expand_row(&fused.depth_m, v, row))
 }
