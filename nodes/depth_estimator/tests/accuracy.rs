@@ -351,14 +351,17 @@ fn bad_config_names_the_field() {
 }
 
 /// Row strips on several threads give the single-thread result (to rounding: a strip's prefix
-/// sums start at its own first row, so the last bits of a window sum may differ).
+/// sums start at its own first row, so the last bits of a window sum may differ; the basis is
+/// fixed because `Auto` may flip its model choice on a statistic that sits at the threshold).
 #[test]
 fn threads_give_the_single_thread_result() {
     let sensor = support::sensor();
     let mut sim = Simulator::new(sensor.clone(), support::scene("stepped.toml"), 8).unwrap();
     let frame = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
-    let one = estimator(EstimatorConfig::default()).estimate(&frame).unwrap();
-    let three = estimator(EstimatorConfig { threads: 3, ..Default::default() }).estimate(&frame).unwrap();
+    let basis = FitBasis::KnownPhase;
+    let one = estimator(EstimatorConfig { basis, ..Default::default() }).estimate(&frame).unwrap();
+    let three =
+        estimator(EstimatorConfig { basis, threads: 3, ..Default::default() }).estimate(&frame).unwrap();
     assert!(one.valid_pixels > 10_000);
     let (mut differ, mut worst) = (0usize, 0.0f32);
     for i in 0..one.depth_m.len() {
