@@ -52,13 +52,11 @@ pub struct CycleOutput {
 impl CycleOutput {
     /// `/coax/depth/image`
     pub fn depth_image(&self) -> Image {
-        let h = Header::new(self.stamp_ns, FRAME_OPTICAL);
-        coax_msgs::image::float32(h, self.width() as u32, self.height() as u32, &self.depth_px)
+        self.fused.depth_msg(Header::new(self.stamp_ns, FRAME_OPTICAL))
     }
     /// `/coax/depth/sigma`
     pub fn sigma_image(&self) -> Image {
-        let h = Header::new(self.stamp_ns, FRAME_OPTICAL);
-        coax_msgs::image::float32(h, self.width() as u32, self.height() as u32, &self.fused.sigma_image())
+        self.fused.sigma_msg(Header::new(self.stamp_ns, FRAME_OPTICAL))
     }
     /// `/coax/camera/color/image_raw`
     pub fn color_image(&self) -> Image {

@@ -55,11 +55,13 @@ fn benches(c: &mut Criterion) {
     c.bench_function("merge_and_cloud_total", |b| {
         b.iter(|| {
             let f = black_box(&merger).fuse().expect("fuse");
-            let d = float32(header(), w as u32, h as u32, &f.depth_image());
-            let s = float32(header(), w as u32, h as u32, &f.sigma_image());
+            let (d, s) = (f.depth_msg(header()), f.sigma_msg(header()));
             let p = points_from_fused(header(), &f, &rgb, &PinholeModel::CONTRACT_V1);
             (d, s, p)
         })
+    });
+    c.bench_function("depth_image_via_f32_plane", |b| {
+        b.iter(|| float32(header(), w as u32, h as u32, &black_box(&fused).depth_image()))
     });
     let bytes = vec![1u8; w * h * 16];
     c.bench_function("memory_copy_cloud_bytes", |b| b.iter(|| black_box(&bytes).clone()));

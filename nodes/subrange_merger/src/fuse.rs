@@ -8,6 +8,8 @@
 //! standard deviations; when they disagree, the pixel is "no depth": two confident answers that
 //! contradict each other mean at least one of them is wrong, and a wrong depth is worse than none.
 
+use coax_msgs::sensor_msgs::Image;
+use coax_msgs::std_msgs::Header;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -57,6 +59,28 @@ impl CellLayout {
         for (block, &z) in row.chunks_mut(s).zip(cell_row) {
             block.fill(z);
         }
+    }
+    /// Cell values expanded to a little-endian `32FC1` image payload (`width × height × 4`
+    /// bytes): each cell row is written once and its copies are memcpy'd.
+    pub fn expand_le_bytes(&self, cells: &[f32]) -> Vec<u8> {
+        let s = self.stride_px.max(1);
+        let row_bytes = self.width * 4;
+        let mut out = vec![0u8; row_bytes * self.height];
+        if row_bytes == 0 {
+            return out;
+        }
+        for (j, cell_row) in cells.chunks_exact(self.cols()).enumerate().take(self.rows()) {
+            let v0 = j * s;
+            let first = &mut out[v0 * row_bytes..][..row_bytes];
+            for (block, &z) in first.chunks_mut(4 * s).zip(cell_row) {
+                let b = z.to_le_bytes();
+                block.chunks_exact_mut(4).for_each(|px| px.copy_from_slice(&b));
+            }
+            for v in v0 + 1..(v0 + s).min(self.height) {
+                out.copy_within(v0 * row_bytes..(v0 + 1) * row_bytes, v * row_bytes);
+            }
+        }
+        out
     }
     fn describe(&self) -> String {
         format!("{}x{} in {}-pixel cells", self.width, self.height, self.stride_px)
@@ -167,6 +191,19 @@ impl FusedDepth {
     /// σ at NIR resolution (`width × height`, metres, NaN = none).
     pub fn sigma_image(&self) -> Vec<f32> {
         self.layout.expand(&self.sigma_m)
+    }
+    /// `/coax/depth/image`: 32FC1 metres at NIR resolution, built straight from the cells.
+    pub fn depth_msg(&self, header: Header) -> Image {
+        self.image_msg(header, &self.depth_m)
+    }
+    /// `/coax/depth/sigma`: 32FC1 metres at NIR resolution.
+    pub fn sigma_msg(&self, header: Header) -> Image {
+        self.image_msg(header, &self.sigma_m)
+    }
+    fn image_msg(&self, header: Header, cells: &[f32]) -> Image {
+        let (w, h) = (self.layout.width as u32, self.layout.height as u32);
+        let data = self.layout.expand_le_bytes(cells);
+        Image { header, height: h, width: w, encoding: "32FC1".into(), is_bigendian: 0, step: w * 4, data }
     }
 }
 
@@ -353,6 +390,10 @@ mod tests {
         assert_eq!((l.block_pixels(0), l.block_pixels(2), l.block_pixels(5)), (4, 2, 1));
         let e = l.expand(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         assert_eq!(e, vec![1.0, 1.0, 2.0, 2.0, 3.0, 1.0, 1.0, 2.0, 2.0, 3.0, 4.0, 4.0, 5.0, 5.0, 6.0]);
+        let cells = [1.0, 2.0, 3.0, 4.0, 5.0, f32::NAN];
+        let bytes = l.expand_le_bytes(&cells);
+        let img = coax_msgs::image::float32(Header::new(0, "f"), 5, 3, &l.expand(&cells));
+        assert_eq!(bytes, img.data, "byte expansion is the float32 image of the expansion");
         let mut m = Merger::new(MergerConfig::default());
         let cell = |s| DepthMap {
             subrange: s,
