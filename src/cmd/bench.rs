@@ -86,6 +86,12 @@ fn knob_grid(n_sub: usize) -> Vec<Knobs> {
         });
     }
     v.push(Knobs {
+        name: "2 threads".into(),
+        cfg: EstimatorConfig { threads: 2, ..d() },
+        mode: Mode::Single,
+        subranges: all.clone(),
+    });
+    v.push(Knobs {
         name: "f64".into(),
         cfg: EstimatorConfig { precision: Precision::F64, ..d() },
         mode: Mode::Single,

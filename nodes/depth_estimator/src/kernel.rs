@@ -319,6 +319,8 @@ impl<T: Accum> Prefix<T> {
 
 /// Horizontal sliding window sums of one row of column sums into `out` (`cols × m`, product
 /// channels scaled to basis units). All channels advance in one loop: independent chains.
+// x indexes six arrays in step: an index loop says it plainest
+#[allow(clippy::needless_range_loop)]
 fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
     let n = grid.window;
     let np = cols.products.len();
@@ -423,7 +425,7 @@ mod tests {
         let samples: Vec<u16> = (0..4 * w * h)
             .map(|_| {
                 let r = xorshift(&mut s);
-                if r % 17 == 0 { max as u16 } else { (r % u64::from(max + 1)) as u16 }
+                if r.is_multiple_of(17) { max as u16 } else { (r % u64::from(max + 1)) as u16 }
             })
             .collect();
         RawFrame {
