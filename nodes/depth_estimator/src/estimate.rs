@@ -187,11 +187,12 @@ struct Prepared {
     /// per-pixel basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
     /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
     planes: Vec<QuantPlane>,
-    /// packed symmetric Gram inverses per cell, f32 to halve the bytes streamed per frame (their
-    /// 6e-8 rounding moves the fitted energy by < 1e-3 of the residual it is compared with)
-    ginv: Vec<f32>,
+    /// packed symmetric Gram inverses per cell. f64: with the gradient terms the Gram matrix is
+    /// badly conditioned (x̂ barely varies across a window), and f32 inverses cost the χ² test
+    /// of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
+    ginv: Vec<f64>,
     /// `Auto`: inverses of the leading 3 × 3 block (the known-phase fit without gradient)
-    ginv3: Vec<f32>,
+    ginv3: Vec<f64>,
     /// per grid column / row: the two neighbouring field zones along that axis and the weight of
     /// the second (zone interpolation is separable)
     zone_cols: Vec<(usize, usize, f64)>,
@@ -269,21 +270,20 @@ impl Prepared {
         let mut sums = vec![0.0; grid.cells() * refs.len()];
         box_sums(&refs, &grid, &mut sums);
         let m = packed_len(p);
-        let mut ginv = vec![f32::NAN; grid.cells() * m];
+        let mut ginv = vec![f64::NAN; grid.cells() * m];
         let mut ginv3 = Vec::new();
         if cfg.basis == FitBasis::Auto {
-            ginv3 = vec![f32::NAN; grid.cells() * 6];
+            ginv3 = vec![f64::NAN; grid.cells() * 6];
         }
-        let narrow = |out: &mut [f32], inv: &[f64]| out.iter_mut().zip(inv).for_each(|(o, &v)| *o = v as f32);
         for cell in 0..grid.cells() {
             let g = &sums[cell * m..][..m];
             if let Some(inv) = invert_symmetric(g, p) {
-                narrow(&mut ginv[cell * m..][..m], &inv);
+                ginv[cell * m..][..m].copy_from_slice(&inv);
             }
             if cfg.basis == FitBasis::Auto {
                 // packed storage: the leading 3 × 3 block is the first 6 entries
                 if let Some(inv) = invert_symmetric(&g[..6], 3) {
-                    narrow(&mut ginv3[cell * 6..][..6], &inv);
+                    ginv3[cell * 6..][..6].copy_from_slice(&inv);
                 }
             }
         }
@@ -394,7 +394,7 @@ impl Prepared {
     }
 }
 
-/// One window's least-squares solution with P unknowns from a packed f32 Gram inverse.
+/// One window's least-squares solution with P unknowns from a packed Gram inverse.
 struct Solve<const P: usize> {
     beta: [f64; P],
     /// βᵀb: the energy the model explains
@@ -406,16 +406,16 @@ struct Solve<const P: usize> {
 }
 
 impl<const P: usize> Solve<P> {
-    fn new(gi: &[f32], b: &[f64]) -> Option<Self> {
+    fn new(gi: &[f64], b: &[f64]) -> Option<Self> {
         if gi[0].is_nan() {
             return None;
         }
         let mut beta = [0.0f64; P];
         for (i, bi) in beta.iter_mut().enumerate() {
-            *bi = (0..P).map(|k| f64::from(gi[idx(i, k)]) * b[k]).sum();
+            *bi = (0..P).map(|k| gi[idx(i, k)] * b[k]).sum();
         }
         let fitted = (0..P).map(|k| beta[k] * b[k]).sum();
-        let g = |i, j| f64::from(gi[idx(i, j)]);
+        let g = |i, j| gi[idx(i, j)];
         Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2) })
     }
 
