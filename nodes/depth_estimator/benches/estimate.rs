@@ -5,6 +5,7 @@
 //! The calibration comes from `target/test-calibration.json` (written by the accuracy tests) or,
 //! if absent, is built from 12 simulated flat-target distances first (slow setup, fast bench).
 
+use coax_depth::kernel::{KernelBasis, QuantPlane, window_sums, window_sums_reference};
 use coax_depth::window::{Grid, box_sums, box_sums_reference};
 use coax_depth::{
     Calibration, CalibrationBuilder, CalibrationConfig, Estimator, EstimatorConfig, FitBasis, Precision,
@@ -124,7 +125,32 @@ fn benches(c: &mut Criterion) {
     });
     g.finish();
 
+    // The fused per-frame kernel (Auto's channels: 3 basis planes + 2 moments + 3 integer
+    // channels) against its scalar oracle.
     let (w, h) = (1024, 544);
+    let mosaic = coax_depth::mosaic::RawMosaic::from_raw_frame(&raw).expect("mosaic");
+    let qplanes: Vec<QuantPlane> = (0..3)
+        .map(|k| {
+            let v: Vec<f64> = (0..w * h)
+                .map(|i| if k == 0 { 1.0 } else { ((i % w) as f64 * 0.3 + k as f64).cos() })
+                .collect();
+            QuantPlane::new(&v)
+        })
+        .collect();
+    let basis = KernelBasis { planes: &qplanes, moments: true };
+    let grid = Grid::new(w, h, 16, 4);
+    let mut g = c.benchmark_group("window_sums_fused_w16_s4_8_channels");
+    g.bench_function("fast_f32", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            window_sums::<f32>(&mosaic, &basis, &grid, |_, row| acc += row[0]);
+            acc
+        })
+    });
+    g.sample_size(10);
+    g.bench_function("scalar_oracle", |b| b.iter(|| window_sums_reference(&mosaic, &basis, &grid)));
+    g.finish();
+
     let plane: Vec<f32> = samples.iter().step_by(4).take(w * h).map(|&s| f32::from(s)).collect();
     let plane64: Vec<f64> = plane.iter().map(|&v| f64::from(v)).collect();
     let mut g = c.benchmark_group("box_sums_1024x544_5_planes");
