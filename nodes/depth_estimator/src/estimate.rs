@@ -108,12 +108,13 @@ impl EstimatorConfig {
     /// Check ranges.
     pub fn validate(&self) -> Result<(), DepthError> {
         let bad = |field, value: String, reason| Err(DepthError::Config { field, value, reason });
-        if !(4..=128).contains(&self.window_px) {
-            return bad("window_px", self.window_px.to_string(), "must be 4..=128");
-        }
-        if !(1..=64).contains(&self.stride_px) {
-            return bad("stride_px", self.stride_px.to_string(), "must be 1..=64");
-        }
+        let count = |field, value: usize, range: std::ops::RangeInclusive<usize>, reason| {
+            if range.contains(&value) { Ok(()) } else { bad(field, value.to_string(), reason) }
+        };
+        count("window_px", self.window_px, 4..=128, "must be 4..=128")?;
+        count("stride_px", self.stride_px, 1..=64, "must be 1..=64")?;
+        count("multishot_window_px", self.multishot_window_px, 1..=64, "must be 1..=64")?;
+        count("threads", self.threads, 1..=64, "must be 1..=64")?;
         if !(self.min_snr >= 0.0) {
             return bad("min_snr", self.min_snr.to_string(), "must be ≥ 0");
         }
@@ -125,12 +126,6 @@ impl EstimatorConfig {
         }
         if !(self.contrast_ratio_min >= 0.0 && self.contrast_ratio_max > self.contrast_ratio_min) {
             return bad("contrast_ratio_min", self.contrast_ratio_min.to_string(), "need 0 ≤ min < max");
-        }
-        if !(1..=64).contains(&self.multishot_window_px) {
-            return bad("multishot_window_px", self.multishot_window_px.to_string(), "must be 1..=64");
-        }
-        if !(1..=64).contains(&self.threads) {
-            return bad("threads", self.threads.to_string(), "must be 1..=64");
         }
         if !(self.lens_power_tolerance_dpt >= 0.0) {
             return bad("lens_power_tolerance_dpt", self.lens_power_tolerance_dpt.to_string(), "must be ≥ 0");
