@@ -35,8 +35,6 @@ pub struct CycleOutput {
     pub stamp_ns: u64,
     /// fused depth and σ (per estimator output cell)
     pub fused: FusedDepth,
-    /// fused depth at NIR resolution, metres, NaN = none (what `/coax/depth/image` carries)
-    pub depth_px: Vec<f32>,
     /// interleaved RGB of the cycle (NIR resolution)
     pub rgb: Vec<u8>,
     /// camera sequence numbers used
@@ -173,7 +171,6 @@ impl Pipeline {
         let rgb = self.rgb.clone().filter(|c| c.len() == w * h * 3).unwrap_or_else(|| vec![0; w * h * 3]);
         Some(CycleOutput {
             stamp_ns: stamp,
-            depth_px: fused.depth_image(),
             fused,
             rgb,
             sequences: (seq_lo, seq_hi),

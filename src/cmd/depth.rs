@@ -510,7 +510,7 @@ pub fn depth_colormap(depth: &[f32], w: usize, h: usize, range_m: (f32, f32)) ->
 fn write_depth_png(path: &Path, c: &CycleOutput) -> Result<()> {
     let (w, h) = (c.width(), c.height());
     // depth | RGB side by side
-    let d = depth_colormap(&c.depth_px, w, h, (0.3, 2.2));
+    let d = depth_colormap(&c.fused.depth_image(), w, h, (0.3, 2.2));
     let mut img = image::RgbImage::new(2 * w as u32, h as u32);
     for y in 0..h as u32 {
         for x in 0..w as u32 {
@@ -524,10 +524,11 @@ fn write_depth_png(path: &Path, c: &CycleOutput) -> Result<()> {
 
 fn write_ply(path: &Path, c: &CycleOutput, model: &PinholeModel) -> Result<()> {
     let (w, h) = (c.width(), c.height());
+    let depth = c.fused.depth_image();
     let mut pts = Vec::new();
     for v in 0..h {
         for u in 0..w {
-            let z = c.depth_px[v * w + u];
+            let z = depth[v * w + u];
             if z.is_finite() {
                 let x = ((u as f64 + 0.5 - model.cx_px) / model.fx_px) as f32 * z;
                 let y = ((v as f64 + 0.5 - model.cy_px) / model.fy_px) as f32 * z;

@@ -174,7 +174,7 @@ struct Accuracy {
 fn accuracy(c: &CycleOutput, truth: &[f32]) -> Accuracy {
     let mut rel = Vec::new();
     let mut considered = 0usize;
-    for (z, t) in c.depth_px.iter().zip(truth) {
+    for (z, t) in c.fused.depth_image().iter().zip(truth) {
         if !t.is_finite() {
             continue;
         }
@@ -234,7 +234,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         let acc = accuracy(&c, &truth);
         bag.write_cycle(&c, &model)?;
         let png = a.out.join(format!("depth_{n_cycle:02}.png"));
-        depth_colormap(&c.depth_px, c.width(), c.height(), (0.3, 2.2))
+        depth_colormap(&c.fused.depth_image(), c.width(), c.height(), (0.3, 2.2))
             .save(&png)
             .with_context(|| format!("cannot write {}", png.display()))?;
         let ms = c.estimate_time.as_secs_f64() * 1e3 / c.frames_estimated.max(1) as f64;

@@ -9,7 +9,7 @@
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
 use crate::curve::FastCurve;
 use crate::error::DepthError;
-use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums, window_sums_rows};
+use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
 use crate::window::{Grid, Precision, box_sums};
@@ -345,11 +345,17 @@ impl Prepared {
         KernelBasis { planes: &self.planes, moments: has_moments(self.basis) }
     }
 
-    /// The window sums of every cell of `raw`, one output row at a time.
-    fn window_sums(&self, raw: &RawMosaic, precision: Precision, emit: impl FnMut(usize, &[f64])) {
+    /// The window sums of the cells of output rows `rows` of `raw`, one output row at a time.
+    fn window_sums(
+        &self,
+        raw: &RawMosaic,
+        precision: Precision,
+        rows: std::ops::Range<usize>,
+        emit: impl FnMut(usize, &[f64]),
+    ) {
         match precision {
-            Precision::F32 => window_sums::<f32>(raw, &self.kernel_basis(), &self.grid, emit),
-            Precision::F64 => window_sums::<f64>(raw, &self.kernel_basis(), &self.grid, emit),
+            Precision::F32 => window_sums_rows::<f32>(raw, &self.kernel_basis(), &self.grid, rows, emit),
+            Precision::F64 => window_sums_rows::<f64>(raw, &self.kernel_basis(), &self.grid, rows, emit),
         }
     }
 
@@ -673,7 +679,7 @@ impl Estimator {
         let (cols, m) = (prep.grid.cols(), prep.kernel_basis().channels());
         let mut fits = Vec::with_capacity(prep.grid.cells());
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
-        prep.window_sums(&raw, self.cfg.precision, |j, row| {
+        prep.window_sums(&raw, self.cfg.precision, 0..prep.grid.rows(), |j, row| {
             fits.extend((0..cols).map(|i| prep.fit(j * cols + i, &row[i * m..][..m], &noise, chi2)));
         });
         Ok((prep.grid, fits))
@@ -750,20 +756,10 @@ impl Estimator {
                 // Outside the projected field there is no pattern: skip the fit altogether.
                 let fit =
                     if prep.inside[cell] { prep.fit(cell, &row[i * m..][..m], &noise, chi2) } else { None };
-                let out = self.decide(
-                    fit.as_ref(),
-                    prep.inside[cell],
-                    &prep.curves,
-                    &prep.zones(cell),
-                    &mut maps.rejects,
-                );
-                maps.record(&grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
+                self.conclude(prep, cell, fit.as_ref(), maps);
             }
         };
-        match self.cfg.precision {
-            Precision::F32 => window_sums_rows::<f32>(raw, &prep.kernel_basis(), &grid, rows, emit),
-            Precision::F64 => window_sums_rows::<f64>(raw, &prep.kernel_basis(), &grid, rows, emit),
-        }
+        prep.window_sums(raw, self.cfg.precision, rows, emit);
     }
 
     /// Multi-shot depth from K phase-shifted frames of one sub-range and pattern: amplitudes are
@@ -904,14 +900,7 @@ impl Estimator {
         let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
         let mut maps = CellMaps::new(&mut depth, &mut sigma, 0);
         for (cell, fit) in fits.iter().enumerate() {
-            let out = self.decide(
-                fit.as_ref(),
-                prep.inside[cell],
-                &prep.curves,
-                &prep.zones(cell),
-                &mut maps.rejects,
-            );
-            maps.record(&grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
+            self.conclude(prep, cell, fit.as_ref(), &mut maps);
         }
         let (valid, signal) = (maps.valid, maps.signal);
         self.last_rejects = maps.rejects;
@@ -946,6 +935,12 @@ impl Estimator {
             first_sequence: frame.sequence,
             stamp_ns: frame.header.stamp.as_nanos(),
         }
+    }
+
+    /// Judge one cell's fit and record the answer (depth or the reason there is none).
+    fn conclude(&self, prep: &Prepared, cell: usize, fit: Option<&CellFit>, maps: &mut CellMaps) {
+        let out = self.decide(fit, prep.inside[cell], &prep.curves, &prep.zones(cell), &mut maps.rejects);
+        maps.record(&prep.grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
     }
 
     /// One cell's answer: the rejection rules and the curve, with the reason counted.
