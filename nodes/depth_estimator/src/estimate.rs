@@ -172,6 +172,12 @@ impl CellFit {
     pub fn snr(&self) -> f64 {
         (self.a_x + self.a_y) / self.var_sum.sqrt()
     }
+    /// `snr() >= min_snr`, without the square root and division (a zero amplitude never
+    /// counts as signal)
+    fn has_signal(&self, min_snr: f64) -> bool {
+        let sum = self.a_x + self.a_y;
+        sum > 0.0 && self.var_sum >= 0.0 && sum * sum >= min_snr * min_snr * self.var_sum
+    }
 }
 
 /// Everything precomputed for one (sub-range, pattern, shift) at one window/stride.
@@ -328,10 +334,9 @@ impl Prepared {
     }
 
     /// Field-zone interpolation weights of a cell, as [`zone_weights`] gives them.
-    fn zones(&self, cell: usize) -> [(usize, f64); 4] {
-        let cols = self.grid.cols();
-        let (x0, x1, ax) = self.zone_cols[cell % cols];
-        let (y0, y1, ay) = self.zone_rows[cell / cols];
+    fn zones(&self, i: usize, j: usize) -> [(usize, f64); 4] {
+        let (x0, x1, ax) = self.zone_cols[i];
+        let (y0, y1, ay) = self.zone_rows[j];
         let zx = self.zones_x;
         [
             (y0 * zx + x0, (1.0 - ax) * (1.0 - ay)),
@@ -361,37 +366,50 @@ impl Prepared {
 
     /// Least-squares fit of one cell from its window sums (`None` when the fit is singular).
     fn fit(&self, cell: usize, s: &[f64], noise: &NoiseModel, gradient_chi2: f64) -> Option<CellFit> {
-        let n = (self.grid.window * self.grid.window) as f64;
+        let n = self.grid.window * self.grid.window;
+        let k = WindowConsts::new(n);
         match self.basis {
             FitBasis::KnownPhase => {
-                let gi = &self.ginv[cell * 6..][..6];
-                let (s_ii, mean) = (s[4], s[3] / n);
-                let fit = Solve::<3>::new(gi, s)?;
-                Some(fit.cell_fit(s_ii, mean, n, s[5] / n, noise))
+                let (mean, saturated) = (s[3] * k.inv_n, s[5] * k.inv_n);
+                let fit = Solve::<3>::new(&self.ginv[cell * 6..][..6], s)?;
+                Some(fit.cell_fit(s[4], mean, saturated, noise.variance(mean), k.inv_dof3))
             }
             FitBasis::Quadrature | FitBasis::KnownPhaseGradient => {
-                let gi = &self.ginv[cell * 15..][..15];
-                let (s_ii, mean) = (s[6], s[5] / n);
-                let fit = Solve::<5>::new(gi, s)?;
-                Some(fit.cell_fit(s_ii, mean, n, s[7] / n, noise))
+                let (mean, saturated) = (s[5] * k.inv_n, s[7] * k.inv_n);
+                let fit = Solve::<5>::new(&self.ginv[cell * 15..][..15], s)?;
+                Some(fit.cell_fit(s[6], mean, saturated, noise.variance(mean), k.inv_dof5))
             }
             FitBasis::Auto => {
-                let (s_ii, mean) = (s[6], s[5] / n);
+                let (s_ii, mean, saturated) = (s[6], s[5] * k.inv_n, s[7] * k.inv_n);
+                let var_i = noise.variance(mean);
                 let full = Solve::<5>::new(&self.ginv[cell * 15..][..15], s);
                 let reduced = Solve::<3>::new(&self.ginv3[cell * 6..][..6], s);
-                let var_i = noise.variance(mean);
-                let saturated = s[7] / n;
                 match (full, reduced) {
                     // Keep the 3-term fit unless the gradient terms explain significantly more.
-                    (Some(f), Some(r)) if (f.fitted - r.fitted) / var_i <= gradient_chi2 => {
-                        Some(r.cell_fit(s_ii, mean, n, saturated, noise))
+                    (Some(f), Some(r)) if f.fitted - r.fitted <= gradient_chi2 * var_i => {
+                        Some(r.cell_fit(s_ii, mean, saturated, var_i, k.inv_dof3))
                     }
-                    (Some(f), _) => Some(f.cell_fit(s_ii, mean, n, saturated, noise)),
-                    (None, Some(r)) => Some(r.cell_fit(s_ii, mean, n, saturated, noise)),
+                    (Some(f), _) => Some(f.cell_fit(s_ii, mean, saturated, var_i, k.inv_dof5)),
+                    (None, Some(r)) => Some(r.cell_fit(s_ii, mean, saturated, var_i, k.inv_dof3)),
                     (None, None) => None,
                 }
             }
         }
+    }
+}
+
+/// Per-window constants of the fit, as multipliers (the per-cell path avoids divisions).
+struct WindowConsts {
+    inv_n: f64,
+    /// 1 / degrees of freedom of the 3- and 5-unknown fits
+    inv_dof3: f64,
+    inv_dof5: f64,
+}
+
+impl WindowConsts {
+    fn new(n: usize) -> Self {
+        let n = n as f64;
+        Self { inv_n: 1.0 / n, inv_dof3: 1.0 / (n - 3.0).max(1.0), inv_dof5: 1.0 / (n - 5.0).max(1.0) }
     }
 }
 
@@ -420,15 +438,14 @@ impl<const P: usize> Solve<P> {
         Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2) })
     }
 
-    fn cell_fit(&self, s_ii: f64, mean: f64, n: f64, saturated: f64, noise: &NoiseModel) -> CellFit {
-        let var_i = noise.variance(mean);
+    fn cell_fit(&self, s_ii: f64, mean: f64, saturated: f64, var_i: f64, inv_dof: f64) -> CellFit {
         let rss = (s_ii - self.fitted).max(0.0);
-        let residual_var = rss / (n - P as f64).max(1.0);
+        let residual_var = rss * inv_dof;
         // Unknown order: [F, F·cos x, F·cos y, …]: A_x = β1, A_y = β2.
         let (ax, ay) = (self.beta[1], self.beta[2]);
         let (g11, g22, g12) = (self.g11, self.g22, self.g12);
-        let sum = ax + ay;
-        let (dqx, dqy) = (2.0 * ay / (sum * sum), -2.0 * ax / (sum * sum));
+        let inv_sum = 1.0 / (ax + ay);
+        let (dqx, dqy) = (2.0 * ay * inv_sum * inv_sum, -2.0 * ax * inv_sum * inv_sum);
         CellFit {
             dc: self.beta[0],
             a_x: ax,
@@ -460,8 +477,11 @@ impl<'a> CellMaps<'a> {
     }
 
     /// Record one cell: `signal` when it had pattern signal, its depth and σ when accepted.
-    fn record(&mut self, grid: &Grid, cell: usize, signal: bool, out: Option<(f64, f64)>) {
-        let n_px = grid.block_pixels(cell) as u32;
+    fn record(&mut self, grid: &Grid, (i, j): (usize, usize), signal: bool, out: Option<(f64, f64)>) {
+        let cell = j * grid.cols() + i;
+        let bw = (grid.width - i * grid.stride).min(grid.stride);
+        let bh = (grid.height - j * grid.stride).min(grid.stride);
+        let n_px = (bw * bh) as u32;
         if signal {
             self.signal += n_px;
         }
@@ -756,7 +776,7 @@ impl Estimator {
                 // Outside the projected field there is no pattern: skip the fit altogether.
                 let fit =
                     if prep.inside[cell] { prep.fit(cell, &row[i * m..][..m], &noise, chi2) } else { None };
-                self.conclude(prep, cell, fit.as_ref(), maps);
+                self.conclude(prep, (i, j), fit.as_ref(), maps);
             }
         };
         prep.window_sums(raw, self.cfg.precision, rows, emit);
@@ -899,8 +919,9 @@ impl Estimator {
         let prep = &bases[0];
         let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
         let mut maps = CellMaps::new(&mut depth, &mut sigma, 0);
+        let cols = grid.cols();
         for (cell, fit) in fits.iter().enumerate() {
-            self.conclude(prep, cell, fit.as_ref(), &mut maps);
+            self.conclude(prep, (cell % cols, cell / cols), fit.as_ref(), &mut maps);
         }
         let (valid, signal) = (maps.valid, maps.signal);
         self.last_rejects = maps.rejects;
@@ -938,34 +959,33 @@ impl Estimator {
     }
 
     /// Judge one cell's fit and record the answer (depth or the reason there is none).
-    fn conclude(&self, prep: &Prepared, cell: usize, fit: Option<&CellFit>, maps: &mut CellMaps) {
-        let out = self.decide(fit, prep.inside[cell], &prep.curves, &prep.zones(cell), &mut maps.rejects);
-        maps.record(&prep.grid, cell, fit.is_some_and(|f| f.snr() >= self.cfg.min_snr), out);
-    }
-
-    /// One cell's answer: the rejection rules and the curve, with the reason counted.
-    fn decide(
-        &self,
-        fit: Option<&CellFit>,
-        inside: bool,
-        curves: &[Option<FastCurve>],
-        zones: &[(usize, f64); 4],
-        rejects: &mut RejectCounts,
-    ) -> Option<(f64, f64)> {
-        match fit {
-            _ if !inside => {
-                rejects.outside_field += 1;
+    fn conclude(&self, prep: &Prepared, (i, j): (usize, usize), fit: Option<&CellFit>, maps: &mut CellMaps) {
+        let cell = j * prep.grid.cols() + i;
+        let signal = fit.is_some_and(|f| f.has_signal(self.cfg.min_snr));
+        let out = match fit {
+            _ if !prep.inside[cell] => {
+                maps.rejects.outside_field += 1;
                 None
             }
             None => {
-                rejects.singular += 1;
+                maps.rejects.singular += 1;
                 None
             }
-            Some(f) => self.judge(f, curves, zones, rejects),
-        }
+            Some(f) if f.saturated > self.cfg.max_saturated_fraction => {
+                maps.rejects.saturated += 1;
+                None
+            }
+            Some(_) if !signal => {
+                maps.rejects.low_snr += 1;
+                None
+            }
+            Some(f) => self.judge(f, &prep.curves, &prep.zones(i, j), &mut maps.rejects),
+        };
+        maps.record(&prep.grid, (i, j), signal, out);
     }
 
-    /// Apply the rejection rules and the curve: (depth m, σ m) or None.
+    /// Apply the rejection rules after the saturation and signal tests, and the curve: (depth m, σ m) or None.
+    /// Written with one division per test at most: this runs for every cell of every frame.
     fn judge(
         &self,
         f: &CellFit,
@@ -974,20 +994,14 @@ impl Estimator {
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
         let c = &self.cfg;
-        if f.saturated > c.max_saturated_fraction {
-            rejects.saturated += 1;
-            return None;
-        }
-        if !(f.snr() >= c.min_snr) {
-            rejects.low_snr += 1;
-            return None;
-        }
         if !(f.residual_ratio <= c.max_residual_ratio) {
             rejects.residual += 1;
             return None;
         }
-        let q = f.q();
-        let margin = c.interval_sigma * f.var_q.max(0.0).sqrt();
+        let sum = f.a_x + f.a_y;
+        let q = (f.a_x - f.a_y) / sum;
+        let sigma_q = f.var_q.max(0.0).sqrt();
+        let margin = c.interval_sigma * sigma_q;
         let (mut v, mut dv, mut cexp, mut wsum) = (0.0, 0.0, 0.0, 0.0);
         for &(z, wt) in zones {
             if wt <= 0.0 {
@@ -1006,9 +1020,9 @@ impl Estimator {
             rejects.out_of_range += 1;
             return None;
         }
-        let (v, dv, cexp) = (v / wsum, dv / wsum, cexp / wsum);
-        let contrast = (f.a_x + f.a_y) / f.dc;
-        let ratio = contrast / cexp;
+        // The weighted means are v/wsum, dv/wsum, cexp/wsum; the contrast ratio
+        // (sum/dc)/(cexp/wsum) is tested as sum·wsum/(dc·cexp).
+        let ratio = sum * wsum / (f.dc * cexp);
         if !(ratio >= c.contrast_ratio_min && ratio <= c.contrast_ratio_max) {
             rejects.contrast += 1;
             return None;
@@ -1017,8 +1031,8 @@ impl Estimator {
             rejects.out_of_range += 1;
             return None;
         }
-        let z = 1.0 / v;
-        let sigma_z = dv.abs() * f.var_q.sqrt() * z * z;
+        let z = wsum / v;
+        let sigma_z = (dv / wsum).abs() * sigma_q * z * z;
         if !(sigma_z.is_finite() && sigma_z <= c.max_relative_sigma * z) {
             rejects.sigma += 1;
             return None;
