@@ -12,6 +12,7 @@ use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
+use crate::rowfit::{RowFits, RowModel, WindowConsts, fit_row, inverse_index, inverse_row_len};
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
 use serde::{Deserialize, Serialize};
@@ -188,12 +189,11 @@ struct Prepared {
     /// per-pixel basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
     /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
     planes: Vec<QuantPlane>,
-    /// packed symmetric Gram inverses per cell. f64: with the gradient terms the Gram matrix is
-    /// badly conditioned (x̂ barely varies across a window), and f32 inverses cost the χ² test
+    /// packed symmetric Gram inverses per cell, in the chunked layout of `rowfit` (one stream
+    /// per output row; `Auto` derives its 3-term fit from the 5-term inverse). f64: with the
+    /// gradient terms the Gram matrix is badly conditioned (x̂ barely varies across a window), and f32 inverses cost the χ² test
     /// of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
     ginv: Vec<f64>,
-    /// `Auto`: inverses of the leading 3 × 3 block (the known-phase fit without gradient)
-    ginv3: Vec<f64>,
     /// per grid column / row: the two neighbouring field zones along that axis and the weight of
     /// the second (zone interpolation is separable)
     zone_cols: Vec<(usize, usize, f64)>,
@@ -271,20 +271,14 @@ impl Prepared {
         let mut sums = vec![0.0; grid.cells() * refs.len()];
         box_sums(&refs, &grid, &mut sums);
         let m = packed_len(p);
-        let mut ginv = vec![f64::NAN; grid.cells() * m];
-        let mut ginv3 = Vec::new();
-        if cfg.basis == FitBasis::Auto {
-            ginv3 = vec![f64::NAN; grid.cells() * 6];
-        }
+        let cols = grid.cols();
+        let mut ginv = vec![f64::NAN; grid.rows() * inverse_row_len(cols, m)];
         for cell in 0..grid.cells() {
             let g = &sums[cell * m..][..m];
+            let (i, j) = (cell % cols, cell / cols);
             if let Some(inv) = invert_symmetric(g, p) {
-                ginv[cell * m..][..m].copy_from_slice(&inv);
-            }
-            if cfg.basis == FitBasis::Auto {
-                // packed storage: the leading 3 × 3 block is the first 6 entries
-                if let Some(inv) = invert_symmetric(&g[..6], 3) {
-                    ginv3[cell * 6..][..6].copy_from_slice(&inv);
+                for (k, v) in inv.iter().enumerate() {
+                    ginv[inverse_index(cols, m, i, j, k)] = *v;
                 }
             }
         }
@@ -325,7 +319,6 @@ impl Prepared {
             basis: cfg.basis,
             planes,
             ginv,
-            ginv3,
             zone_cols,
             zone_rows,
             zones_x: pc.zones_x,
@@ -364,99 +357,18 @@ impl Prepared {
         }
     }
 
-    /// Least-squares fit of one cell from its window sums (`None` when the fit is singular).
-    fn fit(&self, cell: usize, s: &[f64], noise: &NoiseModel, gradient_chi2: f64) -> Option<CellFit> {
-        let n = self.grid.window * self.grid.window;
-        let k = WindowConsts::new(n);
-        match self.basis {
-            FitBasis::KnownPhase => {
-                let (mean, saturated) = (s[3] * k.inv_n, s[5] * k.inv_n);
-                let fit = Solve::<3>::new(&self.ginv[cell * 6..][..6], s)?;
-                Some(fit.cell_fit(s[4], mean, saturated, noise.variance(mean), k.inv_dof3))
-            }
-            FitBasis::Quadrature | FitBasis::KnownPhaseGradient => {
-                let (mean, saturated) = (s[5] * k.inv_n, s[7] * k.inv_n);
-                let fit = Solve::<5>::new(&self.ginv[cell * 15..][..15], s)?;
-                Some(fit.cell_fit(s[6], mean, saturated, noise.variance(mean), k.inv_dof5))
-            }
-            FitBasis::Auto => {
-                let (s_ii, mean, saturated) = (s[6], s[5] * k.inv_n, s[7] * k.inv_n);
-                let var_i = noise.variance(mean);
-                let full = Solve::<5>::new(&self.ginv[cell * 15..][..15], s);
-                let reduced = Solve::<3>::new(&self.ginv3[cell * 6..][..6], s);
-                match (full, reduced) {
-                    // Keep the 3-term fit unless the gradient terms explain significantly more.
-                    (Some(f), Some(r)) if f.fitted - r.fitted <= gradient_chi2 * var_i => {
-                        Some(r.cell_fit(s_ii, mean, saturated, var_i, k.inv_dof3))
-                    }
-                    (Some(f), _) => Some(f.cell_fit(s_ii, mean, saturated, var_i, k.inv_dof5)),
-                    (None, Some(r)) => Some(r.cell_fit(s_ii, mean, saturated, var_i, k.inv_dof3)),
-                    (None, None) => None,
-                }
-            }
-        }
-    }
-}
-
-/// Per-window constants of the fit, as multipliers (the per-cell path avoids divisions).
-struct WindowConsts {
-    inv_n: f64,
-    /// 1 / degrees of freedom of the 3- and 5-unknown fits
-    inv_dof3: f64,
-    inv_dof5: f64,
-}
-
-impl WindowConsts {
-    fn new(n: usize) -> Self {
-        let n = n as f64;
-        Self { inv_n: 1.0 / n, inv_dof3: 1.0 / (n - 3.0).max(1.0), inv_dof5: 1.0 / (n - 5.0).max(1.0) }
-    }
-}
-
-/// One window's least-squares solution with P unknowns from a packed Gram inverse.
-struct Solve<const P: usize> {
-    beta: [f64; P],
-    /// βᵀb: the energy the model explains
-    fitted: f64,
-    /// (G⁻¹)₁₁, (G⁻¹)₂₂, (G⁻¹)₁₂: the amplitudes' covariance per unit noise variance
-    g11: f64,
-    g22: f64,
-    g12: f64,
-}
-
-impl<const P: usize> Solve<P> {
-    fn new(gi: &[f64], b: &[f64]) -> Option<Self> {
-        if gi[0].is_nan() {
-            return None;
-        }
-        let mut beta = [0.0f64; P];
-        for (i, bi) in beta.iter_mut().enumerate() {
-            *bi = (0..P).map(|k| gi[idx(i, k)] * b[k]).sum();
-        }
-        let fitted = (0..P).map(|k| beta[k] * b[k]).sum();
-        let g = |i, j| gi[idx(i, j)];
-        Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2) })
-    }
-
-    fn cell_fit(&self, s_ii: f64, mean: f64, saturated: f64, var_i: f64, inv_dof: f64) -> CellFit {
-        let rss = (s_ii - self.fitted).max(0.0);
-        let residual_var = rss * inv_dof;
-        // Unknown order: [F, F·cos x, F·cos y, …]: A_x = β1, A_y = β2.
-        let (ax, ay) = (self.beta[1], self.beta[2]);
-        let (g11, g22, g12) = (self.g11, self.g22, self.g12);
-        let inv_sum = 1.0 / (ax + ay);
-        let (dqx, dqy) = (2.0 * ay * inv_sum * inv_sum, -2.0 * ax * inv_sum * inv_sum);
-        CellFit {
-            dc: self.beta[0],
-            a_x: ax,
-            a_y: ay,
-            var_sum: var_i * (g11 + g22 + 2.0 * g12),
-            var_q: var_i * (dqx * dqx * g11 + dqy * dqy * g22 + 2.0 * dqx * dqy * g12),
-            residual_ratio: residual_var / var_i,
-            saturated,
-            mean,
-            residual_var,
-        }
+    /// The fits of every cell of output row `j` from its planar window sums, into `out` (the
+    /// row form of `rowfit::Solve`, which its tests check it against).
+    fn fit_row(&self, j: usize, sums: &[f64], noise: &NoiseModel, gradient_chi2: f64, out: &mut RowFits) {
+        let cols = self.grid.cols();
+        let k = WindowConsts::new(self.grid.window * self.grid.window);
+        let m = packed_len(unknowns(self.basis));
+        let ginv = &self.ginv[j * inverse_row_len(cols, m)..][..inverse_row_len(cols, m)];
+        let model = match self.basis {
+            FitBasis::Auto => RowModel::Auto { ginv, chi2: gradient_chi2 },
+            b => RowModel::Single { unknowns: unknowns(b), ginv },
+        };
+        fit_row(model, sums, cols, &k, noise, out);
     }
 }
 
@@ -696,11 +608,13 @@ impl Estimator {
         let raw = RawMosaic::from_raw_frame(frame)?;
         self.check_geometry(frame, &raw)?;
         let (prep, _) = self.prepared(frame, window)?;
-        let (cols, m) = (prep.grid.cols(), prep.kernel_basis().channels());
+        let cols = prep.grid.cols();
         let mut fits = Vec::with_capacity(prep.grid.cells());
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
+        let mut row_fits = RowFits::default();
         prep.window_sums(&raw, self.cfg.precision, 0..prep.grid.rows(), |j, row| {
-            fits.extend((0..cols).map(|i| prep.fit(j * cols + i, &row[i * m..][..m], &noise, chi2)));
+            prep.fit_row(j, row, &noise, chi2, &mut row_fits);
+            fits.extend((0..cols).map(|i| row_fits.get(i)));
         });
         Ok((prep.grid, fits))
     }
@@ -767,15 +681,15 @@ impl Estimator {
         rows: std::ops::Range<usize>,
         maps: &mut CellMaps,
     ) {
-        let grid = prep.grid;
-        let (cols, m) = (grid.cols(), prep.kernel_basis().channels());
+        let cols = prep.grid.cols();
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
+        let mut fits = RowFits::default();
         let emit = |j: usize, row: &[f64]| {
+            // Every cell is solved (branch-free, vectorized); outside the projected field the
+            // answer is discarded unseen.
+            prep.fit_row(j, row, &noise, chi2, &mut fits);
             for i in 0..cols {
-                let cell = j * cols + i;
-                // Outside the projected field there is no pattern: skip the fit altogether.
-                let fit =
-                    if prep.inside[cell] { prep.fit(cell, &row[i * m..][..m], &noise, chi2) } else { None };
+                let fit = if prep.inside[j * cols + i] { fits.get(i) } else { None };
                 self.conclude(prep, (i, j), fit.as_ref(), maps);
             }
         };

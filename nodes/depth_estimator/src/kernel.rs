@@ -185,7 +185,7 @@ struct Columns<T> {
 }
 
 /// Window sums of every cell of `grid` over the NIR channel of `raw`, one output row at a time:
-/// `emit(j, sums)` gets row `j` with `sums[i * channels + c]` for column `i`, channel `c` (order of
+/// `emit(j, sums)` gets row `j` planar, `sums[c * cols + i]` for column `i`, channel `c` (order of
 /// [`KernelBasis`]). Same result as [`window_sums_reference`] to rounding (exact for the integer
 /// channels).
 ///
@@ -317,20 +317,20 @@ impl<T: Accum> Prefix<T> {
     }
 }
 
-/// Horizontal sliding window sums of one row of column sums into `out` (`cols × m`, product
-/// channels scaled to basis units). All channels advance in one loop: independent chains.
+/// Horizontal sliding window sums of one row of column sums into `out` (planar `m × cols`,
+/// product channels scaled to basis units). All channels advance in one loop: independent chains.
 // x indexes six arrays in step: an index loop says it plainest
 #[allow(clippy::needless_range_loop)]
 fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
     let n = grid.window;
     let np = cols.products.len();
-    let m = np + 3;
     let p = &cols.products;
     let ints = &cols.ints;
     let mut s = [T::default(); MAX_CHANNELS];
     let (mut si, mut sii, mut ssat) = (0u32, 0u64, 0u32);
     let mut prev_x0: Option<usize> = None;
-    for (i, cell) in out.chunks_exact_mut(m).enumerate() {
+    let cols = grid.cols();
+    for i in 0..cols {
         let x0 = grid.x0(i);
         match prev_x0 {
             Some(q) if x0 - q < n => {
@@ -359,11 +359,11 @@ fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &
         }
         prev_x0 = Some(x0);
         for c in 0..np {
-            cell[c] = s[c].into() * scales[c];
+            out[c * cols + i] = s[c].into() * scales[c];
         }
-        cell[np] = f64::from(si);
-        cell[np + 1] = sii as f64;
-        cell[np + 2] = f64::from(ssat);
+        out[np * cols + i] = f64::from(si);
+        out[(np + 1) * cols + i] = sii as f64;
+        out[(np + 2) * cols + i] = f64::from(ssat);
     }
 }
 
@@ -472,8 +472,13 @@ mod tests {
             let max_i = f64::from(raw.max_value());
             for precision in 0..2 {
                 let mut fast = vec![f64::NAN; grid.cells() * m];
+                let cols = grid.cols();
                 let mut sink = |j: usize, row: &[f64]| {
-                    fast[j * grid.cols() * m..][..row.len()].copy_from_slice(row);
+                    for i in 0..cols {
+                        for c in 0..m {
+                            fast[(j * cols + i) * m + c] = row[c * cols + i];
+                        }
+                    }
                 };
                 if precision == 0 {
                     // in two strips: the split must not change the sums

@@ -16,6 +16,7 @@ pub mod kernel;
 pub mod linalg;
 pub mod mosaic;
 pub mod phase;
+mod rowfit;
 pub mod window;
 
 pub use calib::Calibration;

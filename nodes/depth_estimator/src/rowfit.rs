@@ -1,0 +1,501 @@
+//! The per-cell least-squares solve, in two forms: [`Solve`], one cell at a time (the scalar
+//! oracle, also what calibration uses), and [`fit_row`], a whole output row at a time as
+//! structure of arrays, written branch-free so the compiler vectorizes it across cells.
+//!
+//! Layouts of one output row of `cols` cells: window sums planar, channel `c` of cell `i` at
+//! `sums[c * cols + i]` (the order of [`crate::kernel::KernelBasis`]); packed symmetric Gram
+//! inverses (`m` entries) chunked by [`LANES`] cells, entry `k` of cell `i` at
+//! `ginv[((i / LANES) * m + k) * LANES + i % LANES]` ([`inverse_index`]): one memory stream per
+//! row, where a planar layout would be fifteen.
+
+use crate::calib::NoiseModel;
+use crate::estimate::CellFit;
+use crate::linalg::idx;
+
+/// Per-window constants of the fit, as multipliers (the per-cell path avoids divisions).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WindowConsts {
+    pub inv_n: f64,
+    /// 1 / degrees of freedom of the 3- and 5-unknown fits
+    pub inv_dof3: f64,
+    pub inv_dof5: f64,
+}
+
+impl WindowConsts {
+    pub fn new(n: usize) -> Self {
+        let n = n as f64;
+        Self { inv_n: 1.0 / n, inv_dof3: 1.0 / (n - 3.0).max(1.0), inv_dof5: 1.0 / (n - 5.0).max(1.0) }
+    }
+}
+
+/// One window's least-squares solution with P unknowns from a packed Gram inverse: the scalar
+/// oracle of the row path.
+#[cfg(test)]
+pub(crate) struct Solve<const P: usize> {
+    beta: [f64; P],
+    /// βᵀb: the energy the model explains
+    pub fitted: f64,
+    /// (G⁻¹)₁₁, (G⁻¹)₂₂, (G⁻¹)₁₂: the amplitudes' covariance per unit noise variance
+    g11: f64,
+    g22: f64,
+    g12: f64,
+}
+
+#[cfg(test)]
+impl<const P: usize> Solve<P> {
+    /// `None` when the inverse is missing (NaN: a singular window).
+    pub fn new(gi: &[f64], b: &[f64]) -> Option<Self> {
+        if gi[0].is_nan() {
+            return None;
+        }
+        let mut beta = [0.0f64; P];
+        for (i, bi) in beta.iter_mut().enumerate() {
+            *bi = (0..P).map(|k| gi[idx(i, k)] * b[k]).sum();
+        }
+        let fitted = (0..P).map(|k| beta[k] * b[k]).sum();
+        let g = |i, j| gi[idx(i, j)];
+        Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2) })
+    }
+
+    pub fn cell_fit(&self, s_ii: f64, mean: f64, saturated: f64, var_i: f64, inv_dof: f64) -> CellFit {
+        let rss = (s_ii - self.fitted).max(0.0);
+        let residual_var = rss * inv_dof;
+        // Unknown order: [F, F·cos x, F·cos y, …]: A_x = β1, A_y = β2.
+        let (ax, ay) = (self.beta[1], self.beta[2]);
+        let (g11, g22, g12) = (self.g11, self.g22, self.g12);
+        let inv_sum = 1.0 / (ax + ay);
+        let (dqx, dqy) = (2.0 * ay * inv_sum * inv_sum, -2.0 * ax * inv_sum * inv_sum);
+        CellFit {
+            dc: self.beta[0],
+            a_x: ax,
+            a_y: ay,
+            var_sum: var_i * (g11 + g22 + 2.0 * g12),
+            var_q: var_i * (dqx * dqx * g11 + dqy * dqy * g22 + 2.0 * dqx * dqy * g12),
+            residual_ratio: residual_var / var_i,
+            saturated,
+            mean,
+            residual_var,
+        }
+    }
+}
+
+/// The solutions of one output row, structure of arrays.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct RowSolve {
+    beta0: Vec<f64>,
+    beta1: Vec<f64>,
+    beta2: Vec<f64>,
+    fitted: Vec<f64>,
+    g11: Vec<f64>,
+    g22: Vec<f64>,
+    g12: Vec<f64>,
+    inv_dof: Vec<f64>,
+}
+
+impl RowSolve {
+    fn resize(&mut self, cols: usize) {
+        for v in [
+            &mut self.beta0,
+            &mut self.beta1,
+            &mut self.beta2,
+            &mut self.fitted,
+            &mut self.g11,
+            &mut self.g22,
+            &mut self.g12,
+            &mut self.inv_dof,
+        ] {
+            v.resize(cols, 0.0);
+        }
+    }
+}
+
+/// The fits of one output row, structure of arrays: the fields of [`CellFit`], and whether the
+/// fit exists (false: singular window).
+#[derive(Debug, Default, Clone)]
+pub(crate) struct RowFits {
+    ok: Vec<bool>,
+    dc: Vec<f64>,
+    a_x: Vec<f64>,
+    a_y: Vec<f64>,
+    var_sum: Vec<f64>,
+    var_q: Vec<f64>,
+    residual_ratio: Vec<f64>,
+    saturated: Vec<f64>,
+    mean: Vec<f64>,
+    residual_var: Vec<f64>,
+    /// scratch: the chosen solutions
+    chosen: RowSolve,
+}
+
+impl RowFits {
+    /// The fit of cell `i` of the row.
+    pub fn get(&self, i: usize) -> Option<CellFit> {
+        self.ok[i].then(|| CellFit {
+            dc: self.dc[i],
+            a_x: self.a_x[i],
+            a_y: self.a_y[i],
+            var_sum: self.var_sum[i],
+            var_q: self.var_q[i],
+            residual_ratio: self.residual_ratio[i],
+            saturated: self.saturated[i],
+            mean: self.mean[i],
+            residual_var: self.residual_var[i],
+        })
+    }
+
+    fn resize(&mut self, cols: usize) {
+        self.ok.resize(cols, false);
+        for v in [
+            &mut self.dc,
+            &mut self.a_x,
+            &mut self.a_y,
+            &mut self.var_sum,
+            &mut self.var_q,
+            &mut self.residual_ratio,
+            &mut self.saturated,
+            &mut self.mean,
+            &mut self.residual_var,
+        ] {
+            v.resize(cols, 0.0);
+        }
+    }
+}
+
+/// Cells per chunk of the row loops: each loop body works on `[f64; LANES]` arrays lane by lane,
+/// which the compiler turns into SIMD (bounds are checked once per chunk, not per value).
+const LANES: usize = 4;
+type Lanes = [f64; LANES];
+
+/// Values `at..at + LANES` of `s` (zeros past its end). Element by element on purpose: a
+/// slice copy of non-constant length becomes a `memmove` call.
+#[inline(always)]
+fn load(s: &[f64], at: usize) -> Lanes {
+    if let Some(&[a, b, c, d]) = s.get(at..at + LANES) {
+        return [a, b, c, d];
+    }
+    std::array::from_fn(|l| s.get(at + l).copied().unwrap_or(0.0))
+}
+
+/// Store `v` at `at..at + LANES` of `d` (what fits).
+#[inline(always)]
+fn store(d: &mut [f64], at: usize, v: Lanes) {
+    if let Some([a, b, c, e]) = d.get_mut(at..at + LANES) {
+        (*a, *b, *c, *e) = (v[0], v[1], v[2], v[3]);
+        return;
+    }
+    for (l, x) in v.iter().enumerate() {
+        if let Some(y) = d.get_mut(at + l) {
+            *y = *x;
+        }
+    }
+}
+
+/// Length of one output row of packed inverses with `m` entries, chunked layout.
+pub(crate) fn inverse_row_len(cols: usize, m: usize) -> usize {
+    cols.div_ceil(LANES) * m * LANES
+}
+
+/// Index of entry `k` of the packed inverse of cell (i, j), chunked layout.
+pub(crate) fn inverse_index(cols: usize, m: usize, i: usize, j: usize, k: usize) -> usize {
+    j * inverse_row_len(cols, m) + ((i / LANES) * m + k) * LANES + i % LANES
+}
+
+/// The solve of one chunk of cells: β = G⁻¹b, βᵀb, and the packed inverses as loaded.
+#[inline(always)]
+fn solve_chunk<const P: usize>(
+    chunk: &[f64],
+    sums: &[f64],
+    cols: usize,
+    at: usize,
+) -> ([Lanes; P], Lanes, [Lanes; 15]) {
+    let mut bi = [[0.0f64; LANES]; P];
+    for (k, v) in bi.iter_mut().enumerate() {
+        *v = load(&sums[k * cols..][..cols], at);
+    }
+    let mut gi = [[0.0f64; LANES]; 15];
+    for (k, v) in gi.iter_mut().enumerate().take(P * (P + 1) / 2) {
+        *v = load(chunk, k * LANES);
+    }
+    let mut fitted = [0.0f64; LANES];
+    let mut beta = [[0.0f64; LANES]; P];
+    for r in 0..P {
+        for k in 0..P {
+            let g = &gi[idx(r, k)];
+            for l in 0..LANES {
+                beta[r][l] += g[l] * bi[k][l];
+            }
+        }
+        for l in 0..LANES {
+            fitted[l] += beta[r][l] * bi[r][l];
+        }
+    }
+    (beta, fitted, gi)
+}
+
+/// β = G⁻¹b for every cell of a row with P unknowns (NaN where the inverse is NaN).
+fn solve_row<const P: usize>(ginv: &[f64], sums: &[f64], cols: usize, inv_dof: f64, out: &mut RowSolve) {
+    out.resize(cols);
+    for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(P * (P + 1) / 2 * LANES)) {
+        let (beta, fitted, gi) = solve_chunk::<P>(chunk, sums, cols, at);
+        store(&mut out.fitted, at, fitted);
+        store(&mut out.beta0, at, beta[0]);
+        store(&mut out.beta1, at, beta[1]);
+        store(&mut out.beta2, at, beta[2]);
+        store(&mut out.g11, at, gi[idx(1, 1)]);
+        store(&mut out.g22, at, gi[idx(2, 2)]);
+        store(&mut out.g12, at, gi[idx(1, 2)]);
+        store(&mut out.inv_dof, at, [inv_dof; LANES]);
+    }
+}
+
+/// `FitBasis::Auto` for a row: the 5-term solve, and from the same inverse H the 3-term one
+/// (no second inverse is stored or read: the per-cell fit is bound by reading inverses). With
+/// H partitioned into the kept unknowns (1) and the gradient terms (2):
+/// β_reduced = β₁ − H₁₂ H₂₂⁻¹ β₂, its covariance H₁₁ − H₁₂ H₂₂⁻¹ H₂₁, and the energy the gradient
+/// terms explain β₂ᵀ H₂₂⁻¹ β₂. The 3-term fit is kept unless that energy exceeds `chi2` noise
+/// variances (or H₂₂ is not positive definite).
+fn solve_auto_row(
+    ginv: &[f64],
+    sums: &[f64],
+    cols: usize,
+    k: &WindowConsts,
+    var_i: &[f64],
+    chi2: f64,
+    out: &mut RowSolve,
+) {
+    out.resize(cols);
+    for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(15 * LANES)) {
+        let (beta, fitted, h) = solve_chunk::<5>(chunk, sums, cols, at);
+        let v = load(var_i, at);
+        let mut c = [[0.0f64; LANES]; 8];
+        for l in 0..LANES {
+            let (h33, h44, h34) = (h[idx(3, 3)][l], h[idx(4, 4)][l], h[idx(3, 4)][l]);
+            let det = h33 * h44 - h34 * h34;
+            let inv_det = 1.0 / det;
+            // H₂₂⁻¹ β₂
+            let q0 = (h44 * beta[3][l] - h34 * beta[4][l]) * inv_det;
+            let q1 = (h33 * beta[4][l] - h34 * beta[3][l]) * inv_det;
+            let explained = beta[3][l] * q0 + beta[4][l] * q1;
+            let hx = |a: usize, b: usize| h[idx(a, b)][l];
+            // H₂₂⁻¹ H₂₁ for the two amplitude unknowns
+            let u1 =
+                ((h44 * hx(1, 3) - h34 * hx(1, 4)) * inv_det, (h33 * hx(1, 4) - h34 * hx(1, 3)) * inv_det);
+            let u2 =
+                ((h44 * hx(2, 3) - h34 * hx(2, 4)) * inv_det, (h33 * hx(2, 4) - h34 * hx(2, 3)) * inv_det);
+            let reduced = det > 0.0 && explained <= chi2 * v[l];
+            let pick = |full: f64, red: f64| if reduced { red } else { full };
+            c[0][l] = pick(beta[0][l], beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
+            c[1][l] = pick(beta[1][l], beta[1][l] - (hx(1, 3) * q0 + hx(1, 4) * q1));
+            c[2][l] = pick(beta[2][l], beta[2][l] - (hx(2, 3) * q0 + hx(2, 4) * q1));
+            c[3][l] = pick(fitted[l], fitted[l] - explained);
+            c[4][l] = pick(hx(1, 1), hx(1, 1) - (hx(1, 3) * u1.0 + hx(1, 4) * u1.1));
+            c[5][l] = pick(hx(2, 2), hx(2, 2) - (hx(2, 3) * u2.0 + hx(2, 4) * u2.1));
+            c[6][l] = pick(hx(1, 2), hx(1, 2) - (hx(1, 3) * u2.0 + hx(1, 4) * u2.1));
+            c[7][l] = pick(k.inv_dof5, k.inv_dof3);
+        }
+        store(&mut out.beta0, at, c[0]);
+        store(&mut out.beta1, at, c[1]);
+        store(&mut out.beta2, at, c[2]);
+        store(&mut out.fitted, at, c[3]);
+        store(&mut out.g11, at, c[4]);
+        store(&mut out.g22, at, c[5]);
+        store(&mut out.g12, at, c[6]);
+        store(&mut out.inv_dof, at, c[7]);
+    }
+}
+
+/// How a row is fitted.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum RowModel<'a> {
+    /// one model with P unknowns and its packed inverses
+    Single { unknowns: usize, ginv: &'a [f64] },
+    /// `FitBasis::Auto`: the 3-term fit unless the 5-term one explains more than `chi2` noise
+    /// variances; `ginv` holds the 5-term inverses
+    Auto { ginv: &'a [f64], chi2: f64 },
+}
+
+/// The fits of every cell of one output row from its planar window sums (`m` channels: the
+/// unknowns, then Σ I, Σ I², saturated count). Same values as [`Solve`] cell by cell.
+pub(crate) fn fit_row(
+    model: RowModel,
+    sums: &[f64],
+    cols: usize,
+    k: &WindowConsts,
+    noise: &NoiseModel,
+    out: &mut RowFits,
+) {
+    let unknowns = match model {
+        RowModel::Single { unknowns, .. } => unknowns,
+        RowModel::Auto { .. } => 5,
+    };
+    let ch = |c: usize| &sums[(unknowns + c) * cols..][..cols];
+    let (sum_i, s_ii, sat) = (ch(0), ch(1), ch(2));
+    out.resize(cols);
+    out.mean.iter_mut().zip(sum_i).for_each(|(m, &s)| *m = s * k.inv_n);
+    out.saturated.iter_mut().zip(sat).for_each(|(m, &s)| *m = s * k.inv_n);
+    // variance of one sample at the window mean (reused by every field below)
+    let mut var_i = std::mem::take(&mut out.residual_ratio);
+    var_i.iter_mut().zip(&out.mean).for_each(|(v, &m)| *v = noise.variance(m));
+    let chosen = match model {
+        RowModel::Single { unknowns: 3, ginv } => {
+            solve_row::<3>(ginv, sums, cols, k.inv_dof3, &mut out.chosen);
+            &out.chosen
+        }
+        RowModel::Single { ginv, .. } => {
+            solve_row::<5>(ginv, sums, cols, k.inv_dof5, &mut out.chosen);
+            &out.chosen
+        }
+        RowModel::Auto { ginv, chi2 } => {
+            solve_auto_row(ginv, sums, cols, k, &var_i, chi2, &mut out.chosen);
+            &out.chosen
+        }
+    };
+    for at in (0..cols).step_by(LANES) {
+        let v = load(&var_i, at);
+        let (fitted, inv_dof, s_ii) = (load(&chosen.fitted, at), load(&chosen.inv_dof, at), load(s_ii, at));
+        let (ax, ay) = (load(&chosen.beta1, at), load(&chosen.beta2, at));
+        let (g11, g22, g12) = (load(&chosen.g11, at), load(&chosen.g22, at), load(&chosen.g12, at));
+        let (mut var_sum, mut var_q, mut residual_var, mut ratio) =
+            ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        for l in 0..LANES {
+            let rss = (s_ii[l] - fitted[l]).max(0.0);
+            residual_var[l] = rss * inv_dof[l];
+            let inv_sum = 1.0 / (ax[l] + ay[l]);
+            let (dqx, dqy) = (2.0 * ay[l] * inv_sum * inv_sum, -2.0 * ax[l] * inv_sum * inv_sum);
+            var_sum[l] = v[l] * (g11[l] + g22[l] + 2.0 * g12[l]);
+            var_q[l] = v[l] * (dqx * dqx * g11[l] + dqy * dqy * g22[l] + 2.0 * dqx * dqy * g12[l]);
+            ratio[l] = residual_var[l] / v[l];
+        }
+        for (l, ok) in out.ok.iter_mut().skip(at).take(LANES).enumerate() {
+            *ok = !fitted[l].is_nan();
+        }
+        store(&mut out.dc, at, load(&chosen.beta0, at));
+        store(&mut out.a_x, at, ax);
+        store(&mut out.a_y, at, ay);
+        store(&mut out.var_sum, at, var_sum);
+        store(&mut out.var_q, at, var_q);
+        store(&mut out.residual_var, at, residual_var);
+        // var_i is consumed chunk by chunk: residual_ratio takes its buffer back
+        store(&mut var_i, at, ratio);
+    }
+    out.residual_ratio = var_i;
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::linalg::{invert_symmetric, packed_len};
+    use proptest::prelude::*;
+
+    /// A random well-posed packed 5 × 5 Gram matrix (AᵀA of random columns): its inverse, and the
+    /// inverse of its leading 3 × 3 block.
+    fn random_inverses(seed: &mut u64) -> (Vec<f64>, Vec<f64>) {
+        let p = 5;
+        let mut next = || {
+            *seed ^= *seed << 13;
+            *seed ^= *seed >> 7;
+            *seed ^= *seed << 17;
+            (*seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let rows = 40;
+        let a: Vec<f64> = (0..rows * p).map(|_| next()).collect();
+        let mut g = vec![0.0; packed_len(p)];
+        for r in 0..p {
+            for c in 0..=r {
+                g[idx(r, c)] = (0..rows).map(|k| a[k * p + r] * a[k * p + c]).sum();
+            }
+        }
+        (invert_symmetric(&g, p).unwrap(), invert_symmetric(&g[..6], 3).unwrap())
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a.is_nan() && b.is_nan()) || (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The row path gives the scalar [`Solve`] fit for every cell, for each model, with
+        /// singular (NaN) cells scattered in.
+        #[test]
+        fn row_fit_matches_scalar(seed in any::<u64>(), cols in 1usize..40, model in 0usize..3, log_chi2 in -3.0f64..12.0) {
+            // wide enough that the χ² test goes both ways across the random cells
+            let chi2 = 10f64.powf(log_chi2);
+            let mut s = seed | 1;
+            let unknowns = if model == 0 { 3 } else { 5 };
+            let m = unknowns + 3;
+            let noise = NoiseModel { var_offset_dn2: 4.0, var_per_dn: 0.8 };
+            let k = WindowConsts::new(256);
+            let mut ginv5 = vec![0.0; inverse_row_len(cols, 15)];
+            let mut ginv3 = vec![0.0; inverse_row_len(cols, 6)];
+            let mut sums = vec![0.0; m * cols];
+            let mut cells = Vec::new();
+            for i in 0..cols {
+                let (g5, g3) = random_inverses(&mut s);
+                let singular = (s >> 7) % 5 == 0;
+                for (kk, v) in g5.iter().enumerate() {
+                    ginv5[inverse_index(cols, 15, i, 0, kk)] = if singular { f64::NAN } else { *v };
+                }
+                for (kk, v) in g3.iter().enumerate() {
+                    ginv3[inverse_index(cols, 6, i, 0, kk)] = if singular { f64::NAN } else { *v };
+                }
+                let b: Vec<f64> = (0..m).map(|c| {
+                    s ^= s << 13; s ^= s >> 7; s ^= s << 17;
+                    let r = (s >> 11) as f64 / (1u64 << 53) as f64;
+                    match c { c if c < unknowns => 1e5 * (r - 0.3), c if c == unknowns => 2e5 * r + 1e3,
+                              c if c == unknowns + 1 => 3e8 * r, _ => (r * 3.0).floor() }
+                }).collect();
+                for (c, v) in b.iter().enumerate() {
+                    sums[c * cols + i] = *v;
+                }
+                cells.push((g5, g3, b, singular));
+            }
+            let row_model = match model {
+                0 => RowModel::Single { unknowns: 3, ginv: &ginv3 },
+                1 => RowModel::Single { unknowns: 5, ginv: &ginv5 },
+                _ => RowModel::Auto { ginv: &ginv5, chi2 },
+            };
+            let mut out = RowFits::default();
+            fit_row(row_model, &sums, cols, &k, &noise, &mut out);
+            for (i, (g5, g3, b, singular)) in cells.iter().enumerate() {
+                let nan = [f64::NAN; 15];
+                let (s_ii, mean, sat) = (b[unknowns + 1], b[unknowns] * k.inv_n, b[unknowns + 2] * k.inv_n);
+                let var_i = noise.variance(mean);
+                let expect = match model {
+                    0 => Solve::<3>::new(if *singular { &nan } else { g3 }, b)
+                        .map(|f| f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
+                    1 => Solve::<5>::new(if *singular { &nan } else { g5 }, b)
+                        .map(|f| f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
+                    _ => {
+                        // the oracle inverts the 3 × 3 block itself; the row path derives it
+                        let full = Solve::<5>::new(if *singular { &nan } else { g5 }, b);
+                        let reduced = Solve::<3>::new(if *singular { &nan } else { g3 }, b);
+                        if let (Some(f), Some(r)) = (&full, &reduced) {
+                            // a cell on the threshold may go either way by rounding
+                            let d = f.fitted - r.fitted;
+                            if (d - chi2 * var_i).abs() <= 1e-7 * d.abs() {
+                                continue;
+                            }
+                        }
+                        match (full, reduced) {
+                            (Some(f), Some(r)) if f.fitted - r.fitted <= chi2 * var_i =>
+                                Some(r.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
+                            (Some(f), _) => Some(f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
+                            (None, Some(r)) => Some(r.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
+                            (None, None) => None,
+                        }
+                    }
+                };
+                let got = out.get(i);
+                prop_assert_eq!(expect.is_some(), got.is_some(), "cell {}", i);
+                if let (Some(e), Some(g)) = (expect, got) {
+                    for (a, b) in [(e.dc, g.dc), (e.a_x, g.a_x), (e.a_y, g.a_y), (e.var_sum, g.var_sum),
+                                   (e.var_q, g.var_q), (e.residual_ratio, g.residual_ratio),
+                                   (e.saturated, g.saturated), (e.mean, g.mean), (e.residual_var, g.residual_var)] {
+                        prop_assert!(close(a, b), "cell {}: {} vs {}", i, a, b);
+                    }
+                }
+            }
+        }
+    }
+}
