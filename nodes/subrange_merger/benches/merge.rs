@@ -43,10 +43,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("depth_and_sigma_images", |b| {
         b.iter(|| {
             let f = black_box(&fused);
-            (
-                float32(header(), w as u32, h as u32, &f.depth_image()),
-                float32(header(), w as u32, h as u32, &f.sigma_image()),
-            )
+            (f.depth_msg(header()), f.sigma_msg(header()))
         })
     });
     c.bench_function("cloud_xyzrgb_organized", |b| {

@@ -68,17 +68,18 @@ fn build_cloud(
     mut depth_row: impl FnMut(usize, &mut [f32]),
 ) -> PointCloud2 {
     assert_eq!(rgb.len(), width * height * 3, "rgb size");
-    let mut data = vec![0u8; width * height * POINT_STEP];
+    // Rows are built in a buffer that stays in cache and appended: a zeroed payload would be
+    // written twice.
+    let mut data = Vec::with_capacity(width * height * POINT_STEP);
     let inv_fx = (1.0 / model.fx_px) as f32;
     let inv_fy = (1.0 / model.fy_px) as f32;
     // Per-column and per-row ray slopes, computed once.
     let xs: Vec<f32> = (0..width).map(|u| ((u as f64 + 0.5 - model.cx_px) as f32) * inv_fx).collect();
     let ys: Vec<f32> = (0..height).map(|v| ((v as f64 + 0.5 - model.cy_px) as f32) * inv_fy).collect();
     let mut z_row = vec![0.0f32; width];
+    let mut row_out = vec![0u8; width * POINT_STEP];
     if width > 0 {
-        for (v, (row_out, row_rgb)) in
-            data.chunks_exact_mut(width * POINT_STEP).zip(rgb.chunks_exact(width * 3)).enumerate()
-        {
+        for (v, row_rgb) in rgb.chunks_exact(width * 3).enumerate().take(height) {
             depth_row(v, &mut z_row);
             let ry = ys[v];
             for (p, ((&z, &rx), c)) in
@@ -92,6 +93,7 @@ fn build_cloud(
                 point[12..16].copy_from_slice(&pack_rgb(c[0], c[1], c[2]).to_le_bytes());
                 p.copy_from_slice(&point);
             }
+            data.extend_from_slice(&row_out);
         }
     }
     let field = |name: &str, offset: u32| PointField {

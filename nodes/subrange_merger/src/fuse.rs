@@ -61,25 +61,28 @@ impl CellLayout {
         }
     }
     /// Cell values expanded to a little-endian `32FC1` image payload (`width × height × 4`
-    /// bytes): each cell row is written once and its copies are memcpy'd.
+    /// bytes): each cell row is expanded once into a buffer that stays in cache and appended for
+    /// each pixel row it covers. Appending, not filling a zeroed vector: zeroing would write the
+    /// whole payload once more.
     pub fn expand_le_bytes(&self, cells: &[f32]) -> Vec<u8> {
         let s = self.stride_px.max(1);
         let row_bytes = self.width * 4;
-        let mut out = vec![0u8; row_bytes * self.height];
+        let mut out = Vec::with_capacity(row_bytes * self.height);
         if row_bytes == 0 {
             return out;
         }
+        let mut first = vec![0u8; row_bytes];
         for (j, cell_row) in cells.chunks_exact(self.cols()).enumerate().take(self.rows()) {
-            let v0 = j * s;
-            let first = &mut out[v0 * row_bytes..][..row_bytes];
             for (block, &z) in first.chunks_mut(4 * s).zip(cell_row) {
                 let b = z.to_le_bytes();
                 block.chunks_exact_mut(4).for_each(|px| px.copy_from_slice(&b));
             }
-            for v in v0 + 1..(v0 + s).min(self.height) {
-                out.copy_within(v0 * row_bytes..(v0 + 1) * row_bytes, v * row_bytes);
+            for _ in j * s..((j + 1) * s).min(self.height) {
+                out.extend_from_slice(&first);
             }
         }
+        // (a short cell slice leaves the rest zero, as before)
+        out.resize(row_bytes * self.height, 0);
         out
     }
     fn describe(&self) -> String {
