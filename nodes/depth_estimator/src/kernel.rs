@@ -319,14 +319,33 @@ impl<T: Accum> Prefix<T> {
 
 /// Horizontal sliding window sums of one row of column sums into `out` (planar `m × cols`,
 /// product channels scaled to basis units). All channels advance in one loop: independent chains.
+fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
+    // The channel count as a constant: the per-column loop over channels unrolls.
+    match cols.products.len() {
+        1 => slide_rows_n::<T, 1>(cols, scales, grid, out),
+        2 => slide_rows_n::<T, 2>(cols, scales, grid, out),
+        3 => slide_rows_n::<T, 3>(cols, scales, grid, out),
+        4 => slide_rows_n::<T, 4>(cols, scales, grid, out),
+        5 => slide_rows_n::<T, 5>(cols, scales, grid, out),
+        6 => slide_rows_n::<T, 6>(cols, scales, grid, out),
+        _ => slide_rows_n::<T, 7>(cols, scales, grid, out),
+    }
+}
+
 // x indexes six arrays in step: an index loop says it plainest
 #[allow(clippy::needless_range_loop)]
-fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
-    let n = grid.window;
-    let np = cols.products.len();
-    let p = &cols.products;
+fn slide_rows_n<T: Accum, const NP: usize>(
+    cols: &Columns<T>,
+    scales: &[f64; MAX_CHANNELS],
+    grid: &Grid,
+    out: &mut [f64],
+) {
+    let (n, w) = (grid.window, grid.width);
+    let np = NP;
+    let p: [&[T]; NP] = std::array::from_fn(|c| &cols.products[c][..w]);
     let ints = &cols.ints;
-    let mut s = [T::default(); MAX_CHANNELS];
+    let (sum_i, sum_ii, saturated) = (&ints.sum_i[..w], &ints.sum_ii[..w], &ints.saturated[..w]);
+    let mut s = [T::default(); NP];
     let (mut si, mut sii, mut ssat) = (0u32, 0u64, 0u32);
     let mut prev_x0: Option<usize> = None;
     let cols = grid.cols();
@@ -339,21 +358,21 @@ fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &
                         s[c] += p[c][x + n];
                         s[c] -= p[c][x];
                     }
-                    si = si.wrapping_add(ints.sum_i[x + n]).wrapping_sub(ints.sum_i[x]);
-                    sii = sii.wrapping_add(ints.sum_ii[x + n]).wrapping_sub(ints.sum_ii[x]);
-                    ssat = ssat.wrapping_add(ints.saturated[x + n]).wrapping_sub(ints.saturated[x]);
+                    si = si.wrapping_add(sum_i[x + n]).wrapping_sub(sum_i[x]);
+                    sii = sii.wrapping_add(sum_ii[x + n]).wrapping_sub(sum_ii[x]);
+                    ssat = ssat.wrapping_add(saturated[x + n]).wrapping_sub(saturated[x]);
                 }
             }
             _ => {
-                s = [T::default(); MAX_CHANNELS];
+                s = [T::default(); NP];
                 (si, sii, ssat) = (0, 0, 0);
                 for x in x0..x0 + n {
                     for c in 0..np {
                         s[c] += p[c][x];
                     }
-                    si = si.wrapping_add(ints.sum_i[x]);
-                    sii = sii.wrapping_add(ints.sum_ii[x]);
-                    ssat = ssat.wrapping_add(ints.saturated[x]);
+                    si = si.wrapping_add(sum_i[x]);
+                    sii = sii.wrapping_add(sum_ii[x]);
+                    ssat = ssat.wrapping_add(saturated[x]);
                 }
             }
         }
