@@ -3,8 +3,9 @@
 //! against the shot-noise bound. Writes `bench.csv`, `pareto.png` (median relative error vs
 //! ms per raw frame, Pareto front marked) and `bound.png` (σ_z / bound per configuration).
 //!
-//! Times are medians over `--repeats` runs of the same frames in this process, on one thread;
-//! compare rows of one run, not runs on different days.
+//! Times are the fastest of `--repeats` runs of the same frames in this process, on one thread
+//! (on a shared machine the noise only ever adds time, so the minimum is the steadiest
+//! statistic); compare rows of one run, not runs on different days.
 
 use crate::cmd::run::sim_calibration;
 use crate::frames::raw_frame;
@@ -32,8 +33,8 @@ pub struct BenchArgs {
     /// Output directory for bench.csv, pareto.png, bound.png (and the cached calibration).
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
-    /// Timing repeats per configuration (the median is reported).
-    #[arg(long, default_value_t = 3)]
+    /// Timing repeats per configuration (the fastest is reported).
+    #[arg(long, default_value_t = 5)]
     pub repeats: usize,
     /// Simulation seed.
     #[arg(long, default_value_t = 7)]
@@ -251,7 +252,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             rows.push(Row {
                 knobs: ki,
                 scene: si,
-                ms_per_frame: median(times),
+                ms_per_frame: times.iter().copied().fold(f64::INFINITY, f64::min),
                 valid: rel.len() as f64 / considered.max(1) as f64,
                 median_rel: median(rel.clone()),
                 wrong5: wrong as f64 / considered.max(1) as f64,

@@ -2,6 +2,11 @@
 //! sub-range depth, and a plain memory pass over the same frame (the bandwidth floor), so the
 //! ratio to the floor is measured in the same run.
 //!
+//! The `w16` in the frame cases is the configured `window_px`; `min_window_periods` (default 1)
+//! raises it to one period of the longer grating, which on the bench frame (sub-range 1, the
+//! five-object scene) is 25 pixels, so these cases fit 25 × 25 windows. The fused-kernel case
+//! uses a literal 16-pixel window.
+//!
 //! The calibration comes from `target/test-calibration.json` (written by the accuracy tests) or,
 //! if absent, is built from 12 simulated flat-target distances first (slow setup, fast bench).
 

@@ -507,6 +507,10 @@ pub struct Estimator {
     cal: Arc<Calibration>,
     cfg: EstimatorConfig,
     prepared: HashMap<(u8, u16, u8, usize), Arc<Prepared>>,
+    /// multi-shot: per-pixel packed 3 × 3 Gram inverses of a set of shifts (sub-range,
+    /// pattern, sorted shifts), NaN where singular. They depend on the basis only, not on the
+    /// frames, and building them was 40 % of a multi-shot set.
+    multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<Vec<[f64; 6]>>>,
     /// rejection counts of the last frame
     pub last_rejects: RejectCounts,
 }
@@ -515,7 +519,13 @@ impl Estimator {
     /// Validate the config against the calibration.
     pub fn new(cal: Arc<Calibration>, cfg: EstimatorConfig) -> Result<Self, DepthError> {
         cfg.validate()?;
-        Ok(Self { cal, cfg, prepared: HashMap::new(), last_rejects: RejectCounts::default() })
+        Ok(Self {
+            cal,
+            cfg,
+            prepared: HashMap::new(),
+            multishot_inverses: HashMap::new(),
+            last_rejects: RejectCounts::default(),
+        })
     }
 
     /// The calibration in use.
@@ -745,28 +755,54 @@ impl Estimator {
         let npx = w * h;
         // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count.
         // + A_x², A_y², A_x·A_y for the homogeneity test of the pooled window.
+        let mut sorted = shifts_seen.clone();
+        sorted.sort_unstable();
+        let key = (first.subrange, first.pattern_id, sorted);
+        let inverses = match self.multishot_inverses.get(&key) {
+            Some(g) => g.clone(),
+            None => {
+                let g: Vec<[f64; 6]> = (0..npx)
+                    .map(|px| {
+                        let mut g = [0.0f64; 6];
+                        for prep in &bases {
+                            let f = [
+                                prep.planes[0].value(px),
+                                prep.planes[1].value(px),
+                                prep.planes[2].value(px),
+                            ];
+                            for r in 0..3 {
+                                for c in 0..=r {
+                                    g[idx(r, c)] += f[r] * f[c];
+                                }
+                            }
+                        }
+                        invert_sym3(&g).unwrap_or([f64::NAN; 6])
+                    })
+                    .collect();
+                let g = Arc::new(g);
+                self.multishot_inverses.insert(key, g.clone());
+                g
+            }
+        };
         let mut out: Vec<Vec<f64>> = vec![vec![0.0; npx]; 11];
         let noise = self.cal.noise;
-        for px in 0..npx {
-            let (mut g, mut b, mut s2, mut sat) = ([0.0f64; 6], [0.0f64; 3], 0.0f64, 0.0f64);
+        for (px, gi) in inverses.iter().enumerate() {
+            let (mut b, mut s2, mut sat) = ([0.0f64; 3], 0.0f64, 0.0f64);
             for (plane, prep) in planes.iter().zip(&bases) {
                 let i = f64::from(plane[px]);
                 let f = [prep.planes[0].value(px), prep.planes[1].value(px), prep.planes[2].value(px)];
                 for r in 0..3 {
                     b[r] += f[r] * i;
-                    for c in 0..=r {
-                        g[idx(r, c)] += f[r] * f[c];
-                    }
                 }
                 s2 += i * i;
                 if plane[px] >= max {
                     sat += 1.0;
                 }
             }
-            let Some(gi) = invert_sym3(&g) else {
+            if gi[0].is_nan() {
                 out[2][px] = f64::NAN;
                 continue;
-            };
+            }
             let beta: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum());
             let rss = (s2 - (0..3).map(|r| beta[r] * b[r]).sum::<f64>()).max(0.0);
             let var = noise.variance(beta[0] * bases[0].planes[0].value(px));
