@@ -467,6 +467,9 @@ impl SubrangeResult {
     }
 }
 
+/// Packed 3 × 3 inverse per pixel.
+type PixelInverses = Vec<[f64; 6]>;
+
 /// Counts of why cells were rejected (diagnostics).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RejectCounts {
@@ -510,7 +513,7 @@ pub struct Estimator {
     /// multi-shot: per-pixel packed 3 × 3 Gram inverses of a set of shifts (sub-range,
     /// pattern, sorted shifts), NaN where singular. They depend on the basis only, not on the
     /// frames, and building them was 40 % of a multi-shot set.
-    multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<Vec<[f64; 6]>>>,
+    multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<PixelInverses>>,
     /// rejection counts of the last frame
     pub last_rejects: RejectCounts,
 }
