@@ -192,14 +192,19 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         scenes.push(render_scene(&sensor, f.trim_end_matches(".toml"), scene, a.seed, None)?);
     }
     let grid = knob_grid(n_sub);
-    let mut rows = Vec::new();
-    for (ki, k) in grid.iter().enumerate() {
-        let mut est = Estimator::new(cal.clone(), k.cfg.clone())?;
-        for (si, sc) in scenes.iter().enumerate() {
-            let mut times = Vec::new();
-            let mut fused = None;
-            // One warm-up (precomputation per pattern is cached), then the timed repeats.
-            for rep in 0..=a.repeats {
+    let mut ests = Vec::with_capacity(grid.len());
+    for k in &grid {
+        ests.push(Estimator::new(cal.clone(), k.cfg.clone())?);
+    }
+    // Repeats go round-robin over the configurations, so a burst of load on a shared machine
+    // slows one repeat of every configuration rather than every repeat of one. Repeat 0 is the
+    // warm-up (precomputation per pattern is cached) and gives the maps that are scored.
+    let mut times = vec![vec![Vec::new(); scenes.len()]; grid.len()];
+    let mut fused = vec![vec![None; scenes.len()]; grid.len()];
+    for rep in 0..=a.repeats {
+        for (ki, k) in grid.iter().enumerate() {
+            for (si, sc) in scenes.iter().enumerate() {
+                let est = &mut ests[ki];
                 let mut merger = Merger::new(MergerConfig::default());
                 let t = Instant::now();
                 let mut frames_used = 0usize;
@@ -219,12 +224,23 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     merger.push(DepthMap { stamp_ns: 0, ..depth_map(r) })?;
                 }
                 let f = merger.fuse();
-                if rep > 0 {
-                    times.push(t.elapsed().as_secs_f64() * 1e3 / frames_used.max(1) as f64);
+                if rep == 0 {
+                    fused[ki][si] = f;
+                } else {
+                    times[ki][si].push(t.elapsed().as_secs_f64() * 1e3 / frames_used.max(1) as f64);
                 }
-                fused = f;
             }
-            let Some(f) = fused else { continue };
+            if rep == a.repeats {
+                println!("  {:<40} done", k.name);
+            }
+        }
+    }
+    let mut rows = Vec::new();
+    for (ki, k) in grid.iter().enumerate() {
+        let est = &ests[ki];
+        for (si, sc) in scenes.iter().enumerate() {
+            let times = &times[ki][si];
+            let Some(f) = &fused[ki][si] else { continue };
             let (mut rel, mut err, mut considered) = (Vec::new(), Vec::new(), 0usize);
             let (w, h) = (f.width(), f.height());
             for (i, (z, t)) in f.depth_image().iter().zip(&sc.truth).enumerate() {
@@ -252,14 +268,13 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             rows.push(Row {
                 knobs: ki,
                 scene: si,
-                ms_per_frame: times.iter().copied().fold(f64::INFINITY, f64::min),
+                ms_per_frame: times.iter().copied().reduce(f64::min).unwrap_or(f64::NAN),
                 valid: rel.len() as f64 / considered.max(1) as f64,
                 median_rel: median(rel.clone()),
                 wrong5: wrong as f64 / considered.max(1) as f64,
                 sd_over_bound,
             });
         }
-        println!("  {:<40} done", k.name);
     }
     // CSV
     let mut csv = String::from(
