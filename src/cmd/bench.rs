@@ -230,10 +230,9 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     times[ki][si].push(t.elapsed().as_secs_f64() * 1e3 / frames_used.max(1) as f64);
                 }
             }
-            if rep == a.repeats {
-                println!("  {:<40} done", k.name);
-            }
         }
+        let what = if rep == 0 { "warm-up".to_string() } else { format!("repeat {rep} of {}", a.repeats) };
+        println!("  {what} done ({} configurations × {} scenes)", grid.len(), scenes.len());
     }
     let mut rows = Vec::new();
     for (ki, k) in grid.iter().enumerate() {

@@ -190,9 +190,10 @@ struct Prepared {
     /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
     planes: Vec<QuantPlane>,
     /// packed symmetric Gram inverses per cell, in the chunked layout of `rowfit` (one stream
-    /// per output row; `Auto` derives its 3-term fit from the 5-term inverse). f64: with the
-    /// gradient terms the Gram matrix is badly conditioned (x̂ barely varies across a window), and f32 inverses cost the χ² test
-    /// of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
+    /// per output row; `Auto` derives its 3-term fit from the 5-term inverse, so a window whose
+    /// 5-term Gram matrix is singular has no fit at all). f64: with the gradient terms the Gram
+    /// matrix is badly conditioned (x̂ barely varies across a window), and f32 inverses cost the
+    /// χ² test of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
     ginv: Vec<f64>,
     /// per grid column / row: the two neighbouring field zones along that axis and the weight of
     /// the second (zone interpolation is separable)
@@ -391,9 +392,7 @@ impl<'a> CellMaps<'a> {
     /// Record one cell: `signal` when it had pattern signal, its depth and σ when accepted.
     fn record(&mut self, grid: &Grid, (i, j): (usize, usize), signal: bool, out: Option<(f64, f64)>) {
         let cell = j * grid.cols() + i;
-        let bw = (grid.width - i * grid.stride).min(grid.stride);
-        let bh = (grid.height - j * grid.stride).min(grid.stride);
-        let n_px = (bw * bh) as u32;
+        let n_px = grid.block_pixels_at(i, j) as u32;
         if signal {
             self.signal += n_px;
         }
@@ -469,6 +468,10 @@ impl SubrangeResult {
 
 /// Packed 3 × 3 inverse per pixel.
 type PixelInverses = Vec<[f64; 6]>;
+
+/// Multi-shot shift sets whose per-pixel inverses are kept (one per sub-range and pattern in
+/// normal operation).
+const MULTISHOT_CACHE_SETS: usize = 8;
 
 /// Counts of why cells were rejected (diagnostics).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -756,18 +759,18 @@ impl Estimator {
         }
         let (w, h) = (self.cal.sensor.nir_width(), self.cal.sensor.nir_height());
         let npx = w * h;
-        // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count.
-        // + A_x², A_y², A_x·A_y for the homogeneity test of the pooled window.
-        let mut sorted = shifts_seen.clone();
-        sorted.sort_unstable();
-        let key = (first.subrange, first.pattern_id, sorted);
+        // Summed in shift order, so the cached inverses do not depend on the order of the frames.
+        let mut by_shift: Vec<usize> = (0..k).collect();
+        by_shift.sort_unstable_by_key(|&i| frames[i].pattern_shift);
+        let key =
+            (first.subrange, first.pattern_id, by_shift.iter().map(|&i| frames[i].pattern_shift).collect());
         let inverses = match self.multishot_inverses.get(&key) {
             Some(g) => g.clone(),
             None => {
                 let g: Vec<[f64; 6]> = (0..npx)
                     .map(|px| {
                         let mut g = [0.0f64; 6];
-                        for prep in &bases {
+                        for prep in by_shift.iter().map(|&i| &bases[i]) {
                             let f = [
                                 prep.planes[0].value(px),
                                 prep.planes[1].value(px),
@@ -783,10 +786,17 @@ impl Estimator {
                     })
                     .collect();
                 let g = Arc::new(g);
+                // 27 MB a set at 1024 × 544: a node that sees many different sets (dropped
+                // frames) starts over rather than growing without bound.
+                if self.multishot_inverses.len() >= MULTISHOT_CACHE_SETS {
+                    self.multishot_inverses.clear();
+                }
                 self.multishot_inverses.insert(key, g.clone());
                 g
             }
         };
+        // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count.
+        // + A_x², A_y², A_x·A_y for the homogeneity test of the pooled window.
         let mut out: Vec<Vec<f64>> = vec![vec![0.0; npx]; 11];
         let noise = self.cal.noise;
         for (px, gi) in inverses.iter().enumerate() {
@@ -937,8 +947,9 @@ impl Estimator {
         maps.record(&prep.grid, (i, j), signal, out);
     }
 
-    /// Apply the rejection rules after the saturation and signal tests, and the curve: (depth m, σ m) or None.
-    /// Written with one division per test at most: this runs for every cell of every frame.
+    /// Apply the rejection rules after the saturation and signal tests, and the curve: (depth m,
+    /// σ m) or None. Written with few divisions and square roots: this runs for every cell of
+    /// every frame.
     fn judge(
         &self,
         f: &CellFit,
@@ -953,8 +964,7 @@ impl Estimator {
         }
         let sum = f.a_x + f.a_y;
         let q = (f.a_x - f.a_y) / sum;
-        let sigma_q = f.var_q.max(0.0).sqrt();
-        let margin = c.interval_sigma * sigma_q;
+        let margin = c.interval_sigma * f.var_q.max(0.0).sqrt();
         let (mut v, mut dv, mut cexp, mut wsum) = (0.0, 0.0, 0.0, 0.0);
         for &(z, wt) in zones {
             if wt <= 0.0 {
@@ -985,7 +995,8 @@ impl Estimator {
             return None;
         }
         let z = wsum / v;
-        let sigma_z = (dv / wsum).abs() * sigma_q * z * z;
+        // unclamped: a NaN or negative variance must fail the σ test, not pass with σ = 0
+        let sigma_z = (dv / wsum).abs() * f.var_q.sqrt() * z * z;
         if !(sigma_z.is_finite() && sigma_z <= c.max_relative_sigma * z) {
             rejects.sigma += 1;
             return None;

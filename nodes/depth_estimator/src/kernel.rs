@@ -320,15 +320,18 @@ impl<T: Accum> Prefix<T> {
 /// Horizontal sliding window sums of one row of column sums into `out` (planar `m × cols`,
 /// product channels scaled to basis units). All channels advance in one loop: independent chains.
 fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
-    // The channel count as a constant: the per-column loop over channels unrolls.
+    // The channel count as a constant: the per-column loop over channels unrolls. At most
+    // MAX_CHANNELS − 3 = 5 (checked by the caller); the bases use 3 and 5, tests any count.
     match cols.products.len() {
+        0 => slide_rows_n::<T, 0>(cols, scales, grid, out),
         1 => slide_rows_n::<T, 1>(cols, scales, grid, out),
         2 => slide_rows_n::<T, 2>(cols, scales, grid, out),
         3 => slide_rows_n::<T, 3>(cols, scales, grid, out),
         4 => slide_rows_n::<T, 4>(cols, scales, grid, out),
-        5 => slide_rows_n::<T, 5>(cols, scales, grid, out),
-        6 => slide_rows_n::<T, 6>(cols, scales, grid, out),
-        _ => slide_rows_n::<T, 7>(cols, scales, grid, out),
+        n => {
+            assert_eq!(n, 5, "at most 5 product channels");
+            slide_rows_n::<T, 5>(cols, scales, grid, out)
+        }
     }
 }
 
@@ -348,8 +351,8 @@ fn slide_rows_n<T: Accum, const NP: usize>(
     let mut s = [T::default(); NP];
     let (mut si, mut sii, mut ssat) = (0u32, 0u64, 0u32);
     let mut prev_x0: Option<usize> = None;
-    let cols = grid.cols();
-    for i in 0..cols {
+    let n_cols = grid.cols();
+    for i in 0..n_cols {
         let x0 = grid.x0(i);
         match prev_x0 {
             Some(q) if x0 - q < n => {
@@ -378,11 +381,11 @@ fn slide_rows_n<T: Accum, const NP: usize>(
         }
         prev_x0 = Some(x0);
         for c in 0..np {
-            out[c * cols + i] = s[c].into() * scales[c];
+            out[c * n_cols + i] = s[c].into() * scales[c];
         }
-        out[np * cols + i] = f64::from(si);
-        out[(np + 1) * cols + i] = sii as f64;
-        out[(np + 2) * cols + i] = f64::from(ssat);
+        out[np * n_cols + i] = f64::from(si);
+        out[(np + 1) * n_cols + i] = sii as f64;
+        out[(np + 2) * n_cols + i] = f64::from(ssat);
     }
 }
 

@@ -1,6 +1,6 @@
-//! The per-cell least-squares solve, in two forms: [`Solve`], one cell at a time (the scalar
-//! oracle, also what calibration uses), and [`fit_row`], a whole output row at a time as
-//! structure of arrays, written branch-free so the compiler vectorizes it across cells.
+//! The per-cell least-squares solve of a whole output row at a time ([`fit_row`]), as structure
+//! of arrays in lane chunks the compiler vectorizes across cells; estimation and calibration
+//! both use it. `Solve`, one cell at a time, is its scalar oracle in the tests.
 //!
 //! Layouts of one output row of `cols` cells: window sums planar, channel `c` of cell `i` at
 //! `sums[c * cols + i]` (the order of [`crate::kernel::KernelBasis`]); packed symmetric Gram
@@ -253,7 +253,8 @@ fn solve_row<const P: usize>(ginv: &[f64], sums: &[f64], cols: usize, inv_dof: f
 /// H partitioned into the kept unknowns (1) and the gradient terms (2):
 /// β_reduced = β₁ − H₁₂ H₂₂⁻¹ β₂, its covariance H₁₁ − H₁₂ H₂₂⁻¹ H₂₁, and the energy the gradient
 /// terms explain β₂ᵀ H₂₂⁻¹ β₂. The 3-term fit is kept unless that energy exceeds `chi2` noise
-/// variances (or H₂₂ is not positive definite).
+/// variances (or H₂₂ is not positive definite). Where H is singular (NaN) there is no fit at
+/// all: unlike a separately inverted 3 × 3 block, the reduced fit cannot stand in.
 fn solve_auto_row(
     ginv: &[f64],
     sums: &[f64],
@@ -315,7 +316,7 @@ pub(crate) enum RowModel<'a> {
 }
 
 /// The fits of every cell of one output row from its planar window sums (`m` channels: the
-/// unknowns, then Σ I, Σ I², saturated count). Same values as [`Solve`] cell by cell.
+/// unknowns, then Σ I, Σ I², saturated count). Same values as the scalar `Solve` cell by cell.
 pub(crate) fn fit_row(
     model: RowModel,
     sums: &[f64],
@@ -325,7 +326,10 @@ pub(crate) fn fit_row(
     out: &mut RowFits,
 ) {
     let unknowns = match model {
-        RowModel::Single { unknowns, .. } => unknowns,
+        RowModel::Single { unknowns, .. } => {
+            debug_assert!(unknowns == 3 || unknowns == 5, "3 or 5 unknowns");
+            unknowns
+        }
         RowModel::Auto { .. } => 5,
     };
     let ch = |c: usize| &sums[(unknowns + c) * cols..][..cols];
@@ -481,8 +485,8 @@ mod tests {
                             (Some(f), Some(r)) if f.fitted - r.fitted <= chi2 * var_i =>
                                 Some(r.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
                             (Some(f), _) => Some(f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
-                            (None, Some(r)) => Some(r.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
-                            (None, None) => None,
+                            // singular H: the row path has no fit (see `solve_auto_row`)
+                            (None, _) => None,
                         }
                     }
                 };

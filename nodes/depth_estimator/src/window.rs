@@ -58,7 +58,10 @@ impl Grid {
     }
     /// NIR pixels in the stride block of `cell` (blocks at the right and bottom edge are clipped).
     pub fn block_pixels(&self, cell: usize) -> usize {
-        let (i, j) = (cell % self.cols(), cell / self.cols());
+        self.block_pixels_at(cell % self.cols(), cell / self.cols())
+    }
+    /// [`Grid::block_pixels`] of the cell in column `i`, row `j`.
+    pub fn block_pixels_at(&self, i: usize, j: usize) -> usize {
         let bw = (self.width - i * self.stride).min(self.stride);
         let bh = (self.height - j * self.stride).min(self.stride);
         bw * bh

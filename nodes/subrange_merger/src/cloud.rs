@@ -79,7 +79,7 @@ fn build_cloud(
     let mut z_row = vec![0.0f32; width];
     let mut row_out = vec![0u8; width * POINT_STEP];
     if width > 0 {
-        for (v, row_rgb) in rgb.chunks_exact(width * 3).enumerate().take(height) {
+        for (v, row_rgb) in rgb.chunks_exact(width * 3).enumerate() {
             depth_row(v, &mut z_row);
             let ry = ys[v];
             for (p, ((&z, &rx), c)) in
