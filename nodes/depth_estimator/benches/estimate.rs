@@ -1,6 +1,6 @@
 //! Criterion benchmarks: the box-sum kernel (fast path and scalar oracle), one whole raw frame →
-//! sub-range depth, and a plain memory pass over the same frame (the bandwidth floor), so the
-//! ratio to the floor is measured in the same run.
+//! sub-range depth, and plain memory passes over the same frame (sample by sample, and as 64-bit
+//! words: the bandwidth floor), so the ratio to the floor is measured in the same run.
 //!
 //! The `w16` in the frame cases is the configured `window_px`; `min_window_periods` (default 1)
 //! raises it to one period of the longer grating, which on the bench frame (sub-range 1, the
@@ -102,6 +102,18 @@ fn benches(c: &mut Criterion) {
     let samples = coax_msgs::image::mono16_samples(&raw.image).expect("mono16");
     c.bench_function("memory_pass_raw_frame", |b| {
         b.iter(|| black_box(&samples).iter().map(|&s| u64::from(s)).sum::<u64>())
+    });
+    // The same bytes read as 64-bit words: closer to the pure bandwidth floor (widening each
+    // sample to u64 costs instructions of its own on the baseline target).
+    let bytes = &raw.image.data;
+    c.bench_function("memory_pass_raw_frame_words", |b| {
+        b.iter(|| {
+            black_box(bytes).chunks_exact(8).fold(0u64, |acc, c| {
+                let mut w = [0u8; 8];
+                w.copy_from_slice(c);
+                acc.wrapping_add(u64::from_le_bytes(w))
+            })
+        })
     });
 
     let mut g = c.benchmark_group("frame_to_subrange_depth");
