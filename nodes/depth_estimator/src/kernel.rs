@@ -140,8 +140,55 @@ impl<T: Accum> Prefix<T> {
         }
     }
 
-    /// Add one NIR row (`row`, its samples as `row_t`).
-    fn add_row(&mut self, basis: &KernelBasis, v: usize, row: &[u16], row_t: &[T], y_hat: T, max: u16) {
+    /// Read NIR row `v` of `raw` (into `row`, and as `row_t`) and add it.
+    #[allow(clippy::too_many_arguments)]
+    fn add_row(
+        &mut self,
+        raw: &RawMosaic,
+        basis: &KernelBasis,
+        v: usize,
+        row: &mut [u16],
+        row_t: &mut [T],
+        y_hat: T,
+        max: u16,
+    ) {
+        return_if_avx2!(self.add_row_avx2(raw, basis, v, row, row_t, y_hat, max));
+        self.add_row_any(raw, basis, v, row, row_t, y_hat, max);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    fn add_row_avx2(
+        &mut self,
+        raw: &RawMosaic,
+        basis: &KernelBasis,
+        v: usize,
+        row: &mut [u16],
+        row_t: &mut [T],
+        y_hat: T,
+        max: u16,
+    ) {
+        self.add_row_any(raw, basis, v, row, row_t, y_hat, max);
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn add_row_any(
+        &mut self,
+        raw: &RawMosaic,
+        basis: &KernelBasis,
+        v: usize,
+        row: &mut [u16],
+        row_t: &mut [T],
+        y_hat: T,
+        max: u16,
+    ) {
+        raw.nir_row_into(v, row);
+        for (t, &s) in row_t.iter_mut().zip(row.iter()) {
+            *t = T::from(s);
+        }
+        let (row, row_t) = (&*row, &*row_t);
         let w = row.len();
         for (acc, plane) in self.partial.iter_mut().zip(basis.planes) {
             let q = &plane.q[v * w..][..w];
@@ -170,6 +217,18 @@ impl<T: Accum> Prefix<T> {
 
     /// The prefix sums now, into `snap`.
     fn snapshot_into(&self, snap: &mut Snapshot) {
+        return_if_avx2!(self.snapshot_into_avx2(snap));
+        self.snapshot_into_any(snap);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn snapshot_into_avx2(&self, snap: &mut Snapshot) {
+        self.snapshot_into_any(snap);
+    }
+
+    #[inline(always)]
+    fn snapshot_into_any(&self, snap: &mut Snapshot) {
         for ((out, b), p) in snap.products.iter_mut().zip(&self.base).zip(&self.partial) {
             out.iter_mut().zip(b.iter().zip(p)).for_each(|(o, (&b, &p))| *o = b + p.into());
         }
@@ -278,17 +337,25 @@ pub fn window_sums_rows<T: Accum>(
             prefix.snapshot_into(&mut s);
             snaps.push_back((y, s));
         }
-        raw.nir_row_into(y, &mut row);
-        for (t, &v) in row_t.iter_mut().zip(&row) {
-            *t = T::from(v);
-        }
-        prefix.add_row(basis, y, &row, &row_t, T::from_f64(centred(y, h)), max);
+        prefix.add_row(raw, basis, y, &mut row, &mut row_t, T::from_f64(centred(y, h)), max);
     }
 }
 
 impl<T: Accum> Prefix<T> {
     /// Column sums of the rows from the snapshot `start` to now, into `out`.
     fn columns_since(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
+        return_if_avx2!(self.columns_since_avx2(start, basis, x_hat, out));
+        self.columns_since_any(start, basis, x_hat, out);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn columns_since_avx2(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
+        self.columns_since_any(start, basis, x_hat, out);
+    }
+
+    #[inline(always)]
+    fn columns_since_any(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
         let np = basis.planes.len();
         for k in 0..self.base.len() {
             // product channel k lands at k for the planes; the y moment (last product) at np + 1
@@ -521,6 +588,52 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The dispatched row kernels (AVX2 on a CPU that has it) and their baseline copies give
+    /// bit-identical sums, so the suite's results hold for both builds whichever one it ran.
+    #[test]
+    fn dispatched_and_baseline_row_kernels_agree_exactly() {
+        for (w, h, nplanes, moments, seed) in
+            [(61, 20, 3, true, 5u64), (64, 9, 5, false, 9), (7, 5, 3, false, 2)]
+        {
+            let f = frame(w, h, 16, seed);
+            let raw = RawMosaic::from_raw_frame(&f).unwrap();
+            let pl = planes(w, h, nplanes, seed);
+            let basis = KernelBasis { planes: &pl, moments };
+            let n_products = nplanes + usize::from(moments);
+            let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
+            let (mut a, mut b) = (Prefix::<f32>::new(w, n_products), Prefix::<f32>::new(w, n_products));
+            let (mut row, mut row_t) = (vec![0u16; w], vec![0f32; w]);
+            let snap = || Snapshot {
+                products: vec![vec![0.0; w]; n_products],
+                ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
+            };
+            let (mut sa, mut sb) = (snap(), snap());
+            let cols = || Columns {
+                products: vec![vec![0f32; w]; basis.unknowns()],
+                ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
+            };
+            let (mut ca, mut cb) = (cols(), cols());
+            for y in 0..h {
+                let y_hat = centred(y, h) as f32;
+                a.add_row_any(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());
+                b.add_row(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());
+                if y == h / 2 {
+                    a.snapshot_into_any(&mut sa);
+                    b.snapshot_into(&mut sb);
+                }
+            }
+            let bits = |v: &[Vec<f64>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let bits32 = |v: &[Vec<f32>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a.base), bits(&b.base));
+            assert_eq!(bits32(&a.partial), bits32(&b.partial));
+            assert_eq!(bits(&sa.products), bits(&sb.products));
+            a.columns_since_any(&sa, &basis, &x_hat, &mut ca);
+            b.columns_since(&sb, &basis, &x_hat, &mut cb);
+            assert_eq!(bits32(&ca.products), bits32(&cb.products));
+            assert_eq!(ca.ints.sum_ii, cb.ints.sum_ii);
         }
     }
 

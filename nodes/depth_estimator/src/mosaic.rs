@@ -112,6 +112,7 @@ impl<'a> RawMosaic<'a> {
     }
 
     /// Samples of channel `(dr, dc)` in mosaic row `v`, written to `out` (`nir_width` long).
+    #[inline(always)]
     fn channel_row_into(&self, (dr, dc): (usize, usize), v: usize, out: &mut [u16]) {
         let row = self.raw_row(2 * v + dr);
         // Constant offsets per branch let the compiler turn the gather into shuffles.
@@ -124,6 +125,7 @@ impl<'a> RawMosaic<'a> {
     }
 
     /// NIR samples of mosaic row `v` into `out` (`nir_width` long).
+    #[inline(always)]
     pub fn nir_row_into(&self, v: usize, out: &mut [u16]) {
         self.channel_row_into(self.layout.nir, v, out);
     }

@@ -143,6 +143,7 @@ impl RowFits {
         })
     }
 
+    #[inline(always)]
     fn resize(&mut self, cols: usize) {
         self.ok.resize(cols, false);
         for v in [
@@ -233,6 +234,7 @@ fn solve_chunk<const P: usize>(
 }
 
 /// β = G⁻¹b for every cell of a row with P unknowns (NaN where the inverse is NaN).
+#[inline(always)]
 fn solve_row<const P: usize>(ginv: &[f64], sums: &[f64], cols: usize, inv_dof: f64, out: &mut RowSolve) {
     out.resize(cols);
     for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(P * (P + 1) / 2 * LANES)) {
@@ -255,6 +257,7 @@ fn solve_row<const P: usize>(ginv: &[f64], sums: &[f64], cols: usize, inv_dof: f
 /// terms explain β₂ᵀ H₂₂⁻¹ β₂. The 3-term fit is kept unless that energy exceeds `chi2` noise
 /// variances (or H₂₂ is not positive definite). Where H is singular (NaN) there is no fit at
 /// all: unlike a separately inverted 3 × 3 block, the reduced fit cannot stand in.
+#[inline(always)]
 fn solve_auto_row(
     ginv: &[f64],
     sums: &[f64],
@@ -318,6 +321,33 @@ pub(crate) enum RowModel<'a> {
 /// The fits of every cell of one output row from its planar window sums (`m` channels: the
 /// unknowns, then Σ I, Σ I², saturated count). Same values as the scalar `Solve` cell by cell.
 pub(crate) fn fit_row(
+    model: RowModel,
+    sums: &[f64],
+    cols: usize,
+    k: &WindowConsts,
+    noise: &NoiseModel,
+    out: &mut RowFits,
+) {
+    return_if_avx2!(fit_row_avx2(model, sums, cols, k, noise, out));
+    fit_row_any(model, sums, cols, k, noise, out);
+}
+
+/// [`fit_row`] compiled for AVX2 (four f64 lanes per instruction instead of two).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fit_row_avx2(
+    model: RowModel,
+    sums: &[f64],
+    cols: usize,
+    k: &WindowConsts,
+    noise: &NoiseModel,
+    out: &mut RowFits,
+) {
+    fit_row_any(model, sums, cols, k, noise, out);
+}
+
+#[inline(always)]
+fn fit_row_any(
     model: RowModel,
     sums: &[f64],
     cols: usize,
@@ -461,6 +491,14 @@ mod tests {
             };
             let mut out = RowFits::default();
             fit_row(row_model, &sums, cols, &k, &noise, &mut out);
+            // the dispatched copy (AVX2 where the CPU has it) and the baseline one agree exactly
+            let mut baseline = RowFits::default();
+            fit_row_any(row_model, &sums, cols, &k, &noise, &mut baseline);
+            for i in 0..cols {
+                let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
+                    f.residual_ratio, f.saturated, f.mean, f.residual_var].map(f64::to_bits));
+                prop_assert_eq!(bits(out.get(i)), bits(baseline.get(i)), "cell {}", i);
+            }
             for (i, (g5, g3, b, singular)) in cells.iter().enumerate() {
                 let nan = [f64::NAN; 15];
                 let (s_ii, mean, sat) = (b[unknowns + 1], b[unknowns] * k.inv_n, b[unknowns + 2] * k.inv_n);
