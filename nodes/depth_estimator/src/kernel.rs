@@ -86,11 +86,13 @@ pub trait Accum:
     fn from_f64(v: f64) -> Self;
 }
 impl Accum for f32 {
+    #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v as f32
     }
 }
 impl Accum for f64 {
+    #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v
     }
