@@ -142,20 +142,17 @@ impl Pipeline {
         let t0 = Instant::now();
         let mut estimated = 0;
         let (mut seq_lo, mut seq_hi, mut stamp) = (u64::MAX, 0u64, 0u64);
+        let mut rgb_src: Option<&RawFrame> = None;
         for (sub, list) in &frames {
             for f in list {
                 seq_lo = seq_lo.min(f.sequence);
                 seq_hi = seq_hi.max(f.sequence);
                 stamp = stamp.max(f.header.stamp.as_nanos());
             }
-            // RGB from a dark frame when there is one (no NIR pattern leaks into it at all).
-            let rgb_src = list.iter().find(|f| f.pattern_id == RawFrame::PATTERN_DARK).or(list.last());
-            if let Some(f) = rgb_src {
-                match RawMosaic::from_raw_frame(f) {
-                    Ok(m) => self.rgb = Some(m.rgb8()),
-                    Err(e) => self.skipped.push(e.to_string()),
-                }
-            }
+            // RGB from a dark frame when there is one (no NIR pattern leaks into it at all); the
+            // last sub-range's choice is the one converted, once per cycle.
+            rgb_src =
+                list.iter().find(|f| f.pattern_id == RawFrame::PATTERN_DARK).or(list.last()).or(rgb_src);
             let lit: Vec<&RawFrame> =
                 list.iter().filter(|f| f.pattern_id != RawFrame::PATTERN_DARK).collect();
             let results = self.estimate_subrange(*sub, &lit, &mut estimated);
@@ -163,6 +160,12 @@ impl Pipeline {
                 if let Err(e) = self.merger.push(depth_map(r)) {
                     self.skipped.push(e.to_string());
                 }
+            }
+        }
+        if let Some(f) = rgb_src {
+            match RawMosaic::from_raw_frame(f) {
+                Ok(m) => self.rgb = Some(m.rgb8()),
+                Err(e) => self.skipped.push(e.to_string()),
             }
         }
         let estimate_time = t0.elapsed();

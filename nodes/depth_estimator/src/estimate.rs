@@ -517,6 +517,9 @@ pub struct Estimator {
     /// pattern, sorted shifts), NaN where singular. They depend on the basis only, not on the
     /// frames, and building them was 40 % of a multi-shot set.
     multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<PixelInverses>>,
+    /// multi-shot: the per-pixel planes of the last set, kept for the next (11 planes of f64 at
+    /// NIR resolution: allocating and zeroing them cost ≈ 10 % of a set)
+    multishot_planes: Vec<Vec<f64>>,
     /// rejection counts of the last frame
     pub last_rejects: RejectCounts,
 }
@@ -530,6 +533,7 @@ impl Estimator {
             cfg,
             prepared: HashMap::new(),
             multishot_inverses: HashMap::new(),
+            multishot_planes: Vec::new(),
             last_rejects: RejectCounts::default(),
         })
     }
@@ -797,28 +801,49 @@ impl Estimator {
         };
         // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count.
         // + A_x², A_y², A_x·A_y for the homogeneity test of the pooled window.
-        let mut out: Vec<Vec<f64>> = vec![vec![0.0; npx]; 11];
+        let mut out = std::mem::take(&mut self.multishot_planes);
+        out.resize(11, Vec::new());
+        for plane in &mut out {
+            // every value is written below: a reused plane needs no clearing
+            plane.resize(npx, 0.0);
+        }
         let noise = self.cal.noise;
-        for (px, gi) in inverses.iter().enumerate() {
-            let (mut b, mut s2, mut sat) = ([0.0f64; 3], 0.0f64, 0.0f64);
-            for (plane, prep) in planes.iter().zip(&bases) {
-                let i = f64::from(plane[px]);
-                let f = [prep.planes[0].value(px), prep.planes[1].value(px), prep.planes[2].value(px)];
-                for r in 0..3 {
-                    b[r] += f[r] * i;
+        // Frame by frame, plane-wise (contiguous loops that vectorize): b_r = Σ_k B_r·I_k, Σ I²
+        // and the saturated count, accumulated in the planes that later receive A_x², A_y²,
+        // A_x·A_y, RSS/σ² and the count itself (each pixel reads its sums before overwriting).
+        {
+            let [.., s2, sat, b0, b1, b2] = &mut out[..] else { unreachable!("11 planes") };
+            for (k, (plane, prep)) in planes.iter().zip(&bases).enumerate() {
+                let plane = &plane[..npx];
+                let [p0, p1, p2, ..] = &prep.planes[..] else { unreachable!("≥ 3 basis planes") };
+                for (acc, p) in [(&mut *b0, p0), (&mut *b1, p1), (&mut *b2, p2)] {
+                    let (q, scale) = (&p.q[..npx], p.scale);
+                    let terms = acc.iter_mut().zip(q.iter().zip(plane));
+                    if k == 0 {
+                        terms.for_each(|(a, (&q, &i))| *a = f64::from(q) * scale * f64::from(i));
+                    } else {
+                        terms.for_each(|(a, (&q, &i))| *a += f64::from(q) * scale * f64::from(i));
+                    }
                 }
-                s2 += i * i;
-                if plane[px] >= max {
-                    sat += 1.0;
+                for ((s2, sat), &i) in s2.iter_mut().zip(sat.iter_mut()).zip(plane) {
+                    let (i2, hit) = (f64::from(i) * f64::from(i), f64::from(u8::from(i >= max)));
+                    (*s2, *sat) = if k == 0 { (i2, hit) } else { (*s2 + i2, *sat + hit) };
                 }
             }
+        }
+        let f0 = &bases[0].planes[0];
+        for (px, gi) in inverses.iter().enumerate() {
+            let (b, s2) = ([out[8][px], out[9][px], out[10][px]], out[6][px]);
             if gi[0].is_nan() {
+                for plane in &mut out {
+                    plane[px] = 0.0;
+                }
                 out[2][px] = f64::NAN;
                 continue;
             }
             let beta: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum());
             let rss = (s2 - (0..3).map(|r| beta[r] * b[r]).sum::<f64>()).max(0.0);
-            let var = noise.variance(beta[0] * bases[0].planes[0].value(px));
+            let var = noise.variance(beta[0] * f0.value(px));
             out[0][px] = beta[1];
             out[1][px] = beta[2];
             out[2][px] = beta[0];
@@ -826,7 +851,7 @@ impl Estimator {
             out[4][px] = var * gi[idx(2, 2)];
             out[5][px] = var * gi[idx(1, 2)];
             out[6][px] = rss / var;
-            out[7][px] = sat;
+            // out[7] already holds the saturated count
             out[8][px] = beta[1] * beta[1];
             out[9][px] = beta[2] * beta[2];
             out[10][px] = beta[1] * beta[2];
@@ -836,6 +861,8 @@ impl Estimator {
         let refs: Vec<&[f64]> = out.iter().map(|v| v.as_slice()).collect();
         let mut sums = vec![0.0; grid.cells() * 11];
         box_sums(&refs, &grid, &mut sums);
+        drop(refs);
+        self.multishot_planes = out;
         let n = (grid.window * grid.window) as f64;
         let dof = (k as f64 - 3.0) * n;
         let spatial_test = grid.window > 1;
