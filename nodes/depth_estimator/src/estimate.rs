@@ -194,7 +194,7 @@ struct Prepared {
     /// 5-term Gram matrix is singular has no fit at all). f64: with the gradient terms the Gram
     /// matrix is badly conditioned (x̂ barely varies across a window), and f32 inverses cost the
     /// χ² test of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
-    ginv: Vec<f64>,
+    ginv: std::sync::OnceLock<Vec<f64>>,
     /// per grid column / row: the two neighbouring field zones along that axis and the weight of
     /// the second (zone interpolation is separable)
     zone_cols: Vec<(usize, usize, f64)>,
@@ -251,38 +251,6 @@ impl Prepared {
                 QuantPlane::new(&v)
             })
             .collect();
-        // The Gram matrices come from the quantized basis the kernel actually sums against.
-        let mut b64: Vec<Vec<f64>> =
-            planes.iter().map(|p| (0..w * h).map(|i| p.value(i)).collect()).collect();
-        if has_moments(cfg.basis) {
-            let xs: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i % w, w)).collect();
-            let ys: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i / w, h)).collect();
-            b64.push(xs);
-            b64.push(ys);
-        }
-        let p = unknowns(cfg.basis);
-        debug_assert_eq!(b64.len(), p);
-        let mut gram_planes: Vec<Vec<f64>> = Vec::new();
-        for i in 0..p {
-            for j in 0..=i {
-                gram_planes.push(b64[i].iter().zip(&b64[j]).map(|(x, y)| x * y).collect());
-            }
-        }
-        let refs: Vec<&[f64]> = gram_planes.iter().map(|v| v.as_slice()).collect();
-        let mut sums = vec![0.0; grid.cells() * refs.len()];
-        box_sums(&refs, &grid, &mut sums);
-        let m = packed_len(p);
-        let cols = grid.cols();
-        let mut ginv = vec![f64::NAN; grid.rows() * inverse_row_len(cols, m)];
-        for cell in 0..grid.cells() {
-            let g = &sums[cell * m..][..m];
-            let (i, j) = (cell % cols, cell / cols);
-            if let Some(inv) = invert_symmetric(g, p) {
-                for (k, v) in inv.iter().enumerate() {
-                    ginv[inverse_index(cols, m, i, j, k)] = *v;
-                }
-            }
-        }
         let mut inside = Vec::with_capacity(grid.cells());
         for j in 0..grid.rows() {
             for i in 0..grid.cols() {
@@ -319,12 +287,54 @@ impl Prepared {
             grid,
             basis: cfg.basis,
             planes,
-            ginv,
+            ginv: std::sync::OnceLock::new(),
             zone_cols,
             zone_rows,
             zones_x: pc.zones_x,
             curves,
         }
+    }
+
+    /// The packed Gram inverses of every cell, built on first use: multi-shot sets use only the
+    /// basis planes, and building the inverses (a box sum of 15 product planes and an inversion
+    /// per cell) was most of the cold-start time of a multi-shot cycle.
+    fn inverses(&self) -> &[f64] {
+        self.ginv.get_or_init(|| {
+            let (w, h, grid) = (self.grid.width, self.grid.height, self.grid);
+            // The Gram matrices come from the quantized basis the kernel actually sums against.
+            let mut b64: Vec<Vec<f64>> =
+                self.planes.iter().map(|p| (0..w * h).map(|i| p.value(i)).collect()).collect();
+            if has_moments(self.basis) {
+                let xs: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i % w, w)).collect();
+                let ys: Vec<f64> = (0..w * h).map(|i| b64[0][i] * centred(i / w, h)).collect();
+                b64.push(xs);
+                b64.push(ys);
+            }
+            let p = unknowns(self.basis);
+            debug_assert_eq!(b64.len(), p);
+            let mut gram_planes: Vec<Vec<f64>> = Vec::new();
+            for i in 0..p {
+                for j in 0..=i {
+                    gram_planes.push(b64[i].iter().zip(&b64[j]).map(|(x, y)| x * y).collect());
+                }
+            }
+            let refs: Vec<&[f64]> = gram_planes.iter().map(|v| v.as_slice()).collect();
+            let mut sums = vec![0.0; grid.cells() * refs.len()];
+            box_sums(&refs, &grid, &mut sums);
+            let m = packed_len(p);
+            let cols = grid.cols();
+            let mut ginv = vec![f64::NAN; grid.rows() * inverse_row_len(cols, m)];
+            for cell in 0..grid.cells() {
+                let g = &sums[cell * m..][..m];
+                let (i, j) = (cell % cols, cell / cols);
+                if let Some(inv) = invert_symmetric(g, p) {
+                    for (k, v) in inv.iter().enumerate() {
+                        ginv[inverse_index(cols, m, i, j, k)] = *v;
+                    }
+                }
+            }
+            ginv
+        })
     }
 
     /// Field-zone interpolation weights of a cell, as [`zone_weights`] gives them.
@@ -364,7 +374,7 @@ impl Prepared {
         let cols = self.grid.cols();
         let k = WindowConsts::new(self.grid.window * self.grid.window);
         let m = packed_len(unknowns(self.basis));
-        let ginv = &self.ginv[j * inverse_row_len(cols, m)..][..inverse_row_len(cols, m)];
+        let ginv = &self.inverses()[j * inverse_row_len(cols, m)..][..inverse_row_len(cols, m)];
         let model = match self.basis {
             FitBasis::Auto => RowModel::Auto { ginv, chi2: gradient_chi2 },
             b => RowModel::Single { unknowns: unknowns(b), ginv },
