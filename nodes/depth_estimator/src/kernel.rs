@@ -142,36 +142,10 @@ impl<T: Accum> Prefix<T> {
         }
     }
 
-    /// Read NIR row `v` of `raw` (into `row`, and as `row_t`) and add it.
-    #[allow(clippy::too_many_arguments)]
-    fn add_row(
-        &mut self,
-        raw: &RawMosaic,
-        basis: &KernelBasis,
-        v: usize,
-        row: &mut [u16],
-        row_t: &mut [T],
-        y_hat: T,
-        max: u16,
-    ) {
-        return_if_avx2!(self.add_row_avx2(raw, basis, v, row, row_t, y_hat, max));
-        self.add_row_any(raw, basis, v, row, row_t, y_hat, max);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    fn add_row_avx2(
-        &mut self,
-        raw: &RawMosaic,
-        basis: &KernelBasis,
-        v: usize,
-        row: &mut [u16],
-        row_t: &mut [T],
-        y_hat: T,
-        max: u16,
-    ) {
-        self.add_row_any(raw, basis, v, row, row_t, y_hat, max);
+    avx2_twin! {
+        /// Read NIR row `v` of `raw` (into `row`, and as `row_t`) and add it.
+        fn add_row, add_row_avx2 => add_row_any(&mut self, raw: &RawMosaic, basis: &KernelBasis, v: usize,
+            row: &mut [u16], row_t: &mut [T], y_hat: T, max: u16)
     }
 
     #[inline(always)]
@@ -217,16 +191,9 @@ impl<T: Accum> Prefix<T> {
         }
     }
 
-    /// The prefix sums now, into `snap`.
-    fn snapshot_into(&self, snap: &mut Snapshot) {
-        return_if_avx2!(self.snapshot_into_avx2(snap));
-        self.snapshot_into_any(snap);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn snapshot_into_avx2(&self, snap: &mut Snapshot) {
-        self.snapshot_into_any(snap);
+    avx2_twin! {
+        /// The prefix sums now, into `snap`.
+        fn snapshot_into, snapshot_into_avx2 => snapshot_into_any(&self, snap: &mut Snapshot)
     }
 
     #[inline(always)]
@@ -344,16 +311,10 @@ pub fn window_sums_rows<T: Accum>(
 }
 
 impl<T: Accum> Prefix<T> {
-    /// Column sums of the rows from the snapshot `start` to now, into `out`.
-    fn columns_since(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
-        return_if_avx2!(self.columns_since_avx2(start, basis, x_hat, out));
-        self.columns_since_any(start, basis, x_hat, out);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn columns_since_avx2(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
-        self.columns_since_any(start, basis, x_hat, out);
+    avx2_twin! {
+        /// Column sums of the rows from the snapshot `start` to now, into `out`.
+        fn columns_since, columns_since_avx2 => columns_since_any(&self, start: &Snapshot,
+            basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>)
     }
 
     #[inline(always)]

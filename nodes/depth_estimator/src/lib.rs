@@ -8,16 +8,53 @@
 // `!(x >= lo)` is deliberate throughout: a NaN must fail every range and rejection test.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-/// `return $avx2` (a call of a `#[target_feature(enable = "avx2")]` copy of a hot loop) when the
-/// CPU has AVX2; otherwise fall through to the caller's baseline code. The copies compile the
-/// same Rust, so the operations and their order are the same: results are identical.
-macro_rules! return_if_avx2 {
-    ($avx2:expr) => {
+/// Declare `$name` and its AVX2 copy `$avx2`, both running the `#[inline(always)]` body `$any`
+/// with the signature given once: `$name` calls the AVX2 copy when the CPU has AVX2, the
+/// baseline one otherwise. Both compile the same Rust, so the operations and their order are
+/// the same and so are the results.
+macro_rules! avx2_twin {
+    (@call $avx2:expr, $any:expr) => {{
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2, checked just above; nothing else is required.
             #[allow(unsafe_code)]
             return unsafe { $avx2 };
+        }
+        $any
+    }};
+    ($(#[$m:meta])* $vis:vis fn $name:ident, $avx2:ident => $any:ident(&mut self $(, $a:ident: $t:ty)*)) => {
+        $(#[$m])*
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name(&mut self $(, $a: $t)*) {
+            avx2_twin!(@call self.$avx2($($a),*), self.$any($($a),*))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
+        fn $avx2(&mut self $(, $a: $t)*) {
+            self.$any($($a),*)
+        }
+    };
+    ($(#[$m:meta])* $vis:vis fn $name:ident, $avx2:ident => $any:ident(&self $(, $a:ident: $t:ty)*)) => {
+        $(#[$m])*
+        $vis fn $name(&self $(, $a: $t)*) {
+            avx2_twin!(@call self.$avx2($($a),*), self.$any($($a),*))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx2(&self $(, $a: $t)*) {
+            self.$any($($a),*)
+        }
+    };
+    ($(#[$m:meta])* $vis:vis fn $name:ident, $avx2:ident => $any:ident($($a:ident: $t:ty),*)) => {
+        $(#[$m])*
+        $vis fn $name($($a: $t),*) {
+            avx2_twin!(@call $avx2($($a),*), $any($($a),*))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx2($($a: $t),*) {
+            $any($($a),*)
         }
     };
 }

@@ -123,7 +123,8 @@ pub(crate) struct RowFits {
     saturated: Vec<f64>,
     mean: Vec<f64>,
     residual_var: Vec<f64>,
-    /// scratch: the chosen solutions
+    /// scratch: the variance of one sample at each window's mean, and the chosen solutions
+    var_i: Vec<f64>,
     chosen: RowSolve,
 }
 
@@ -318,32 +319,12 @@ pub(crate) enum RowModel<'a> {
     Auto { ginv: &'a [f64], chi2: f64 },
 }
 
-/// The fits of every cell of one output row from its planar window sums (`m` channels: the
-/// unknowns, then Σ I, Σ I², saturated count). Same values as the scalar `Solve` cell by cell.
-pub(crate) fn fit_row(
-    model: RowModel,
-    sums: &[f64],
-    cols: usize,
-    k: &WindowConsts,
-    noise: &NoiseModel,
-    out: &mut RowFits,
-) {
-    return_if_avx2!(fit_row_avx2(model, sums, cols, k, noise, out));
-    fit_row_any(model, sums, cols, k, noise, out);
-}
-
-/// [`fit_row`] compiled for AVX2 (four f64 lanes per instruction instead of two).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn fit_row_avx2(
-    model: RowModel,
-    sums: &[f64],
-    cols: usize,
-    k: &WindowConsts,
-    noise: &NoiseModel,
-    out: &mut RowFits,
-) {
-    fit_row_any(model, sums, cols, k, noise, out);
+avx2_twin! {
+    /// The fits of every cell of one output row from its planar window sums (`m` channels: the
+    /// unknowns, then Σ I, Σ I², saturated count). Same values as the scalar `Solve` cell by
+    /// cell. (The AVX2 copy works four f64 lanes per instruction instead of two.)
+    pub(crate) fn fit_row, fit_row_avx2 => fit_row_any(model: RowModel, sums: &[f64], cols: usize,
+        k: &WindowConsts, noise: &NoiseModel, out: &mut RowFits)
 }
 
 #[inline(always)]
@@ -367,9 +348,9 @@ fn fit_row_any(
     out.resize(cols);
     out.mean.iter_mut().zip(sum_i).for_each(|(m, &s)| *m = s * k.inv_n);
     out.saturated.iter_mut().zip(sat).for_each(|(m, &s)| *m = s * k.inv_n);
-    // variance of one sample at the window mean (reused by every field below)
-    let mut var_i = std::mem::take(&mut out.residual_ratio);
-    var_i.iter_mut().zip(&out.mean).for_each(|(v, &m)| *v = noise.variance(m));
+    out.var_i.resize(cols, 0.0);
+    out.var_i.iter_mut().zip(&out.mean).for_each(|(v, &m)| *v = noise.variance(m));
+    let var_i = &out.var_i;
     let chosen = match model {
         RowModel::Single { unknowns: 3, ginv } => {
             solve_row::<3>(ginv, sums, cols, k.inv_dof3, &mut out.chosen);
@@ -380,12 +361,12 @@ fn fit_row_any(
             &out.chosen
         }
         RowModel::Auto { ginv, chi2 } => {
-            solve_auto_row(ginv, sums, cols, k, &var_i, chi2, &mut out.chosen);
+            solve_auto_row(ginv, sums, cols, k, var_i, chi2, &mut out.chosen);
             &out.chosen
         }
     };
     for at in (0..cols).step_by(LANES) {
-        let v = load(&var_i, at);
+        let v = load(var_i, at);
         let (fitted, inv_dof, s_ii) = (load(&chosen.fitted, at), load(&chosen.inv_dof, at), load(s_ii, at));
         let (ax, ay) = (load(&chosen.beta1, at), load(&chosen.beta2, at));
         let (g11, g22, g12) = (load(&chosen.g11, at), load(&chosen.g22, at), load(&chosen.g12, at));
@@ -409,10 +390,8 @@ fn fit_row_any(
         store(&mut out.var_sum, at, var_sum);
         store(&mut out.var_q, at, var_q);
         store(&mut out.residual_var, at, residual_var);
-        // var_i is consumed chunk by chunk: residual_ratio takes its buffer back
-        store(&mut var_i, at, ratio);
+        store(&mut out.residual_ratio, at, ratio);
     }
-    out.residual_ratio = var_i;
 }
 
 #[cfg(test)]

@@ -252,14 +252,19 @@ fn degenerate_frames_give_no_depth() {
     }
 }
 
+/// One settled frame of the stepped scene in the middle sub-range (the frame the agreement
+/// tests compare configurations on).
+fn stepped_middle_frame() -> coax_msgs::coax_msgs::RawFrame {
+    let sensor = support::sensor();
+    let mut sim = Simulator::new(sensor.clone(), support::scene("stepped.toml"), 8).unwrap();
+    settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1)
+}
+
 /// f32 and f64 accumulators agree (fixed basis: `Auto` may legitimately pick a different model
 /// when its χ² statistic sits at the threshold).
 #[test]
 fn f32_and_f64_agree() {
-    let sensor = support::sensor();
-    let mut sim = Simulator::new(sensor.clone(), support::scene("stepped.toml"), 8).unwrap();
-    let frame = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
-    let basis = FitBasis::KnownPhase;
+    let (frame, basis) = (stepped_middle_frame(), FitBasis::KnownPhase);
     let mut a = estimator(EstimatorConfig { precision: Precision::F32, basis, ..Default::default() });
     let mut b = estimator(EstimatorConfig { precision: Precision::F64, basis, ..Default::default() });
     let (ra, rb) = (a.estimate(&frame).unwrap(), b.estimate(&frame).unwrap());
@@ -355,10 +360,7 @@ fn bad_config_names_the_field() {
 /// fixed because `Auto` may flip its model choice on a statistic that sits at the threshold).
 #[test]
 fn threads_give_the_single_thread_result() {
-    let sensor = support::sensor();
-    let mut sim = Simulator::new(sensor.clone(), support::scene("stepped.toml"), 8).unwrap();
-    let frame = settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1);
-    let basis = FitBasis::KnownPhase;
+    let (frame, basis) = (stepped_middle_frame(), FitBasis::KnownPhase);
     let one = estimator(EstimatorConfig { basis, ..Default::default() }).estimate(&frame).unwrap();
     let three =
         estimator(EstimatorConfig { basis, threads: 3, ..Default::default() }).estimate(&frame).unwrap();
