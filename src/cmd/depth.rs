@@ -17,7 +17,6 @@ use coax_depth::{
 use coax_merge::{MergerConfig, PinholeModel};
 use coax_msgs::coax_msgs::{CalibrationTarget, RawFrame};
 use coax_msgs::{RosMessage, decode, topics};
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -417,7 +416,7 @@ pub fn depth(a: DepthArgs) -> Result<()> {
     out.finish()?;
     if let (Some(dir), Some(c)) = (&a.preview, &last) {
         let p = dir.join("last_cloud.ply");
-        write_ply(&p, c, &model)?;
+        crate::cmd::run::write_ply(&p, &c.points(&model))?;
     }
     if cycles == 0 {
         bail!("no cycle produced depth ({frames} frames read, {bad} undecodable)");
@@ -520,33 +519,4 @@ fn write_depth_png(path: &Path, c: &CycleOutput) -> Result<()> {
         }
     }
     img.save(path).with_context(|| format!("cannot write {}", path.display()))
-}
-
-fn write_ply(path: &Path, c: &CycleOutput, model: &PinholeModel) -> Result<()> {
-    let (w, h) = (c.width(), c.height());
-    let depth = c.fused.depth_image();
-    let mut pts = Vec::new();
-    for v in 0..h {
-        for u in 0..w {
-            let z = depth[v * w + u];
-            if z.is_finite() {
-                let x = ((u as f64 + 0.5 - model.cx_px) / model.fx_px) as f32 * z;
-                let y = ((v as f64 + 0.5 - model.cy_px) / model.fy_px) as f32 * z;
-                let i = (v * w + u) * 3;
-                pts.push((x, y, z, c.rgb[i], c.rgb[i + 1], c.rgb[i + 2]));
-            }
-        }
-    }
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
-    );
-    write!(
-        f,
-        "ply\nformat ascii 1.0\ncomment coax merged cloud, coax_optical_frame (z forward, x right, y down), metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
-        pts.len()
-    )?;
-    for (x, y, z, r, g, b) in pts {
-        writeln!(f, "{x:.5} {y:.5} {z:.5} {r} {g} {b}")?;
-    }
-    Ok(())
 }

@@ -171,10 +171,11 @@ struct Accuracy {
     wrong5: f64,
 }
 
-fn accuracy(c: &CycleOutput, truth: &[f32]) -> Accuracy {
+/// Accuracy of a merged depth image (NIR resolution) against the simulator's truth.
+fn accuracy(depth: &[f32], truth: &[f32]) -> Accuracy {
     let mut rel = Vec::new();
     let mut considered = 0usize;
-    for (z, t) in c.fused.depth_image().iter().zip(truth) {
+    for (z, t) in depth.iter().zip(truth) {
         if !t.is_finite() {
             continue;
         }
@@ -184,11 +185,10 @@ fn accuracy(c: &CycleOutput, truth: &[f32]) -> Accuracy {
         }
     }
     let wrong = rel.iter().filter(|r| **r > 0.05).count();
-    let mut sorted = rel.clone();
-    sorted.sort_by(f32::total_cmp);
+    rel.sort_by(f32::total_cmp);
     Accuracy {
         valid: rel.len() as f64 / considered.max(1) as f64,
-        median_rel: sorted.get(sorted.len() / 2).copied().map_or(f64::NAN, f64::from),
+        median_rel: rel.get(rel.len() / 2).copied().map_or(f64::NAN, f64::from),
         wrong5: wrong as f64 / considered.max(1) as f64,
     }
 }
@@ -231,10 +231,11 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut last: Option<CycleOutput> = None;
     let mut emit = |c: CycleOutput, sim: &mut Simulator, time_s: f64| -> Result<()> {
         let truth = sim.truth_depth_m(time_s);
-        let acc = accuracy(&c, &truth);
+        let depth = c.fused.depth_image();
+        let acc = accuracy(&depth, &truth);
         bag.write_cycle(&c, &model)?;
         let png = a.out.join(format!("depth_{n_cycle:02}.png"));
-        depth_colormap(&c.fused.depth_image(), c.width(), c.height(), (0.3, 2.2))
+        depth_colormap(&depth, c.width(), c.height(), (0.3, 2.2))
             .save(&png)
             .with_context(|| format!("cannot write {}", png.display()))?;
         let ms = c.estimate_time.as_secs_f64() * 1e3 / c.frames_estimated.max(1) as f64;
@@ -296,7 +297,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(c) = &last {
         let cloud = c.points(&model);
         let ply = a.out.join("points.ply");
-        write_ply_from_cloud(&ply, &cloud)?;
+        write_ply(&ply, &cloud)?;
     }
     if let Some(p) = pubs {
         rt.block_on(p.node.close())?;
@@ -310,7 +311,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_ply_from_cloud(path: &Path, c: &PointCloud2) -> Result<()> {
+/// ASCII PLY of the points of an organized cloud that have depth (x, y, z, rgb).
+pub(crate) fn write_ply(path: &Path, c: &PointCloud2) -> Result<()> {
     use std::io::Write as _;
     let f32_at = |p: &[u8], o: usize| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]);
     let pts: Vec<&[u8]> =
