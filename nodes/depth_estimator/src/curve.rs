@@ -162,6 +162,12 @@ impl Curve {
         if !(q >= self.q_min && q <= self.q_max) {
             return None;
         }
+        Some(self.eval_piece(q))
+    }
+
+    /// The cubic of the knot interval holding `q` at `q` (the end intervals' cubics continued
+    /// beyond the knots).
+    fn eval_piece(&self, q: f64) -> (f64, f64, f64) {
         let n = self.q_knots.len();
         let i = match self.q_knots.partition_point(|&k| k <= q) {
             0 => 0,
@@ -185,7 +191,7 @@ impl Curve {
             + (3.0 * t2 - 2.0 * t) * m1)
             / h;
         let c = self.contrast_knots[i] * (1.0 - t) + self.contrast_knots[i + 1] * t;
-        Some((v, dv, c))
+        (v, dv, c)
     }
 
     /// Like [`Curve::eval`], but only when the whole interval `q ± margin` is usable: an estimate
@@ -206,77 +212,106 @@ impl Curve {
     }
 }
 
-/// A [`Curve`] prepared for per-cell evaluation: the knot interval comes from a uniform lookup
-/// table instead of a binary search, and each interval's Hermite cubic is stored as polynomial
-/// coefficients. Same values as [`Curve::eval`] to rounding.
+/// The curves of all field zones of a sub-range resampled on one uniform q grid, for per-cell
+/// evaluation: a cell finds its grid interval once (no search) for the four zones it blends, and
+/// blends their polynomial coefficients before evaluating one cubic.
+///
+/// Each zone's curve is re-expanded per grid interval as the cubic Hermite of its values and
+/// slopes at the interval ends. Within one knot interval of the original PCHIP that is the same
+/// cubic (exact to rounding); only the grid intervals that hold a knot differ, by O(h²·Δv″),
+/// ~1e-6 D at the ≤ 1/512 grid step (tested against [`Curve::eval`]). The coefficients are
+/// stored as f32 (1e-7 relative, against a vergence noise of ~1e-3): one 32-byte row per zone
+/// and interval.
 #[derive(Debug, Clone, PartialEq)]
-pub struct FastCurve {
-    q_min: f64,
-    q_max: f64,
-    q_knots: Vec<f64>,
-    /// per interval: V(t) = c0 + c1·t + c2·t² + c3·t³ with t = q − q_k, and contrast c4 + c5·t
-    coeffs: Vec<[f64; 6]>,
-    /// first knot and inverse bin width of `lut`
-    lut_origin: f64,
-    lut_scale: f64,
-    /// interval holding the start of each bin
-    lut: Vec<u16>,
+pub struct ZoneCurves {
+    q_origin: f64,
+    dq: f64,
+    inv_dq: f64,
+    intervals: usize,
+    /// usable q interval per zone; `[∞, −∞]` for a zone without a curve (never inside)
+    bounds: Vec<[f64; 2]>,
+    /// per zone and interval: V = c0 + c1·t + c2·t² + c3·t³ and contrast c4 + c5·t, with t the
+    /// offset of q from the interval start (two lanes of padding)
+    coeffs: Vec<[f32; 8]>,
 }
 
-impl FastCurve {
-    /// Prepare `c` (bins: 4 per knot interval, so the lookup lands on or just before the
-    /// right interval).
-    pub fn new(c: &Curve) -> Self {
-        let n = c.q_knots.len();
-        let coeffs: Vec<[f64; 6]> = (0..n.saturating_sub(1))
-            .map(|i| {
-                let h = c.q_knots[i + 1] - c.q_knots[i];
-                let (y0, y1) = (c.v_knots[i], c.v_knots[i + 1]);
-                let (m0, m1) = (c.slopes[i], c.slopes[i + 1]);
+/// The weighted sums over the zones of a cell whose usable interval holds q: vergence, slope
+/// dV/dq and expected contrast, each Σ w·value, and Σ w.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ZoneBlend {
+    /// Σ w·V, diopters
+    pub vergence: f64,
+    /// Σ w·dV/dq
+    pub slope: f64,
+    /// Σ w·expected contrast
+    pub contrast: f64,
+    /// Σ w of the zones that hold q
+    pub weight: f64,
+}
+
+impl ZoneCurves {
+    /// Largest grid step in q.
+    pub const MAX_STEP_Q: f64 = 1.0 / 512.0;
+
+    /// Resample `curves` (one per field zone, `None` where a zone has none).
+    pub fn new(curves: &[Option<Curve>]) -> Self {
+        let present = || curves.iter().flatten();
+        let lo = present().map(|c| c.q_min).fold(f64::INFINITY, f64::min);
+        let hi = present().map(|c| c.q_max).fold(f64::NEG_INFINITY, f64::max);
+        let (q_origin, span) = if hi > lo { (lo, hi - lo) } else { (0.0, 1.0) };
+        let intervals = ((span / Self::MAX_STEP_Q).ceil() as usize).max(1);
+        let dq = span / intervals as f64;
+        let grid = |k: usize| q_origin + k as f64 * dq;
+        let mut coeffs = vec![[0.0f32; 8]; curves.len() * intervals];
+        for (z, c) in curves.iter().enumerate() {
+            let Some(c) = c else { continue };
+            let mut end = c.eval_piece(grid(0));
+            for k in 0..intervals {
+                let (y0, m0, k0) = end;
+                end = c.eval_piece(grid(k + 1));
+                let (y1, m1, k1) = end;
+                let h = grid(k + 1) - grid(k);
                 let d = (y1 - y0) / h;
                 let c2 = (3.0 * d - 2.0 * m0 - m1) / h;
                 let c3 = (m0 + m1 - 2.0 * d) / (h * h);
-                let k0 = c.contrast_knots[i];
-                [y0, m0, c2, c3, k0, (c.contrast_knots[i + 1] - k0) / h]
-            })
-            .collect();
-        let (lo, hi) = (c.q_knots[0], c.q_knots[n - 1]);
-        let bins = (4 * n).max(1);
-        let lut_scale = if hi > lo { bins as f64 / (hi - lo) } else { 0.0 };
-        let lut = (0..=bins)
-            .map(|b| {
-                let q = lo + b as f64 / lut_scale.max(f64::MIN_POSITIVE);
-                let p = c.q_knots.partition_point(|&k| k <= q);
-                p.saturating_sub(1).min(n.saturating_sub(2)) as u16
-            })
-            .collect();
-        Self {
-            q_min: c.q_min,
-            q_max: c.q_max,
-            q_knots: c.q_knots.clone(),
-            coeffs,
-            lut_origin: lo,
-            lut_scale,
-            lut,
+                let row = [y0, m0, c2, c3, k0, (k1 - k0) / h, 0.0, 0.0];
+                coeffs[z * intervals + k] = row.map(|v| v as f32);
+            }
         }
+        let bounds = curves
+            .iter()
+            .map(|c| c.as_ref().map_or([f64::INFINITY, f64::NEG_INFINITY], |c| [c.q_min, c.q_max]))
+            .collect();
+        Self { q_origin, dq, inv_dq: 1.0 / dq, intervals, bounds, coeffs }
     }
 
-    /// Like [`Curve::eval_inside`].
+    /// Blend the zones `(zone, weight)` at `q`, counting only zones whose usable interval holds
+    /// all of `q ± margin` (see [`Curve::eval_inside`]). A NaN q or margin holds in none.
     #[inline]
-    pub fn eval_inside(&self, q: f64, margin: f64) -> Option<(f64, f64, f64)> {
-        if !(q - margin >= self.q_min && q + margin <= self.q_max) {
-            return None;
+    pub fn blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> ZoneBlend {
+        // saturating casts: q below the grid (or NaN) lands in interval 0, above in the last;
+        // such a q is inside no zone, so the interval's coefficients get weight 0
+        let k = (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1);
+        let t = q - (self.q_origin + k as f64 * self.dq);
+        let (lo, hi) = (q - margin, q + margin);
+        let mut acc = [0.0f64; 6];
+        let mut weight = 0.0;
+        for &(z, w) in zones {
+            let [q_min, q_max] = self.bounds[z];
+            let w = if lo >= q_min && hi <= q_max { w } else { 0.0 };
+            let c = &self.coeffs[z * self.intervals + k];
+            for (a, &c) in acc.iter_mut().zip(c) {
+                *a += w * f64::from(c);
+            }
+            weight += w;
         }
-        let bin = (((q - self.lut_origin) * self.lut_scale) as usize).min(self.lut.len() - 1);
-        let mut i = usize::from(self.lut[bin]);
-        while i + 1 < self.coeffs.len() && q >= self.q_knots[i + 1] {
-            i += 1;
+        let [c0, c1, c2, c3, k0, k1] = acc;
+        ZoneBlend {
+            vergence: ((c3 * t + c2) * t + c1) * t + c0,
+            slope: (3.0 * c3 * t + 2.0 * c2) * t + c1,
+            contrast: k0 + k1 * t,
+            weight,
         }
-        let [c0, c1, c2, c3, k0, k1] = self.coeffs[i];
-        let t = q - self.q_knots[i];
-        let v = ((c3 * t + c2) * t + c1) * t + c0;
-        let dv = (3.0 * c3 * t + 2.0 * c2) * t + c1;
-        Some((v, dv, k0 + k1 * t))
     }
 }
 
@@ -313,34 +348,84 @@ pub fn pchip_slopes(x: &[f64], y: &[f64]) -> Vec<f64> {
 }
 
 #[cfg(test)]
-mod fast_tests {
+mod zone_tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use proptest::prelude::*;
 
-    proptest! {
-        #[test]
-        fn fast_curve_matches_curve(steps in prop::collection::vec(0.01f64..0.3, 3..25), q in -1.5f64..1.5, seed in 0u64..1000) {
-            let mut qs = vec![-0.9];
-            for s in &steps { let l = *qs.last().unwrap(); qs.push(l + s); }
-            let v: Vec<f64> = qs.iter().enumerate().map(|(i, &x)| 1.0 + x + 0.1 * (x * 3.0 + seed as f64).sin() * (i as f64 * 0.1)).collect();
-            let v = isotonic_increasing(&v, &vec![1.0; v.len()]);
-            let mut vs = v.clone();
-            for i in 1..vs.len() { if vs[i] <= vs[i - 1] { vs[i] = vs[i - 1] + 1e-3; } }
-            let slopes = pchip_slopes(&qs, &vs);
-            let contrast: Vec<f64> = qs.iter().map(|x| 0.3 + 0.1 * x).collect();
-            let c = Curve { q_min: qs[0] + 0.01, q_max: qs[qs.len() - 1] - 0.01, q_knots: qs, v_knots: vs, slopes, contrast_knots: contrast };
-            let f = FastCurve::new(&c);
-            match (c.eval_inside(q, 0.0), f.eval_inside(q, 0.0)) {
-                (None, None) => {}
-                (Some(a), Some(b)) => {
-                    prop_assert!((a.0 - b.0).abs() <= 1e-9 * a.0.abs().max(1.0), "{:?} {:?}", a, b);
-                    prop_assert!((a.1 - b.1).abs() <= 1e-7 * a.1.abs().max(1.0), "{:?} {:?}", a, b);
-                    prop_assert!((a.2 - b.2).abs() <= 1e-9, "{:?} {:?}", a, b);
-                }
-                (a, b) => prop_assert!(false, "{:?} vs {:?}", a, b),
+    fn curve(steps: &[f64], seed: u64, q0: f64) -> Curve {
+        let mut qs = vec![q0];
+        for s in steps {
+            let l = *qs.last().unwrap();
+            qs.push(l + s);
+        }
+        let v: Vec<f64> = qs
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| 1.0 + x + 0.1 * (x * 3.0 + seed as f64).sin() * (i as f64 * 0.1))
+            .collect();
+        let mut vs = isotonic_increasing(&v, &vec![1.0; v.len()]);
+        for i in 1..vs.len() {
+            if vs[i] <= vs[i - 1] {
+                vs[i] = vs[i - 1] + 1e-3;
             }
         }
+        let slopes = pchip_slopes(&qs, &vs);
+        let contrast: Vec<f64> = qs.iter().map(|x| 0.3 + 0.1 * x).collect();
+        Curve {
+            q_min: qs[0] + 0.01,
+            q_max: qs[qs.len() - 1] - 0.01,
+            q_knots: qs,
+            v_knots: vs,
+            slopes,
+            contrast_knots: contrast,
+        }
+    }
+
+    proptest! {
+        /// The blend of four zones equals the weighted sum of the zones' own [`Curve`]s, over the
+        /// zones that hold q: the resampling error bound of [`ZoneCurves`], and no zone counted
+        /// that should not be.
+        #[test]
+        fn zone_blend_matches_curves(
+            steps in prop::collection::vec(prop::collection::vec(0.002f64..0.3, 3..25), 4),
+            q in -1.5f64..1.5, margin in 0.0f64..0.05, seed in 0u64..1000,
+            weights in prop::array::uniform4(0.0f64..1.0), missing in 0usize..6,
+        ) {
+            let mut curves: Vec<Option<Curve>> =
+                steps.iter().enumerate().map(|(z, s)| Some(curve(s, seed + z as u64, -0.9 + 0.05 * z as f64))).collect();
+            if missing < 4 {
+                curves[missing] = None;
+            }
+            let zc = ZoneCurves::new(&curves);
+            let zones: [(usize, f64); 4] = std::array::from_fn(|z| (z, weights[z]));
+            let b = zc.blend(q, margin, &zones);
+            let (mut v, mut dv, mut c, mut w) = (0.0, 0.0, 0.0, 0.0);
+            for (z, cv) in curves.iter().enumerate() {
+                if let Some((vz, dz, cz)) = cv.as_ref().and_then(|cv| cv.eval_inside(q, margin)) {
+                    v += weights[z] * vz;
+                    dv += weights[z] * dz;
+                    c += weights[z] * cz;
+                    w += weights[z];
+                }
+            }
+            prop_assert!((b.weight - w).abs() <= 1e-12, "{:?} vs weight {}", b, w);
+            // f32 coefficients (≤ 4 × 1e-7 of V ≲ 5) plus the Hermite error of intervals holding a knot
+            prop_assert!((b.vergence - v).abs() <= 2e-5, "{:?} vs {}", b, v);
+            prop_assert!((b.slope - dv).abs() <= 2e-3 * dv.abs().max(1.0), "{:?} vs {}", b, dv);
+            prop_assert!((b.contrast - c).abs() <= 1e-4, "{:?} vs {}", b, c);
+        }
+    }
+
+    #[test]
+    fn zone_without_curves_blend_to_nothing() {
+        let zc = ZoneCurves::new(&[None, None]);
+        let b = zc.blend(0.1, 0.0, &[(0, 0.5), (1, 0.5), (0, 0.0), (1, 0.0)]);
+        assert_eq!(b.weight, 0.0);
+        let c = curve(&[0.1; 10], 3, -0.5);
+        let zc = ZoneCurves::new(&[Some(c), None]);
+        assert_eq!(zc.blend(f64::NAN, 0.0, &[(0, 1.0), (1, 0.0), (0, 0.0), (1, 0.0)]).weight, 0.0);
+        assert_eq!(zc.blend(0.0, f64::NAN, &[(0, 1.0), (1, 0.0), (0, 0.0), (1, 0.0)]).weight, 0.0);
     }
 }
 

@@ -7,7 +7,7 @@
 //! inverse precomputed from the calibrated phase maps.
 
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
-use crate::curve::FastCurve;
+use crate::curve::ZoneCurves;
 use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
@@ -202,7 +202,7 @@ struct Prepared {
     /// zone columns of the calibration
     zones_x: usize,
     /// the calibration curves per field zone, prepared for fast evaluation
-    curves: Vec<Option<FastCurve>>,
+    curves: ZoneCurves,
     /// the cell's window lies inside the projected field
     inside: Vec<bool>,
 }
@@ -281,7 +281,7 @@ impl Prepared {
                 )
             })
             .collect();
-        let curves = pc.curves.iter().map(|c| c.as_ref().map(FastCurve::new)).collect();
+        let curves = ZoneCurves::new(&pc.curves);
         Self {
             inside,
             grid,
@@ -990,7 +990,7 @@ impl Estimator {
     fn judge(
         &self,
         f: &CellFit,
-        curves: &[Option<FastCurve>],
+        curves: &ZoneCurves,
         zones: &[(usize, f64); 4],
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
@@ -1002,18 +1002,8 @@ impl Estimator {
         let sum = f.a_x + f.a_y;
         let q = (f.a_x - f.a_y) / sum;
         let margin = c.interval_sigma * f.var_q.max(0.0).sqrt();
-        let (mut v, mut dv, mut cexp, mut wsum) = (0.0, 0.0, 0.0, 0.0);
-        for &(z, wt) in zones {
-            if wt <= 0.0 {
-                continue;
-            }
-            if let Some((vz, dvz, cz)) = curves[z].as_ref().and_then(|cv| cv.eval_inside(q, margin)) {
-                v += wt * vz;
-                dv += wt * dvz;
-                cexp += wt * cz;
-                wsum += wt;
-            }
-        }
+        let blend = curves.blend(q, margin, zones);
+        let (v, dv, cexp, wsum) = (blend.vergence, blend.slope, blend.contrast, blend.weight);
         // At least half of the interpolation weight must come from zones whose calibrated
         // interval holds this q; otherwise the answer would be an extrapolation.
         if wsum < 0.5 {

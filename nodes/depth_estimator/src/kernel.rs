@@ -77,6 +77,7 @@ pub trait Accum:
     + Default
     + std::ops::AddAssign
     + std::ops::SubAssign
+    + std::ops::Sub<Output = Self>
     + std::ops::Mul<Output = Self>
     + From<u16>
     + From<i16>
@@ -261,7 +262,8 @@ pub fn window_sums_rows<T: Accum>(
     let mut snaps: std::collections::VecDeque<(usize, Snapshot)> = std::collections::VecDeque::new();
     let mut spare: Vec<Snapshot> = Vec::new();
     let zero = new_snapshot();
-    let mut columns = Columns { products: vec![vec![T::default(); w]; basis.unknowns()], ints: new_ints() };
+    let mut columns = Columns::new(w, basis.unknowns());
+    let mut differences = Columns::new(w, basis.unknowns());
     let mut scales = [1.0f64; MAX_CHANNELS];
     for (k, p) in basis.planes.iter().enumerate() {
         scales[k] = p.scale;
@@ -283,7 +285,7 @@ pub fn window_sums_rows<T: Accum>(
             let a = grid.y0(next_emit);
             let start = snaps.iter().find(|(r, _)| *r == a).map_or(&zero, |(_, s)| s);
             prefix.columns_since(start, basis, &x_hat, &mut columns);
-            slide_rows(&columns, &scales, grid, &mut out);
+            slide_rows(&columns, &mut differences, &scales, grid, &mut out);
             emit(next_emit, &out);
             next_emit += 1;
             if next_emit < rows_end {
@@ -347,20 +349,66 @@ impl<T: Accum> Prefix<T> {
     }
 }
 
+impl<T: Accum> Columns<T> {
+    fn new(w: usize, n_products: usize) -> Self {
+        Self {
+            products: vec![vec![T::default(); w]; n_products],
+            ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
+        }
+    }
+
+    avx2_twin! {
+        /// The differences `self[x + n] − self[x]` of every channel, into the first `w − n`
+        /// columns of `out`: what a window gains when it moves one column to the right.
+        fn differences_into, differences_into_avx2 => differences_into_any(&self, n: usize, out: &mut Columns<T>)
+    }
+
+    #[inline(always)]
+    fn differences_into_any(&self, n: usize, out: &mut Columns<T>) {
+        for (d, p) in out.products.iter_mut().zip(&self.products) {
+            d.iter_mut().zip(p.iter().zip(&p[n..])).for_each(|(d, (&a, &b))| *d = b - a);
+        }
+        let (e, o) = (&self.ints, &mut out.ints);
+        o.sum_i
+            .iter_mut()
+            .zip(e.sum_i.iter().zip(&e.sum_i[n..]))
+            .for_each(|(d, (a, b))| *d = b.wrapping_sub(*a));
+        o.sum_ii
+            .iter_mut()
+            .zip(e.sum_ii.iter().zip(&e.sum_ii[n..]))
+            .for_each(|(d, (a, b))| *d = b.wrapping_sub(*a));
+        o.saturated
+            .iter_mut()
+            .zip(e.saturated.iter().zip(&e.saturated[n..]))
+            .for_each(|(d, (a, b))| *d = b.wrapping_sub(*a));
+    }
+}
+
 /// Horizontal sliding window sums of one row of column sums into `out` (planar `m × cols`,
-/// product channels scaled to basis units). All channels advance in one loop: independent chains.
-fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &Grid, out: &mut [f64]) {
+/// product channels scaled to basis units). `diff` is scratch of the shape of `cols`.
+///
+/// The column differences are taken first, in one vectorized pass; a window then advances by
+/// the sum of the differences it steps over, added up apart from the running sums. So the only
+/// chain from one output column to the next is one addition per channel, not two per pixel.
+fn slide_rows<T: Accum>(
+    cols: &Columns<T>,
+    diff: &mut Columns<T>,
+    scales: &[f64; MAX_CHANNELS],
+    grid: &Grid,
+    out: &mut [f64],
+) {
+    cols.differences_into(grid.window, diff);
     // The channel count as a constant: the per-column loop over channels unrolls. At most
     // MAX_CHANNELS − 3 = 5 (checked by the caller); the bases use 3 and 5, tests any count.
     match cols.products.len() {
-        0 => slide_rows_n::<T, 0>(cols, scales, grid, out),
-        1 => slide_rows_n::<T, 1>(cols, scales, grid, out),
-        2 => slide_rows_n::<T, 2>(cols, scales, grid, out),
-        3 => slide_rows_n::<T, 3>(cols, scales, grid, out),
-        4 => slide_rows_n::<T, 4>(cols, scales, grid, out),
+        0 => slide_rows_n::<T, 0>(cols, diff, scales, grid, out),
+        1 => slide_rows_n::<T, 1>(cols, diff, scales, grid, out),
+        2 => slide_rows_n::<T, 2>(cols, diff, scales, grid, out),
+        3 => slide_rows_n::<T, 3>(cols, diff, scales, grid, out),
+        4 => slide_rows_n::<T, 4>(cols, diff, scales, grid, out),
         n => {
             assert_eq!(n, 5, "at most 5 product channels");
-            slide_rows_n::<T, 5>(cols, scales, grid, out)
+            slide_rows_n::<T, 5>(cols, diff, scales, grid, out)
         }
     }
 }
@@ -369,15 +417,18 @@ fn slide_rows<T: Accum>(cols: &Columns<T>, scales: &[f64; MAX_CHANNELS], grid: &
 #[allow(clippy::needless_range_loop)]
 fn slide_rows_n<T: Accum, const NP: usize>(
     cols: &Columns<T>,
+    diff: &Columns<T>,
     scales: &[f64; MAX_CHANNELS],
     grid: &Grid,
     out: &mut [f64],
 ) {
     let (n, w) = (grid.window, grid.width);
-    let np = NP;
     let p: [&[T]; NP] = std::array::from_fn(|c| &cols.products[c][..w]);
+    let d: [&[T]; NP] = std::array::from_fn(|c| &diff.products[c][..w - n]);
     let ints = &cols.ints;
     let (sum_i, sum_ii, saturated) = (&ints.sum_i[..w], &ints.sum_ii[..w], &ints.saturated[..w]);
+    let dints = &diff.ints;
+    let (d_i, d_ii, d_sat) = (&dints.sum_i[..w - n], &dints.sum_ii[..w - n], &dints.saturated[..w - n]);
     let mut s = [T::default(); NP];
     let (mut si, mut sii, mut ssat) = (0u32, 0u64, 0u32);
     let mut prev_x0: Option<usize> = None;
@@ -385,22 +436,30 @@ fn slide_rows_n<T: Accum, const NP: usize>(
     for i in 0..n_cols {
         let x0 = grid.x0(i);
         match prev_x0 {
+            // x0 ≤ w − n, so every x < x0 has a difference
             Some(q) if x0 - q < n => {
+                let mut r = [T::default(); NP];
+                let (mut ri, mut rii, mut rsat) = (0u32, 0u64, 0u32);
                 for x in q..x0 {
-                    for c in 0..np {
-                        s[c] += p[c][x + n];
-                        s[c] -= p[c][x];
+                    for c in 0..NP {
+                        r[c] += d[c][x];
                     }
-                    si = si.wrapping_add(sum_i[x + n]).wrapping_sub(sum_i[x]);
-                    sii = sii.wrapping_add(sum_ii[x + n]).wrapping_sub(sum_ii[x]);
-                    ssat = ssat.wrapping_add(saturated[x + n]).wrapping_sub(saturated[x]);
+                    ri = ri.wrapping_add(d_i[x]);
+                    rii = rii.wrapping_add(d_ii[x]);
+                    rsat = rsat.wrapping_add(d_sat[x]);
                 }
+                for c in 0..NP {
+                    s[c] += r[c];
+                }
+                si = si.wrapping_add(ri);
+                sii = sii.wrapping_add(rii);
+                ssat = ssat.wrapping_add(rsat);
             }
             _ => {
                 s = [T::default(); NP];
                 (si, sii, ssat) = (0, 0, 0);
                 for x in x0..x0 + n {
-                    for c in 0..np {
+                    for c in 0..NP {
                         s[c] += p[c][x];
                     }
                     si = si.wrapping_add(sum_i[x]);
@@ -410,12 +469,12 @@ fn slide_rows_n<T: Accum, const NP: usize>(
             }
         }
         prev_x0 = Some(x0);
-        for c in 0..np {
+        for c in 0..NP {
             out[c * n_cols + i] = s[c].into() * scales[c];
         }
-        out[np * n_cols + i] = f64::from(si);
-        out[(np + 1) * n_cols + i] = sii as f64;
-        out[(np + 2) * n_cols + i] = f64::from(ssat);
+        out[NP * n_cols + i] = f64::from(si);
+        out[(NP + 1) * n_cols + i] = sii as f64;
+        out[(NP + 2) * n_cols + i] = f64::from(ssat);
     }
 }
 
