@@ -185,6 +185,8 @@ impl CellFit {
 #[derive(Debug)]
 struct Prepared {
     grid: Grid,
+    /// `grid.cols()`
+    cols: usize,
     basis: FitBasis,
     /// per-pixel basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
     /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
@@ -285,6 +287,7 @@ impl Prepared {
         Self {
             inside,
             grid,
+            cols: grid.cols(),
             basis: cfg.basis,
             planes,
             ginv: std::sync::OnceLock::new(),
@@ -400,8 +403,14 @@ impl<'a> CellMaps<'a> {
     }
 
     /// Record one cell: `signal` when it had pattern signal, its depth and σ when accepted.
-    fn record(&mut self, grid: &Grid, (i, j): (usize, usize), signal: bool, out: Option<(f64, f64)>) {
-        let cell = j * grid.cols() + i;
+    fn record(
+        &mut self,
+        grid: &Grid,
+        (i, j): (usize, usize),
+        cell: usize,
+        signal: bool,
+        out: Option<(f64, f64)>,
+    ) {
         let n_px = grid.block_pixels_at(i, j) as u32;
         if signal {
             self.signal += n_px;
@@ -960,7 +969,8 @@ impl Estimator {
 
     /// Judge one cell's fit and record the answer (depth or the reason there is none).
     fn conclude(&self, prep: &Prepared, (i, j): (usize, usize), fit: Option<&CellFit>, maps: &mut CellMaps) {
-        let cell = j * prep.grid.cols() + i;
+        // (the column count is kept: Grid::cols is an integer division, too slow per cell)
+        let cell = j * prep.cols + i;
         let signal = fit.is_some_and(|f| f.has_signal(self.cfg.min_snr));
         let out = match fit {
             _ if !prep.inside[cell] => {
@@ -981,7 +991,7 @@ impl Estimator {
             }
             Some(f) => self.judge(f, &prep.curves, &prep.zones(i, j), &mut maps.rejects),
         };
-        maps.record(&prep.grid, (i, j), signal, out);
+        maps.record(&prep.grid, (i, j), cell, signal, out);
     }
 
     /// Apply the rejection rules after the saturation and signal tests, and the curve: (depth m,
