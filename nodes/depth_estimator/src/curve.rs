@@ -194,6 +194,28 @@ impl Curve {
         (v, dv, c)
     }
 
+    /// Per knot interval: V = c0 + c1·t + c2·t² + c3·t³ and contrast c4 + c5·t, with t the
+    /// offset from the interval's first knot (the cubic of [`Curve::eval`] in power form).
+    fn pieces(&self) -> Vec<[f64; 6]> {
+        (0..self.q_knots.len().saturating_sub(1))
+            .map(|i| {
+                let h = self.q_knots[i + 1] - self.q_knots[i];
+                let (y0, y1) = (self.v_knots[i], self.v_knots[i + 1]);
+                let (m0, m1) = (self.slopes[i], self.slopes[i + 1]);
+                let d = (y1 - y0) / h;
+                let k0 = self.contrast_knots[i];
+                [
+                    y0,
+                    m0,
+                    (3.0 * d - 2.0 * m0 - m1) / h,
+                    (m0 + m1 - 2.0 * d) / (h * h),
+                    k0,
+                    (self.contrast_knots[i + 1] - k0) / h,
+                ]
+            })
+            .collect()
+    }
+
     /// Like [`Curve::eval`], but only when the whole interval `q ± margin` is usable: an estimate
     /// whose noise could as well put its true value outside the calibrated interval is refused,
     /// which removes the truncation bias at the interval ends.
@@ -216,12 +238,13 @@ impl Curve {
 /// evaluation: a cell finds its grid interval once (no search) for the four zones it blends, and
 /// blends their polynomial coefficients before evaluating one cubic.
 ///
-/// Each zone's curve is re-expanded per grid interval as the cubic Hermite of its values and
-/// slopes at the interval ends. Within one knot interval of the original PCHIP that is the same
-/// cubic (exact to rounding); only the grid intervals that hold a knot differ, by O(h²·Δv″),
-/// ~1e-6 D at the ≤ 1/512 grid step (tested against [`Curve::eval`]). The coefficients are
-/// stored as f32 (1e-7 relative, against a vergence noise of ~1e-3): one 32-byte row per zone
-/// and interval.
+/// Per zone and grid interval, the coefficients are the zone's PCHIP cubic of that interval,
+/// re-expanded at the interval start: the same cubic, so the same values to rounding. A grid
+/// interval that holds one of the zone's knots has no single cubic: the Hermite cubic of its
+/// ends stands in where it is within 1e-6 D and 0.1 % of the slope of the zone's curve across
+/// the interval, and otherwise the interval is flagged and a cell that lands there evaluates the
+/// zone's own pieces. The coefficients are stored as f32 (1e-7 relative, against
+/// a vergence noise of ~1e-3): one 32-byte row per zone and interval.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZoneCurves {
     q_origin: f64,
@@ -231,8 +254,13 @@ pub struct ZoneCurves {
     /// usable q interval per zone; `[∞, −∞]` for a zone without a curve (never inside)
     bounds: Vec<[f64; 2]>,
     /// per zone and interval: V = c0 + c1·t + c2·t² + c3·t³ and contrast c4 + c5·t, with t the
-    /// offset of q from the interval start (two lanes of padding)
+    /// offset of q from the interval start; lane 6 is 1 where the interval holds a knot, and
+    /// lane 7 then the zone's knot interval at the grid interval's start
     coeffs: Vec<[f32; 8]>,
+    /// per zone, for the flagged intervals: its knots, and per knot interval its cubic and
+    /// contrast as polynomials in the offset from the interval's first knot
+    knots: Vec<Vec<f64>>,
+    pieces: Vec<Vec<[f64; 6]>>,
 }
 
 /// The weighted sums over the zones of a cell whose usable interval holds q: vergence, slope
@@ -270,11 +298,21 @@ impl ZoneCurves {
                 let (y0, m0, k0) = end;
                 end = c.eval_piece(grid(k + 1));
                 let (y1, m1, k1) = end;
+                // The Hermite cubic from the ends: the zone's own cubic where one spans the grid
+                // interval.
                 let h = grid(k + 1) - grid(k);
                 let d = (y1 - y0) / h;
                 let c2 = (3.0 * d - 2.0 * m0 - m1) / h;
                 let c3 = (m0 + m1 - 2.0 * d) / (h * h);
                 let row = [y0, m0, c2, c3, k0, (k1 - k0) / h, 0.0, 0.0];
+                let p = c.q_knots.partition_point(|&x| x <= grid(k));
+                let holds_knot = p < c.q_knots.len() && c.q_knots[p] < grid(k + 1);
+                if holds_knot && !close_enough(c, &row, grid(k), h) {
+                    let piece = p.saturating_sub(1).min(c.q_knots.len().saturating_sub(2));
+                    coeffs[z * intervals + k][6] = 1.0;
+                    coeffs[z * intervals + k][7] = piece as f32;
+                    continue;
+                }
                 coeffs[z * intervals + k] = row.map(|v| v as f32);
             }
         }
@@ -282,7 +320,39 @@ impl ZoneCurves {
             .iter()
             .map(|c| c.as_ref().map_or([f64::INFINITY, f64::NEG_INFINITY], |c| [c.q_min, c.q_max]))
             .collect();
-        Self { q_origin, dq, inv_dq: 1.0 / dq, intervals, bounds, coeffs }
+        let knots = curves.iter().map(|c| c.as_ref().map_or(Vec::new(), |c| c.q_knots.clone())).collect();
+        let pieces = curves.iter().map(|c| c.as_ref().map_or(Vec::new(), Curve::pieces)).collect();
+        Self { q_origin, dq, inv_dq: 1.0 / dq, intervals, bounds, coeffs, knots, pieces }
+    }
+
+    /// Σ w·(V, dV/dq, contrast) over the zones whose grid interval `k` is flagged, from their own
+    /// pieces (rare: out of line, so the common path stays tight).
+    #[cold]
+    #[inline(never)]
+    fn flagged_zones(&self, k: usize, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> (f64, f64, f64) {
+        let mut sum = (0.0, 0.0, 0.0);
+        for &(z, w) in zones {
+            let [q_min, q_max] = self.bounds[z];
+            let w = if q - margin >= q_min && q + margin <= q_max { w } else { 0.0 };
+            let c = &self.coeffs[z * self.intervals + k];
+            if c[6] != 0.0 && w != 0.0 {
+                let (v, dv, cc) = self.exact_at(z, c[7] as usize, q);
+                sum = (sum.0 + w * v, sum.1 + w * dv, sum.2 + w * cc);
+            }
+        }
+        sum
+    }
+
+    /// Zone `z`'s own curve at `q`, starting the search at knot interval `first`.
+    fn exact_at(&self, z: usize, first: usize, q: f64) -> (f64, f64, f64) {
+        let (knots, pieces) = (&self.knots[z], &self.pieces[z]);
+        let mut i = first;
+        while i + 1 < pieces.len() && q >= knots[i + 1] {
+            i += 1;
+        }
+        let Some(&[c0, c1, c2, c3, k0, k1]) = pieces.get(i) else { return (0.0, 0.0, 0.0) };
+        let t = q - knots[i];
+        (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t)
     }
 
     /// Blend the zones `(zone, weight)` at `q`, counting only zones whose usable interval holds
@@ -295,24 +365,45 @@ impl ZoneCurves {
         let t = q - (self.q_origin + k as f64 * self.dq);
         let (lo, hi) = (q - margin, q + margin);
         let mut acc = [0.0f64; 6];
-        let mut weight = 0.0;
+        let (mut weight, mut flags) = (0.0, 0.0f32);
         for &(z, w) in zones {
             let [q_min, q_max] = self.bounds[z];
             let w = if lo >= q_min && hi <= q_max { w } else { 0.0 };
+            // a flagged row's coefficients are zeros: it adds nothing here
             let c = &self.coeffs[z * self.intervals + k];
             for (a, &c) in acc.iter_mut().zip(c) {
                 *a += w * f64::from(c);
             }
+            flags += if w != 0.0 { c[6] } else { 0.0 };
             weight += w;
+        }
+        let mut direct = (0.0, 0.0, 0.0);
+        if flags != 0.0 {
+            direct = self.flagged_zones(k, q, margin, zones);
         }
         let [c0, c1, c2, c3, k0, k1] = acc;
         ZoneBlend {
-            vergence: ((c3 * t + c2) * t + c1) * t + c0,
-            slope: (3.0 * c3 * t + 2.0 * c2) * t + c1,
-            contrast: k0 + k1 * t,
+            vergence: ((c3 * t + c2) * t + c1) * t + c0 + direct.0,
+            slope: (3.0 * c3 * t + 2.0 * c2) * t + c1 + direct.1,
+            contrast: k0 + k1 * t + direct.2,
             weight,
         }
     }
+}
+
+/// Whether the cubic `row` (power form at `q0`, over `[q0, q0 + h]`) stands in for `c` there: at
+/// 17 points across the interval, within 1e-6 D in vergence (against a vergence noise of
+/// ~1e-3 D), 0.1 % in slope (so in σ_z) and 1e-5 in contrast. Between knots the two are piecewise cubics, so their difference is smooth and the
+/// samples see its size.
+fn close_enough(c: &Curve, row: &[f64; 8], q0: f64, h: f64) -> bool {
+    let [c0, c1, c2, c3, k0, k1, ..] = *row;
+    (0..=16).all(|s| {
+        let t = h * f64::from(s) / 16.0;
+        let (v, dv, cc) = c.eval_piece(q0 + t);
+        let (va, dva, ca) =
+            (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t);
+        (va - v).abs() <= 1e-6 && (dva - dv).abs() <= 1e-3 * dv.abs().max(1.0) && (ca - cc).abs() <= 1e-3
+    })
 }
 
 /// Fritsch–Carlson monotone slopes.
@@ -383,6 +474,7 @@ mod zone_tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
         /// The blend of four zones equals the weighted sum of the zones' own [`Curve`]s, over the
         /// zones that hold q: the resampling error bound of [`ZoneCurves`], and no zone counted
         /// that should not be.
@@ -410,10 +502,13 @@ mod zone_tests {
                 }
             }
             prop_assert!((b.weight - w).abs() <= 1e-12, "{:?} vs weight {}", b, w);
-            // f32 coefficients (≤ 4 × 1e-7 of V ≲ 5) plus the Hermite error of intervals holding a knot
-            prop_assert!((b.vergence - v).abs() <= 2e-5, "{:?} vs {}", b, v);
+            // f32 coefficients: ~1e-7 relative (knot intervals as short as 0.002 included, shorter
+            // than the grid step, as calibrations make them)
+            // plus, in an interval that holds a knot, the stand-in cubic's error bound (sampled
+            // at build time at 17 points, so allowed twice that here)
+            prop_assert!((b.vergence - v).abs() <= 2e-6 * v.abs().max(1.0) + 2e-6, "{:?} vs {}", b, v);
             prop_assert!((b.slope - dv).abs() <= 2e-3 * dv.abs().max(1.0), "{:?} vs {}", b, dv);
-            prop_assert!((b.contrast - c).abs() <= 1e-4, "{:?} vs {}", b, c);
+            prop_assert!((b.contrast - c).abs() <= 2e-5, "{:?} vs {}", b, c);
         }
     }
 
