@@ -393,7 +393,8 @@ impl ZoneCurves {
 
 /// Whether the cubic `row` (power form at `q0`, over `[q0, q0 + h]`) stands in for `c` there: at
 /// 17 points across the interval, within 1e-6 D in vergence (against a vergence noise of
-/// ~1e-3 D), 0.1 % in slope (so in σ_z) and 1e-5 in contrast. Between knots the two are piecewise cubics, so their difference is smooth and the
+/// ~1e-3 D), 0.1 % in slope (so in σ_z) and 1e-3 in the expected contrast (which only
+/// the contrast-ratio test reads, against bounds a factor apart). Between knots the two are piecewise cubics, so their difference is smooth and the
 /// samples see its size.
 fn close_enough(c: &Curve, row: &[f64; 8], q0: f64, h: f64) -> bool {
     let [c0, c1, c2, c3, k0, k1, ..] = *row;
@@ -508,7 +509,7 @@ mod zone_tests {
             // at build time at 17 points, so allowed twice that here)
             prop_assert!((b.vergence - v).abs() <= 2e-6 * v.abs().max(1.0) + 2e-6, "{:?} vs {}", b, v);
             prop_assert!((b.slope - dv).abs() <= 2e-3 * dv.abs().max(1.0), "{:?} vs {}", b, dv);
-            prop_assert!((b.contrast - c).abs() <= 2e-5, "{:?} vs {}", b, c);
+            prop_assert!((b.contrast - c).abs() <= 2e-3, "{:?} vs {}", b, c);
         }
     }
 
