@@ -204,7 +204,7 @@ struct Prepared {
     /// zone columns of the calibration
     zones_x: usize,
     /// the calibration curves per field zone, prepared for fast evaluation
-    curves: ZoneCurves,
+    curves: Arc<ZoneCurves>,
     /// the cell's window lies inside the projected field
     inside: Vec<bool>,
 }
@@ -223,6 +223,7 @@ fn has_moments(basis: FitBasis) -> bool {
 impl Prepared {
     fn new(
         pc: &PatternCalibration,
+        curves: Arc<ZoneCurves>,
         shift: usize,
         cal: &Calibration,
         cfg: &EstimatorConfig,
@@ -283,7 +284,6 @@ impl Prepared {
                 )
             })
             .collect();
-        let curves = ZoneCurves::new(&pc.curves);
         Self {
             inside,
             grid,
@@ -532,6 +532,8 @@ pub struct Estimator {
     cal: Arc<Calibration>,
     cfg: EstimatorConfig,
     prepared: HashMap<(u8, u16, u8, usize), Arc<Prepared>>,
+    /// the zone curves per (sub-range, pattern), shared by its shifts and windows
+    zone_curves: HashMap<(u8, u16), Arc<ZoneCurves>>,
     /// multi-shot: per-pixel packed 3 × 3 Gram inverses of a set of shifts (sub-range,
     /// pattern, sorted shifts), NaN where singular. They depend on the basis only, not on the
     /// frames, and building them was 40 % of a multi-shot set.
@@ -551,6 +553,7 @@ impl Estimator {
             cal,
             cfg,
             prepared: HashMap::new(),
+            zone_curves: HashMap::new(),
             multishot_inverses: HashMap::new(),
             multishot_planes: Vec::new(),
             last_rejects: RejectCounts::default(),
@@ -633,7 +636,12 @@ impl Estimator {
         if let Some(p) = self.prepared.get(&key) {
             return Ok((p.clone(), shift));
         }
-        let p = Arc::new(Prepared::new(pc, shift, &self.cal, &self.cfg, window));
+        let curves = self
+            .zone_curves
+            .entry((frame.subrange, frame.pattern_id))
+            .or_insert_with(|| Arc::new(ZoneCurves::new(&pc.curves)))
+            .clone();
+        let p = Arc::new(Prepared::new(pc, curves, shift, &self.cal, &self.cfg, window));
         self.prepared.insert(key, p.clone());
         Ok((p, shift))
     }
