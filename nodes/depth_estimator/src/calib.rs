@@ -268,6 +268,16 @@ impl Calibration {
                         p.zones_y
                     ));
                 }
+                for (zone, c) in p.curves.iter().enumerate() {
+                    if let Some(c) = c
+                        && let Err(why) = c.check()
+                    {
+                        return Err(format!(
+                            "sub-range {} pattern {} zone {zone}: {why}",
+                            s.subrange, p.pattern_id
+                        ));
+                    }
+                }
             }
         }
         Ok(cal)

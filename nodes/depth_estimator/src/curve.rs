@@ -156,6 +156,41 @@ impl Curve {
         Ok(Self { q_knots, v_knots, slopes, contrast_knots, q_min, q_max })
     }
 
+    /// Why this curve cannot be evaluated, if it cannot: for a curve read from a file. It needs
+    /// at least 2 finite, strictly increasing knots in q (|q| ≤ 1, as the bounded measure is),
+    /// finite values, slopes and contrasts for each, and a usable interval inside the knots.
+    pub fn check(&self) -> Result<(), String> {
+        let n = self.q_knots.len();
+        if n < 2 {
+            return Err(format!("curve has {n} knots (needs at least 2)"));
+        }
+        if self.v_knots.len() != n || self.slopes.len() != n || self.contrast_knots.len() != n {
+            return Err(format!(
+                "curve has {n} q knots but {} vergences, {} slopes and {} contrasts",
+                self.v_knots.len(),
+                self.slopes.len(),
+                self.contrast_knots.len()
+            ));
+        }
+        if !self.q_knots.iter().all(|q| q.abs() <= 1.0) || !self.q_knots.windows(2).all(|w| w[0] < w[1]) {
+            return Err("curve knots are not finite, strictly increasing values in [-1, 1]".into());
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.v_knots) || !finite(&self.slopes) || !finite(&self.contrast_knots) {
+            return Err("curve has a non-finite vergence, slope or contrast".into());
+        }
+        if !(self.q_min >= self.q_knots[0] && self.q_max <= self.q_knots[n - 1] && self.q_min < self.q_max) {
+            return Err(format!(
+                "usable interval [{}, {}] is not a non-empty part of the knots' [{}, {}]",
+                self.q_min,
+                self.q_max,
+                self.q_knots[0],
+                self.q_knots[n - 1]
+            ));
+        }
+        Ok(())
+    }
+
     /// Vergence (diopters), slope dV/dq and expected contrast at `q`, or `None` outside the
     /// usable interval.
     pub fn eval(&self, q: f64) -> Option<(f64, f64, f64)> {
@@ -220,7 +255,8 @@ impl Curve {
     /// whose noise could as well put its true value outside the calibrated interval is refused,
     /// which removes the truncation bias at the interval ends.
     pub fn eval_inside(&self, q: f64, margin: f64) -> Option<(f64, f64, f64)> {
-        if q - margin < self.q_min || q + margin > self.q_max {
+        // written so that a NaN q or margin is outside
+        if !(q - margin >= self.q_min && q + margin <= self.q_max) {
             return None;
         }
         self.eval(q)
@@ -241,10 +277,11 @@ impl Curve {
 /// Per zone and grid interval, the coefficients are the zone's PCHIP cubic of that interval,
 /// re-expanded at the interval start: the same cubic, so the same values to rounding. A grid
 /// interval that holds one of the zone's knots has no single cubic: the Hermite cubic of its
-/// ends stands in where it is within 1e-6 D and 0.1 % of the slope of the zone's curve across
-/// the interval, and otherwise the interval is flagged and a cell that lands there evaluates the
-/// zone's own pieces. The coefficients are stored as f32 (1e-7 relative, against
-/// a vergence noise of ~1e-3): one 32-byte row per zone and interval.
+/// ends stands in where, at 17 points across the interval, it is within 1e-6 D, 0.1 % of the
+/// slope and 1e-3 of the contrast of the zone's curve; otherwise the interval is flagged and a
+/// cell that lands there evaluates the zone's own pieces. The coefficients are stored as f32
+/// (1e-7 relative, against a vergence noise of ~1e-3): one 32-byte row per zone and interval.
+/// Rows outside a zone's usable interval are zeros (the zone never has weight there).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZoneCurves {
     q_origin: f64,
@@ -284,8 +321,9 @@ impl ZoneCurves {
     /// Resample `curves` (one per field zone, `None` where a zone has none).
     pub fn new(curves: &[Option<Curve>]) -> Self {
         let present = || curves.iter().flatten();
-        let lo = present().map(|c| c.q_min).fold(f64::INFINITY, f64::min);
-        let hi = present().map(|c| c.q_max).fold(f64::NEG_INFINITY, f64::max);
+        // q is bounded to [-1, 1]; so is the grid, whatever a curve claims
+        let lo = present().map(|c| c.q_min).fold(f64::INFINITY, f64::min).max(-1.0);
+        let hi = present().map(|c| c.q_max).fold(f64::NEG_INFINITY, f64::max).min(1.0);
         let (q_origin, span) = if hi > lo { (lo, hi - lo) } else { (0.0, 1.0) };
         let intervals = ((span / Self::MAX_STEP_Q).ceil() as usize).max(1);
         let dq = span / intervals as f64;
@@ -293,11 +331,14 @@ impl ZoneCurves {
         let mut coeffs = vec![[0.0f32; 8]; curves.len() * intervals];
         for (z, c) in curves.iter().enumerate() {
             let Some(c) = c else { continue };
-            let mut end = c.eval_piece(grid(0));
             for k in 0..intervals {
-                let (y0, m0, k0) = end;
-                end = c.eval_piece(grid(k + 1));
-                let (y1, m1, k1) = end;
+                // Rows wholly outside the zone's usable interval stay zeros: the zone has weight
+                // 0 there, and 0 × an extrapolated cubic could be 0 × ∞.
+                if grid(k + 1) < c.q_min || grid(k) > c.q_max {
+                    continue;
+                }
+                let (y0, m0, k0) = c.eval_piece(grid(k));
+                let (y1, m1, k1) = c.eval_piece(grid(k + 1));
                 // The Hermite cubic from the ends: the zone's own cubic where one spans the grid
                 // interval.
                 let h = grid(k + 1) - grid(k);
@@ -356,7 +397,8 @@ impl ZoneCurves {
     }
 
     /// Blend the zones `(zone, weight)` at `q`, counting only zones whose usable interval holds
-    /// all of `q ± margin` (see [`Curve::eval_inside`]). A NaN q or margin holds in none.
+    /// all of `q ± margin` (see [`Curve::eval_inside`]). A NaN q or margin holds in none; where
+    /// no zone holds q the weight is 0 and the other sums mean nothing (they may be NaN).
     #[inline]
     pub fn blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> ZoneBlend {
         // saturating casts: q below the grid (or NaN) lands in interval 0, above in the last;
@@ -392,7 +434,7 @@ impl ZoneCurves {
 }
 
 /// Whether the cubic `row` (power form at `q0`, over `[q0, q0 + h]`) stands in for `c` there: at
-/// 17 points across the interval, within 1e-6 D in vergence (against a vergence noise of
+/// 17 points across the interval (the bounds hold at those points), within 1e-6 D in vergence (against a vergence noise of
 /// ~1e-3 D), 0.1 % in slope (so in σ_z) and 1e-3 in the expected contrast (which only the
 /// contrast-ratio test reads, against bounds a factor apart). Between knots the two are
 /// piecewise cubics, so their difference is smooth and the samples see its size.
@@ -403,7 +445,7 @@ fn close_enough(c: &Curve, row: &[f64; 8], q0: f64, h: f64) -> bool {
         let (v, dv, cc) = c.eval_piece(q0 + t);
         let (va, dva, ca) =
             (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t);
-        (va - v).abs() <= 1e-6 && (dva - dv).abs() <= 1e-3 * dv.abs().max(1.0) && (ca - cc).abs() <= 1e-3
+        (va - v).abs() <= 1e-6 && (dva - dv).abs() <= 1e-3 * dv.abs() && (ca - cc).abs() <= 1e-3
     })
 }
 
@@ -445,11 +487,15 @@ mod zone_tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// A monotone test curve from `q0` with knot steps `steps` (scaled to span at most 1.8, so
+    /// that the knots stay in [-1, 1] for q0 ≥ -0.9), contrast with a kink at every knot.
     fn curve(steps: &[f64], seed: u64, q0: f64) -> Curve {
+        let total: f64 = steps.iter().sum();
+        let scale = if total > 1.8 { 1.8 / total } else { 1.0 };
         let mut qs = vec![q0];
         for s in steps {
             let l = *qs.last().unwrap();
-            qs.push(l + s);
+            qs.push(l + s * scale);
         }
         let v: Vec<f64> = qs
             .iter()
@@ -463,7 +509,8 @@ mod zone_tests {
             }
         }
         let slopes = pchip_slopes(&qs, &vs);
-        let contrast: Vec<f64> = qs.iter().map(|x| 0.3 + 0.1 * x).collect();
+        let contrast: Vec<f64> =
+            qs.iter().enumerate().map(|(i, x)| 0.3 + 0.1 * x + 0.05 * (7.0 * x + i as f64).sin()).collect();
         Curve {
             q_min: qs[0] + 0.01,
             q_max: qs[qs.len() - 1] - 0.01,
@@ -481,12 +528,16 @@ mod zone_tests {
         /// that should not be.
         #[test]
         fn zone_blend_matches_curves(
-            steps in prop::collection::vec(prop::collection::vec(0.002f64..0.3, 3..25), 4),
+            steps in prop::collection::vec(prop::collection::vec(1e-4f64..0.3, 1..25), 4),
             q in -1.5f64..1.5, margin in 0.0f64..0.05, seed in 0u64..1000,
             weights in prop::array::uniform4(0.0f64..1.0), missing in 0usize..6,
         ) {
-            let mut curves: Vec<Option<Curve>> =
-                steps.iter().enumerate().map(|(z, s)| Some(curve(s, seed + z as u64, -0.9 + 0.05 * z as f64))).collect();
+            // (a curve a calibration file could not load is absent, as it would be)
+            let mut curves: Vec<Option<Curve>> = steps
+                .iter()
+                .enumerate()
+                .map(|(z, s)| Some(curve(s, seed + z as u64, -0.9 + 0.02 * z as f64)).filter(|c| c.check().is_ok()))
+                .collect();
             if missing < 4 {
                 curves[missing] = None;
             }
@@ -503,14 +554,38 @@ mod zone_tests {
                 }
             }
             prop_assert!((b.weight - w).abs() <= 1e-12, "{:?} vs weight {}", b, w);
-            // f32 coefficients: ~1e-7 relative (knot intervals as short as 0.002 included, shorter
-            // than the grid step, as calibrations make them)
+            // f32 coefficients: ~1e-7 relative (knot intervals down to 1e-4 included, several
+            // inside one grid step, shorter than calibrations make them)
             // plus, in an interval that holds a knot, the stand-in cubic's error bound (sampled
             // at build time at 17 points, so allowed twice that here)
             prop_assert!((b.vergence - v).abs() <= 2e-6 * v.abs().max(1.0) + 2e-6, "{:?} vs {}", b, v);
-            prop_assert!((b.slope - dv).abs() <= 2e-3 * dv.abs().max(1.0), "{:?} vs {}", b, dv);
+            prop_assert!((b.slope - dv).abs() <= 2e-3 * dv.abs() + 1e-9, "{:?} vs {}", b, dv);
             prop_assert!((b.contrast - c).abs() <= 2e-3, "{:?} vs {}", b, c);
         }
+    }
+
+    #[test]
+    fn malformed_curves_are_refused_by_check() {
+        let good = curve(&[0.1; 10], 3, -0.5);
+        assert_eq!(good.check(), Ok(()));
+        let mut c = good.clone();
+        c.q_knots.truncate(1);
+        assert!(c.check().unwrap_err().contains("1 knots"), "{:?}", c.check());
+        let mut c = good.clone();
+        c.slopes.pop();
+        assert!(c.check().unwrap_err().contains("slopes"));
+        let mut c = good.clone();
+        c.q_knots[3] = c.q_knots[2];
+        assert!(c.check().is_err());
+        let mut c = good.clone();
+        c.q_knots[0] = f64::NAN;
+        assert!(c.check().is_err());
+        let mut c = good.clone();
+        c.v_knots[4] = f64::INFINITY;
+        assert!(c.check().unwrap_err().contains("non-finite"));
+        let mut c = good.clone();
+        c.q_max = f64::INFINITY;
+        assert!(c.check().unwrap_err().contains("usable interval"));
     }
 
     #[test]
