@@ -434,10 +434,11 @@ impl ZoneCurves {
 }
 
 /// Whether the cubic `row` (power form at `q0`, over `[q0, q0 + h]`) stands in for `c` there: at
-/// 17 points across the interval (the bounds hold at those points), within 1e-6 D in vergence (against a vergence noise of
-/// ~1e-3 D), 0.1 % in slope (so in σ_z) and 1e-3 in the expected contrast (which only the
-/// contrast-ratio test reads, against bounds a factor apart). Between knots the two are
-/// piecewise cubics, so their difference is smooth and the samples see its size.
+/// 17 points across the interval (the bounds hold at those points), within 1e-6 D in vergence
+/// (against a vergence noise of ~1e-3 D), 0.1 % in slope (so in σ_z) and 1e-3 in the expected
+/// contrast (which only the contrast-ratio test reads, against bounds a factor apart). Between
+/// knots the two are piecewise cubics, so their difference is smooth and the samples see its
+/// size.
 fn close_enough(c: &Curve, row: &[f64; 8], q0: f64, h: f64) -> bool {
     let [c0, c1, c2, c3, k0, k1, ..] = *row;
     (0..=16).all(|s| {
