@@ -12,7 +12,7 @@ use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
-use crate::rowfit::{RowFits, RowModel, WindowConsts, fit_row, inverse_index, inverse_row_len};
+use crate::rowfit::{RowFits, RowModel, WindowCentre, WindowConsts, fit_row, inverse_index, inverse_row_len};
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
 use serde::{Deserialize, Serialize};
@@ -59,6 +59,13 @@ pub struct EstimatorConfig {
     /// reject when the fit residual exceeds this multiple of the expected noise variance
     /// (an edge or texture inside the window)
     pub max_residual_ratio: f64,
+    /// with the gradient terms in the fit (`Auto` where they are significant, `Gradient`):
+    /// reject when the fitted level changes by more than this fraction from the window's
+    /// centre to its edges. A level that steep is a brightness step inside the window (a depth
+    /// edge, an albedo edge), where the amplitudes mix two surfaces; the flat field, which the
+    /// basis already holds, and the slow shading of a tilted surface stay well below it.
+    /// Counted as a residual reject.
+    pub max_level_variation: f64,
     /// reject when more than this fraction of the window is saturated
     pub max_saturated_fraction: f64,
     /// accepted range of measured / calibrated modulation at the inferred depth (catches
@@ -92,6 +99,7 @@ impl Default for EstimatorConfig {
             precision: Precision::F32,
             min_snr: 8.0,
             max_residual_ratio: 2.0,
+            max_level_variation: 0.02,
             max_saturated_fraction: 0.0,
             contrast_ratio_min: 0.6,
             contrast_ratio_max: 1.5,
@@ -118,6 +126,13 @@ impl EstimatorConfig {
         count("threads", self.threads, 1..=64, "must be 1..=64")?;
         if !(self.min_snr >= 0.0) {
             return bad("min_snr", self.min_snr.to_string(), "must be ≥ 0");
+        }
+        if !(self.max_level_variation > 0.0) {
+            return bad(
+                "max_level_variation",
+                self.max_level_variation.to_string(),
+                "must be > 0 (inf: no limit)",
+            );
         }
         if !(self.max_residual_ratio > 0.0) {
             return bad("max_residual_ratio", self.max_residual_ratio.to_string(), "must be > 0");
@@ -162,6 +177,9 @@ pub struct CellFit {
     pub mean: f64,
     /// residual sum of squares per degree of freedom, DN²
     pub residual_var: f64,
+    /// with the gradient terms in the fit: how much the fitted level changes from the window's
+    /// centre to its edges, relative to the level (0 without them)
+    pub level_variation: f64,
 }
 
 impl CellFit {
@@ -181,12 +199,20 @@ impl CellFit {
     }
 }
 
+/// Mean of [`centred`] over the `n` pixels from `x0` of `extent`.
+fn window_centre(x0: usize, n: usize, extent: usize) -> f64 {
+    (x0 as f64 + n as f64 / 2.0) / extent as f64 - 0.5
+}
+
 /// Everything precomputed for one (sub-range, pattern, shift) at one window/stride.
 #[derive(Debug)]
 struct Prepared {
     grid: Grid,
     /// `grid.cols()`
     cols: usize,
+    /// mean x̂ of each output column's window, and mean ŷ of each output row's
+    window_x_hat: Vec<f64>,
+    window_y_hat: Vec<f64>,
     basis: FitBasis,
     /// per-pixel basis planes, the flat field F(x, y) applied: F, F·cos φ_x, F·cos φ_y, then
     /// F·sin φ_x, F·sin φ_y (quadrature); the gradient terms F·x̂, F·ŷ are kernel moments of F
@@ -288,6 +314,8 @@ impl Prepared {
             inside,
             grid,
             cols: grid.cols(),
+            window_x_hat: (0..grid.cols()).map(|i| window_centre(grid.x0(i), grid.window, w)).collect(),
+            window_y_hat: (0..grid.rows()).map(|j| window_centre(grid.y0(j), grid.window, h)).collect(),
             basis: cfg.basis,
             planes,
             ginv: std::sync::OnceLock::new(),
@@ -371,6 +399,17 @@ impl Prepared {
         }
     }
 
+    /// Where the windows of output row `j` lie, for the gradient terms.
+    fn window_centre(&self, j: usize) -> WindowCentre<'_> {
+        let half = self.grid.window as f64 / 2.0;
+        WindowCentre {
+            x: &self.window_x_hat,
+            y: self.window_y_hat[j],
+            half_x: half / self.grid.width as f64,
+            half_y: half / self.grid.height as f64,
+        }
+    }
+
     /// The fits of every cell of output row `j` from its planar window sums, into `out` (the
     /// row form of `rowfit::Solve`, which its tests check it against).
     fn fit_row(&self, j: usize, sums: &[f64], noise: &NoiseModel, gradient_chi2: f64, out: &mut RowFits) {
@@ -379,8 +418,12 @@ impl Prepared {
         let m = packed_len(unknowns(self.basis));
         let ginv = &self.inverses()[j * inverse_row_len(cols, m)..][..inverse_row_len(cols, m)];
         let model = match self.basis {
-            FitBasis::Auto => RowModel::Auto { ginv, chi2: gradient_chi2 },
-            b => RowModel::Single { unknowns: unknowns(b), ginv },
+            FitBasis::Auto => RowModel::Auto { ginv, chi2: gradient_chi2, centre: self.window_centre(j) },
+            b => RowModel::Single {
+                unknowns: unknowns(b),
+                ginv,
+                centre: has_moments(b).then(|| self.window_centre(j)),
+            },
         };
         fit_row(model, sums, cols, &k, noise, out);
     }
@@ -927,6 +970,8 @@ impl Estimator {
                     saturated: s[7] / (n * k as f64),
                     mean: dc,
                     residual_var: f64::NAN,
+                    // per-pixel fits: no gradient terms
+                    level_variation: 0.0,
                 })
             })
             .collect();
@@ -1013,7 +1058,7 @@ impl Estimator {
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
         let c = &self.cfg;
-        if !(f.residual_ratio <= c.max_residual_ratio) {
+        if !(f.residual_ratio <= c.max_residual_ratio && f.level_variation <= c.max_level_variation) {
             rejects.residual += 1;
             return None;
         }

@@ -39,6 +39,7 @@ pub(crate) struct Solve<const P: usize> {
     g11: f64,
     g22: f64,
     g12: f64,
+    level_variation: f64,
 }
 
 #[cfg(test)]
@@ -54,7 +55,16 @@ impl<const P: usize> Solve<P> {
         }
         let fitted = (0..P).map(|k| beta[k] * b[k]).sum();
         let g = |i, j| gi[idx(i, j)];
-        Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2) })
+        Some(Self { beta, fitted, g11: g(1, 1), g22: g(2, 2), g12: g(1, 2), level_variation: 0.0 })
+    }
+
+    /// For a fit with gradient terms (unknowns 3, 4 = F·x̂, F·ŷ): the level at the window's
+    /// centre and its relative change to the window's edges (see [`WindowCentre`]).
+    pub fn at_window_centre(mut self, x_c: f64, y_c: f64, half: (f64, f64)) -> Self {
+        self.beta[0] += self.beta[3] * x_c + self.beta[4] * y_c;
+        self.level_variation =
+            (self.beta[3].abs() * half.0 + self.beta[4].abs() * half.1) / self.beta[0].abs();
+        self
     }
 
     pub fn cell_fit(&self, s_ii: f64, mean: f64, saturated: f64, var_i: f64, inv_dof: f64) -> CellFit {
@@ -75,6 +85,7 @@ impl<const P: usize> Solve<P> {
             saturated,
             mean,
             residual_var,
+            level_variation: self.level_variation,
         }
     }
 }
@@ -82,7 +93,11 @@ impl<const P: usize> Solve<P> {
 /// The solutions of one output row, structure of arrays.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct RowSolve {
+    /// the window's level (at its centre)
     beta0: Vec<f64>,
+    /// for a fit with gradient terms, the level's relative change from the window's centre to
+    /// its edges; 0 without them
+    level_variation: Vec<f64>,
     beta1: Vec<f64>,
     beta2: Vec<f64>,
     fitted: Vec<f64>,
@@ -96,6 +111,7 @@ impl RowSolve {
     fn resize(&mut self, cols: usize) {
         for v in [
             &mut self.beta0,
+            &mut self.level_variation,
             &mut self.beta1,
             &mut self.beta2,
             &mut self.fitted,
@@ -123,6 +139,7 @@ pub(crate) struct RowFits {
     saturated: Vec<f64>,
     mean: Vec<f64>,
     residual_var: Vec<f64>,
+    level_variation: Vec<f64>,
     /// scratch: the variance of one sample at each window's mean, and the chosen solutions
     var_i: Vec<f64>,
     chosen: RowSolve,
@@ -141,6 +158,7 @@ impl RowFits {
             saturated: self.saturated[i],
             mean: self.mean[i],
             residual_var: self.residual_var[i],
+            level_variation: self.level_variation[i],
         })
     }
 
@@ -157,6 +175,7 @@ impl RowFits {
             &mut self.saturated,
             &mut self.mean,
             &mut self.residual_var,
+            &mut self.level_variation,
         ] {
             v.resize(cols, 0.0);
         }
@@ -236,12 +255,31 @@ fn solve_chunk<const P: usize>(
 
 /// β = G⁻¹b for every cell of a row with P unknowns (NaN where the inverse is NaN).
 #[inline(always)]
-fn solve_row<const P: usize>(ginv: &[f64], sums: &[f64], cols: usize, inv_dof: f64, out: &mut RowSolve) {
+fn solve_row<const P: usize>(
+    ginv: &[f64],
+    sums: &[f64],
+    cols: usize,
+    inv_dof: f64,
+    centre: Option<WindowCentre>,
+    out: &mut RowSolve,
+) {
     out.resize(cols);
     for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(P * (P + 1) / 2 * LANES)) {
         let (beta, fitted, gi) = solve_chunk::<P>(chunk, sums, cols, at);
         store(&mut out.fitted, at, fitted);
-        store(&mut out.beta0, at, beta[0]);
+        let (mut level, mut variation) = (beta[0], [0.0; LANES]);
+        if let Some(centre) = centre
+            && P == 5
+        {
+            let xc = load(centre.x, at);
+            for l in 0..LANES {
+                level[l] += beta[3][l] * xc[l] + beta[4][l] * centre.y;
+                variation[l] =
+                    (beta[3][l].abs() * centre.half_x + beta[4][l].abs() * centre.half_y) / level[l].abs();
+            }
+        }
+        store(&mut out.beta0, at, level);
+        store(&mut out.level_variation, at, variation);
         store(&mut out.beta1, at, beta[1]);
         store(&mut out.beta2, at, beta[2]);
         store(&mut out.g11, at, gi[idx(1, 1)]);
@@ -259,6 +297,7 @@ fn solve_row<const P: usize>(ginv: &[f64], sums: &[f64], cols: usize, inv_dof: f
 /// variances (or H₂₂ is not positive definite). Where H is singular (NaN) there is no fit at
 /// all: unlike a separately inverted 3 × 3 block, the reduced fit cannot stand in.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn solve_auto_row(
     ginv: &[f64],
     sums: &[f64],
@@ -266,13 +305,15 @@ fn solve_auto_row(
     k: &WindowConsts,
     var_i: &[f64],
     chi2: f64,
+    centre: WindowCentre,
     out: &mut RowSolve,
 ) {
     out.resize(cols);
     for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(15 * LANES)) {
         let (beta, fitted, h) = solve_chunk::<5>(chunk, sums, cols, at);
         let v = load(var_i, at);
-        let mut c = [[0.0f64; LANES]; 8];
+        let xc = load(centre.x, at);
+        let mut c = [[0.0f64; LANES]; 9];
         for l in 0..LANES {
             let (h33, h44, h34) = (h[idx(3, 3)][l], h[idx(4, 4)][l], h[idx(3, 4)][l]);
             let det = h33 * h44 - h34 * h34;
@@ -289,7 +330,11 @@ fn solve_auto_row(
                 ((h44 * hx(2, 3) - h34 * hx(2, 4)) * inv_det, (h33 * hx(2, 4) - h34 * hx(2, 3)) * inv_det);
             let reduced = det > 0.0 && explained <= chi2 * v[l];
             let pick = |full: f64, red: f64| if reduced { red } else { full };
-            c[0][l] = pick(beta[0][l], beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
+            let level = beta[0][l] + beta[3][l] * xc[l] + beta[4][l] * centre.y;
+            let variation =
+                (beta[3][l].abs() * centre.half_x + beta[4][l].abs() * centre.half_y) / level.abs();
+            c[0][l] = pick(level, beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
+            c[8][l] = pick(variation, 0.0);
             c[1][l] = pick(beta[1][l], beta[1][l] - (hx(1, 3) * q0 + hx(1, 4) * q1));
             c[2][l] = pick(beta[2][l], beta[2][l] - (hx(2, 3) * q0 + hx(2, 4) * q1));
             c[3][l] = pick(fitted[l], fitted[l] - explained);
@@ -306,17 +351,35 @@ fn solve_auto_row(
         store(&mut out.g22, at, c[5]);
         store(&mut out.g12, at, c[6]);
         store(&mut out.inv_dof, at, c[7]);
+        store(&mut out.level_variation, at, c[8]);
     }
 }
 
 /// How a row is fitted.
 #[derive(Debug, Clone, Copy)]
 pub(crate) enum RowModel<'a> {
-    /// one model with P unknowns and its packed inverses
-    Single { unknowns: usize, ginv: &'a [f64] },
+    /// one model with P unknowns and its packed inverses; `centre` when unknowns 3 and 4 are
+    /// the gradient terms F·x̂, F·ŷ
+    Single { unknowns: usize, ginv: &'a [f64], centre: Option<WindowCentre<'a>> },
     /// `FitBasis::Auto`: the 3-term fit unless the 5-term one explains more than `chi2` noise
     /// variances; `ginv` holds the 5-term inverses
-    Auto { ginv: &'a [f64], chi2: f64 },
+    Auto { ginv: &'a [f64], chi2: f64, centre: WindowCentre<'a> },
+}
+
+/// Where the windows of a row lie, in the centred coordinates x̂, ŷ of the gradient terms.
+///
+/// A 5-term fit's level β₀ is the level at x̂ = ŷ = 0, the image centre; the window's own level,
+/// comparable to a 3-term fit's, is β₀ + β₃·x̂_c + β₄·ŷ_c at its centre. And β₃·half_x, β₄·half_y
+/// are how much the level changes from the window's centre to its edges.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WindowCentre<'a> {
+    /// mean x̂ of each cell's window
+    pub x: &'a [f64],
+    /// mean ŷ of the row's windows
+    pub y: f64,
+    /// half the window's extent in x̂ and ŷ
+    pub half_x: f64,
+    pub half_y: f64,
 }
 
 avx2_twin! {
@@ -352,16 +415,16 @@ fn fit_row_any(
     out.var_i.iter_mut().zip(&out.mean).for_each(|(v, &m)| *v = noise.variance(m));
     let var_i = &out.var_i;
     let chosen = match model {
-        RowModel::Single { unknowns: 3, ginv } => {
-            solve_row::<3>(ginv, sums, cols, k.inv_dof3, &mut out.chosen);
+        RowModel::Single { unknowns: 3, ginv, .. } => {
+            solve_row::<3>(ginv, sums, cols, k.inv_dof3, None, &mut out.chosen);
             &out.chosen
         }
-        RowModel::Single { ginv, .. } => {
-            solve_row::<5>(ginv, sums, cols, k.inv_dof5, &mut out.chosen);
+        RowModel::Single { ginv, centre, .. } => {
+            solve_row::<5>(ginv, sums, cols, k.inv_dof5, centre, &mut out.chosen);
             &out.chosen
         }
-        RowModel::Auto { ginv, chi2 } => {
-            solve_auto_row(ginv, sums, cols, k, var_i, chi2, &mut out.chosen);
+        RowModel::Auto { ginv, chi2, centre } => {
+            solve_auto_row(ginv, sums, cols, k, var_i, chi2, centre, &mut out.chosen);
             &out.chosen
         }
     };
@@ -391,6 +454,7 @@ fn fit_row_any(
         store(&mut out.var_q, at, var_q);
         store(&mut out.residual_var, at, residual_var);
         store(&mut out.residual_ratio, at, ratio);
+        store(&mut out.level_variation, at, load(&chosen.level_variation, at));
     }
 }
 
@@ -431,11 +495,16 @@ mod tests {
         /// The row path gives the scalar [`Solve`] fit for every cell, for each model, with
         /// singular (NaN) cells scattered in.
         #[test]
-        fn row_fit_matches_scalar(seed in any::<u64>(), cols in 1usize..40, model in 0usize..3, log_chi2 in -3.0f64..12.0) {
+        fn row_fit_matches_scalar(seed in any::<u64>(), cols in 1usize..40, model in 0usize..4, log_chi2 in -3.0f64..12.0,
+                                  centre_y in -0.5f64..0.5) {
             // wide enough that the χ² test goes both ways across the random cells
             let chi2 = 10f64.powf(log_chi2);
             let mut s = seed | 1;
             let unknowns = if model == 0 { 3 } else { 5 };
+            // where the gradient models' windows lie
+            let centre_x: Vec<f64> = (0..cols).map(|i| (i as f64 + 0.5) / cols as f64 - 0.5).collect();
+            let half = (0.02, 0.03);
+            let centre = WindowCentre { x: &centre_x, y: centre_y, half_x: half.0, half_y: half.1 };
             let m = unknowns + 3;
             let noise = NoiseModel { var_offset_dn2: 4.0, var_per_dn: 0.8 };
             let k = WindowConsts::new(256);
@@ -464,9 +533,10 @@ mod tests {
                 cells.push((g5, g3, b, singular));
             }
             let row_model = match model {
-                0 => RowModel::Single { unknowns: 3, ginv: &ginv3 },
-                1 => RowModel::Single { unknowns: 5, ginv: &ginv5 },
-                _ => RowModel::Auto { ginv: &ginv5, chi2 },
+                0 => RowModel::Single { unknowns: 3, ginv: &ginv3, centre: None },
+                1 => RowModel::Single { unknowns: 5, ginv: &ginv5, centre: None },
+                2 => RowModel::Single { unknowns: 5, ginv: &ginv5, centre: Some(centre) },
+                _ => RowModel::Auto { ginv: &ginv5, chi2, centre },
             };
             let mut out = RowFits::default();
             fit_row(row_model, &sums, cols, &k, &noise, &mut out);
@@ -475,7 +545,7 @@ mod tests {
             fit_row_any(row_model, &sums, cols, &k, &noise, &mut baseline);
             for i in 0..cols {
                 let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
-                    f.residual_ratio, f.saturated, f.mean, f.residual_var].map(f64::to_bits));
+                    f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
                 prop_assert_eq!(bits(out.get(i)), bits(baseline.get(i)), "cell {}", i);
             }
             for (i, (g5, g3, b, singular)) in cells.iter().enumerate() {
@@ -487,6 +557,8 @@ mod tests {
                         .map(|f| f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
                     1 => Solve::<5>::new(if *singular { &nan } else { g5 }, b)
                         .map(|f| f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
+                    2 => Solve::<5>::new(if *singular { &nan } else { g5 }, b)
+                        .map(|f| f.at_window_centre(centre_x[i], centre_y, half).cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
                     _ => {
                         // the oracle inverts the 3 × 3 block itself; the row path derives it
                         let full = Solve::<5>::new(if *singular { &nan } else { g5 }, b);
@@ -501,7 +573,7 @@ mod tests {
                         match (full, reduced) {
                             (Some(f), Some(r)) if f.fitted - r.fitted <= chi2 * var_i =>
                                 Some(r.cell_fit(s_ii, mean, sat, var_i, k.inv_dof3)),
-                            (Some(f), _) => Some(f.cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
+                            (Some(f), _) => Some(f.at_window_centre(centre_x[i], centre_y, half).cell_fit(s_ii, mean, sat, var_i, k.inv_dof5)),
                             // singular H: the row path has no fit (see `solve_auto_row`)
                             (None, _) => None,
                         }
@@ -512,7 +584,8 @@ mod tests {
                 if let (Some(e), Some(g)) = (expect, got) {
                     for (a, b) in [(e.dc, g.dc), (e.a_x, g.a_x), (e.a_y, g.a_y), (e.var_sum, g.var_sum),
                                    (e.var_q, g.var_q), (e.residual_ratio, g.residual_ratio),
-                                   (e.saturated, g.saturated), (e.mean, g.mean), (e.residual_var, g.residual_var)] {
+                                   (e.saturated, g.saturated), (e.mean, g.mean), (e.residual_var, g.residual_var),
+                                   (e.level_variation, g.level_variation)] {
                         prop_assert!(close(a, b), "cell {}: {} vs {}", i, a, b);
                     }
                 }
