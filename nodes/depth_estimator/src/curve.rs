@@ -234,19 +234,11 @@ impl Curve {
     fn pieces(&self) -> Vec<[f64; 6]> {
         (0..self.q_knots.len().saturating_sub(1))
             .map(|i| {
-                let h = self.q_knots[i + 1] - self.q_knots[i];
-                let (y0, y1) = (self.v_knots[i], self.v_knots[i + 1]);
-                let (m0, m1) = (self.slopes[i], self.slopes[i + 1]);
-                let d = (y1 - y0) / h;
-                let k0 = self.contrast_knots[i];
-                [
-                    y0,
-                    m0,
-                    (3.0 * d - 2.0 * m0 - m1) / h,
-                    (m0 + m1 - 2.0 * d) / (h * h),
-                    k0,
-                    (self.contrast_knots[i + 1] - k0) / h,
-                ]
+                power_form(
+                    (self.v_knots[i], self.slopes[i], self.contrast_knots[i]),
+                    (self.v_knots[i + 1], self.slopes[i + 1], self.contrast_knots[i + 1]),
+                    self.q_knots[i + 1] - self.q_knots[i],
+                )
             })
             .collect()
     }
@@ -337,24 +329,22 @@ impl ZoneCurves {
                 if grid(k + 1) < c.q_min || grid(k) > c.q_max {
                     continue;
                 }
-                let (y0, m0, k0) = c.eval_piece(grid(k));
-                let (y1, m1, k1) = c.eval_piece(grid(k + 1));
                 // The Hermite cubic from the ends: the zone's own cubic where one spans the grid
                 // interval.
                 let h = grid(k + 1) - grid(k);
-                let d = (y1 - y0) / h;
-                let c2 = (3.0 * d - 2.0 * m0 - m1) / h;
-                let c3 = (m0 + m1 - 2.0 * d) / (h * h);
-                let row = [y0, m0, c2, c3, k0, (k1 - k0) / h, 0.0, 0.0];
+                let hermite = power_form(c.eval_piece(grid(k)), c.eval_piece(grid(k + 1)), h);
                 let p = c.q_knots.partition_point(|&x| x <= grid(k));
                 let holds_knot = p < c.q_knots.len() && c.q_knots[p] < grid(k + 1);
-                if holds_knot && !close_enough(c, &row, grid(k), h) {
+                if holds_knot && !close_enough(c, &hermite, grid(k), h) {
                     let piece = p.saturating_sub(1).min(c.q_knots.len().saturating_sub(2));
                     coeffs[z * intervals + k][6] = 1.0;
                     coeffs[z * intervals + k][7] = piece as f32;
                     continue;
                 }
-                coeffs[z * intervals + k] = row.map(|v| v as f32);
+                let row = &mut coeffs[z * intervals + k];
+                for (r, v) in row.iter_mut().zip(hermite) {
+                    *r = v as f32;
+                }
             }
         }
         let bounds = curves
@@ -391,9 +381,7 @@ impl ZoneCurves {
         while i + 1 < pieces.len() && q >= knots[i + 1] {
             i += 1;
         }
-        let Some(&[c0, c1, c2, c3, k0, k1]) = pieces.get(i) else { return (0.0, 0.0, 0.0) };
-        let t = q - knots[i];
-        (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t)
+        pieces.get(i).map_or((0.0, 0.0, 0.0), |c| eval_power(c, q - knots[i]))
     }
 
     /// Blend the zones `(zone, weight)` at `q`, counting only zones whose usable interval holds
@@ -423,13 +411,8 @@ impl ZoneCurves {
         if flags != 0.0 {
             direct = self.flagged_zones(k, q, margin, zones);
         }
-        let [c0, c1, c2, c3, k0, k1] = acc;
-        ZoneBlend {
-            vergence: ((c3 * t + c2) * t + c1) * t + c0 + direct.0,
-            slope: (3.0 * c3 * t + 2.0 * c2) * t + c1 + direct.1,
-            contrast: k0 + k1 * t + direct.2,
-            weight,
-        }
+        let (v, dv, cc) = eval_power(&acc, t);
+        ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight }
     }
 }
 
@@ -439,15 +422,26 @@ impl ZoneCurves {
 /// contrast (which only the contrast-ratio test reads, against bounds a factor apart). Between
 /// knots the two are piecewise cubics, so their difference is smooth and the samples see its
 /// size.
-fn close_enough(c: &Curve, row: &[f64; 8], q0: f64, h: f64) -> bool {
-    let [c0, c1, c2, c3, k0, k1, ..] = *row;
+fn close_enough(c: &Curve, row: &[f64; 6], q0: f64, h: f64) -> bool {
     (0..=16).all(|s| {
         let t = h * f64::from(s) / 16.0;
         let (v, dv, cc) = c.eval_piece(q0 + t);
-        let (va, dva, ca) =
-            (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t);
+        let (va, dva, ca) = eval_power(row, t);
         (va - v).abs() <= 1e-6 && (dva - dv).abs() <= 1e-3 * dv.abs() && (ca - cc).abs() <= 1e-3
     })
+}
+
+/// The cubic Hermite of the ends `(V, dV/dq, contrast)` of an interval of width `h`, in power
+/// form at its start: V = c0 + c1·t + c2·t² + c3·t³, contrast c4 + c5·t (linear).
+fn power_form((y0, m0, k0): (f64, f64, f64), (y1, m1, k1): (f64, f64, f64), h: f64) -> [f64; 6] {
+    let d = (y1 - y0) / h;
+    [y0, m0, (3.0 * d - 2.0 * m0 - m1) / h, (m0 + m1 - 2.0 * d) / (h * h), k0, (k1 - k0) / h]
+}
+
+/// (V, dV/dq, contrast) of a [`power_form`] row at offset `t`.
+#[inline(always)]
+fn eval_power(&[c0, c1, c2, c3, k0, k1]: &[f64; 6], t: f64) -> (f64, f64, f64) {
+    (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t)
 }
 
 /// Fritsch–Carlson monotone slopes.

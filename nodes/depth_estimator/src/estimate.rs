@@ -200,7 +200,7 @@ impl CellFit {
 }
 
 /// Mean of [`centred`] over the `n` pixels from `x0` of `extent`.
-fn window_centre(x0: usize, n: usize, extent: usize) -> f64 {
+fn mean_centred(x0: usize, n: usize, extent: usize) -> f64 {
     (x0 as f64 + n as f64 / 2.0) / extent as f64 - 0.5
 }
 
@@ -314,8 +314,8 @@ impl Prepared {
             inside,
             grid,
             cols: grid.cols(),
-            window_x_hat: (0..grid.cols()).map(|i| window_centre(grid.x0(i), grid.window, w)).collect(),
-            window_y_hat: (0..grid.rows()).map(|j| window_centre(grid.y0(j), grid.window, h)).collect(),
+            window_x_hat: (0..grid.cols()).map(|i| mean_centred(grid.x0(i), grid.window, w)).collect(),
+            window_y_hat: (0..grid.rows()).map(|j| mean_centred(grid.y0(j), grid.window, h)).collect(),
             basis: cfg.basis,
             planes,
             ginv: std::sync::OnceLock::new(),
@@ -413,7 +413,7 @@ impl Prepared {
     /// The fits of every cell of output row `j` from its planar window sums, into `out` (the
     /// row form of `rowfit::Solve`, which its tests check it against).
     fn fit_row(&self, j: usize, sums: &[f64], noise: &NoiseModel, gradient_chi2: f64, out: &mut RowFits) {
-        let cols = self.grid.cols();
+        let cols = self.cols;
         let k = WindowConsts::new(self.grid.window * self.grid.window);
         let m = packed_len(unknowns(self.basis));
         let ginv = &self.inverses()[j * inverse_row_len(cols, m)..][..inverse_row_len(cols, m)];

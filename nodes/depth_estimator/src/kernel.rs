@@ -116,6 +116,12 @@ struct IntSums {
     saturated: Vec<u32>,
 }
 
+impl IntSums {
+    fn zeros(w: usize) -> Self {
+        Self { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] }
+    }
+}
+
 /// Prefix column sums of every channel over the rows read so far.
 struct Prefix<T> {
     /// f64 sums of the rows up to the current block, per product channel (Σ I·B_k per plane,
@@ -139,7 +145,7 @@ impl<T: Accum> Prefix<T> {
             base: vec![vec![0.0; w]; n_products],
             partial: vec![vec![T::default(); w]; n_products],
             rows_in_partial: 0,
-            ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
+            ints: IntSums::zeros(w),
         }
     }
 
@@ -255,8 +261,7 @@ pub fn window_sums_rows<T: Accum>(
     let n_products = basis.planes.len() + usize::from(basis.moments);
     let max = raw.max_value();
     let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
-    let new_ints = || IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] };
-    let new_snapshot = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: new_ints() };
+    let new_snapshot = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
     let mut prefix: Prefix<T> = Prefix::new(w, n_products);
     // Snapshots at window-start rows still needed, oldest first (row 0's is all zeros), spares.
     let mut snaps: std::collections::VecDeque<(usize, Snapshot)> = std::collections::VecDeque::new();
@@ -351,10 +356,7 @@ impl<T: Accum> Prefix<T> {
 
 impl<T: Accum> Columns<T> {
     fn new(w: usize, n_products: usize) -> Self {
-        Self {
-            products: vec![vec![T::default(); w]; n_products],
-            ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
-        }
+        Self { products: vec![vec![T::default(); w]; n_products], ints: IntSums::zeros(w) }
     }
 
     avx2_twin! {
@@ -628,16 +630,10 @@ mod tests {
             let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
             let (mut a, mut b) = (Prefix::<f32>::new(w, n_products), Prefix::<f32>::new(w, n_products));
             let (mut row, mut row_t) = (vec![0u16; w], vec![0f32; w]);
-            let snap = || Snapshot {
-                products: vec![vec![0.0; w]; n_products],
-                ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
-            };
+            let snap = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
             let (mut sa, mut sb) = (snap(), snap());
-            let cols = || Columns {
-                products: vec![vec![0f32; w]; basis.unknowns()],
-                ints: IntSums { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] },
-            };
-            let (mut ca, mut cb) = (cols(), cols());
+            let (mut ca, mut cb) =
+                (Columns::<f32>::new(w, basis.unknowns()), Columns::new(w, basis.unknowns()));
             for y in 0..h {
                 let y_hat = centred(y, h) as f32;
                 a.add_row_any(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());

@@ -273,9 +273,7 @@ fn solve_row<const P: usize>(
         {
             let xc = load(centre.x, at);
             for l in 0..LANES {
-                level[l] += beta[3][l] * xc[l] + beta[4][l] * centre.y;
-                variation[l] =
-                    (beta[3][l].abs() * centre.half_x + beta[4][l].abs() * centre.half_y) / level[l].abs();
+                (level[l], variation[l]) = centre.level(beta[0][l], beta[3][l], beta[4][l], xc[l]);
             }
         }
         store(&mut out.beta0, at, level);
@@ -330,9 +328,7 @@ fn solve_auto_row(
                 ((h44 * hx(2, 3) - h34 * hx(2, 4)) * inv_det, (h33 * hx(2, 4) - h34 * hx(2, 3)) * inv_det);
             let reduced = det > 0.0 && explained <= chi2 * v[l];
             let pick = |full: f64, red: f64| if reduced { red } else { full };
-            let level = beta[0][l] + beta[3][l] * xc[l] + beta[4][l] * centre.y;
-            let variation =
-                (beta[3][l].abs() * centre.half_x + beta[4][l].abs() * centre.half_y) / level.abs();
+            let (level, variation) = centre.level(beta[0][l], beta[3][l], beta[4][l], xc[l]);
             c[0][l] = pick(level, beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
             c[8][l] = pick(variation, 0.0);
             c[1][l] = pick(beta[1][l], beta[1][l] - (hx(1, 3) * q0 + hx(1, 4) * q1));
@@ -380,6 +376,16 @@ pub(crate) struct WindowCentre<'a> {
     /// half the window's extent in x̂ and ŷ
     pub half_x: f64,
     pub half_y: f64,
+}
+
+impl WindowCentre<'_> {
+    /// From a 5-term fit's β₀, β₃, β₄ at a window whose mean x̂ is `x_c`: its level at the
+    /// window's centre, and that level's relative change to the window's edges.
+    #[inline(always)]
+    fn level(&self, b0: f64, b3: f64, b4: f64, x_c: f64) -> (f64, f64) {
+        let level = b0 + b3 * x_c + b4 * self.y;
+        (level, (b3.abs() * self.half_x + b4.abs() * self.half_y) / level.abs())
+    }
 }
 
 avx2_twin! {

@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::needless_range_loop, clippy::type_complexity)]
 mod support;
 
-use coax_depth::{DepthError, Estimator, EstimatorConfig, FitBasis, Precision};
+use coax_depth::{Calibration, DepthError, Estimator, EstimatorConfig, FitBasis, Precision};
 use coax_merge::{Merger, MergerConfig};
 use coax_sim::{Scene, Simulator};
 use support::{error_stats, settled_frame};
@@ -345,6 +345,7 @@ fn bad_config_names_the_field() {
         (EstimatorConfig { window_px: 1, ..Default::default() }, "window_px"),
         (EstimatorConfig { stride_px: 0, ..Default::default() }, "stride_px"),
         (EstimatorConfig { min_snr: f64::NAN, ..Default::default() }, "min_snr"),
+        (EstimatorConfig { max_level_variation: 0.0, ..Default::default() }, "max_level_variation"),
         (
             EstimatorConfig { contrast_ratio_min: 2.0, contrast_ratio_max: 1.0, ..Default::default() },
             "contrast_ratio_min",
@@ -353,6 +354,20 @@ fn bad_config_names_the_field() {
         let err = Estimator::new(cal.clone(), cfg).unwrap_err();
         assert!(err.to_string().contains(field), "{err}");
     }
+}
+
+/// A calibration file whose curve cannot be evaluated is refused on load, naming the zone,
+/// instead of poisoning the depth of every cell that blends it.
+#[test]
+fn calibration_with_a_malformed_curve_is_refused() {
+    let mut cal = (*support::default_calibration()).clone();
+    let curves = &mut cal.subranges[1].patterns[0].curves;
+    let zone = curves.iter().rposition(Option::is_some).expect("a zone with a curve");
+    // (a JSON file cannot hold ∞ or NaN; a missing slope it can)
+    curves[zone].as_mut().expect("curve").slopes.pop();
+    let text = serde_json::to_string(&cal).expect("serialize");
+    let err = Calibration::from_json(&text).unwrap_err();
+    assert!(err.contains(&format!("zone {zone}:")) && err.contains("slopes"), "{err}");
 }
 
 /// Row strips on several threads give the single-thread result (to rounding: a strip's prefix
