@@ -73,8 +73,7 @@ pub fn centred(i: usize, n: usize) -> f64 {
 
 /// Accumulator types of the product channels.
 pub trait Accum:
-    Copy
-    + Default
+    Lane
     + std::ops::AddAssign
     + std::ops::SubAssign
     + std::ops::Sub<Output = Self>
@@ -226,9 +225,9 @@ struct Columns<T> {
 ///
 /// Vertically it keeps prefix sums over rows, so each row is read and multiplied once, and
 /// snapshots them at the rows where windows start; a window's column sums are the prefix sums at
-/// its end minus the snapshot at its start, differenced in f64. Horizontally the column sums
-/// slide in the accumulator type: in f32 a window sum of ~1e6 DN drifts by a few DN over a
-/// 1024-pixel row, against a shot noise of ~1e3 DN.
+/// its end minus the snapshot at its start, differenced in f64. Horizontally each window is a
+/// short tree of block sums of the column sums in the accumulator type (see [`RowBlocks`]): no
+/// running sum, so no drift along the row.
 pub fn window_sums<T: Accum>(
     raw: &RawMosaic,
     basis: &KernelBasis,
@@ -268,7 +267,8 @@ pub fn window_sums_rows<T: Accum>(
     let mut spare: Vec<Snapshot> = Vec::new();
     let zero = new_snapshot();
     let mut columns = Columns::new(w, basis.unknowns());
-    let mut differences = Columns::new(w, basis.unknowns());
+    let blocks = RowBlocks::new(grid);
+    let mut scratch = RunScratch::default();
     let mut scales = [1.0f64; MAX_CHANNELS];
     for (k, p) in basis.planes.iter().enumerate() {
         scales[k] = p.scale;
@@ -290,7 +290,7 @@ pub fn window_sums_rows<T: Accum>(
             let a = grid.y0(next_emit);
             let start = snaps.iter().find(|(r, _)| *r == a).map_or(&zero, |(_, s)| s);
             prefix.columns_since(start, basis, &x_hat, &mut columns);
-            slide_rows(&columns, &mut differences, &scales, grid, &mut out);
+            columns.windows_into(&blocks, &mut scratch, &scales, &mut out);
             emit(next_emit, &out);
             next_emit += 1;
             if next_emit < rows_end {
@@ -360,123 +360,239 @@ impl<T: Accum> Columns<T> {
     }
 
     avx2_twin! {
-        /// The differences `self[x + n] − self[x]` of every channel, into the first `w − n`
-        /// columns of `out`: what a window gains when it moves one column to the right.
-        fn differences_into, differences_into_avx2 => differences_into_any(&self, n: usize, out: &mut Columns<T>)
+        /// The window sums of one output row from these column sums, into `out` (planar
+        /// `channels × cols`, product channels scaled to basis units).
+        fn windows_into, windows_into_avx2 => windows_into_any(&self, blocks: &RowBlocks,
+            scratch: &mut RunScratch<T>, scales: &[f64; MAX_CHANNELS], out: &mut [f64])
     }
 
     #[inline(always)]
-    fn differences_into_any(&self, n: usize, out: &mut Columns<T>) {
-        for (d, p) in out.products.iter_mut().zip(&self.products) {
-            d.iter_mut().zip(p.iter().zip(&p[n..])).for_each(|(d, (&a, &b))| *d = b - a);
+    fn windows_into_any(
+        &self,
+        blocks: &RowBlocks,
+        scratch: &mut RunScratch<T>,
+        scales: &[f64; MAX_CHANNELS],
+        out: &mut [f64],
+    ) {
+        let nc = blocks.cols;
+        let mut rows = out.chunks_exact_mut(nc);
+        for (c, col) in self.products.iter().enumerate() {
+            if let Some(row) = rows.next() {
+                blocks.windows(col, &mut scratch.products, scales[c], row);
+            }
         }
-        let (e, o) = (&self.ints, &mut out.ints);
-        o.sum_i
-            .iter_mut()
-            .zip(e.sum_i.iter().zip(&e.sum_i[n..]))
-            .for_each(|(d, (a, b))| *d = b.wrapping_sub(*a));
-        o.sum_ii
-            .iter_mut()
-            .zip(e.sum_ii.iter().zip(&e.sum_ii[n..]))
-            .for_each(|(d, (a, b))| *d = b.wrapping_sub(*a));
-        o.saturated
-            .iter_mut()
-            .zip(e.saturated.iter().zip(&e.saturated[n..]))
-            .for_each(|(d, (a, b))| *d = b.wrapping_sub(*a));
-    }
-}
-
-/// Horizontal sliding window sums of one row of column sums into `out` (planar `m × cols`,
-/// product channels scaled to basis units). `diff` is scratch of the shape of `cols`.
-///
-/// The column differences are taken first, in one vectorized pass; a window then advances by
-/// the sum of the differences it steps over, added up apart from the running sums. So the only
-/// chain from one output column to the next is one addition per channel, not two per pixel.
-fn slide_rows<T: Accum>(
-    cols: &Columns<T>,
-    diff: &mut Columns<T>,
-    scales: &[f64; MAX_CHANNELS],
-    grid: &Grid,
-    out: &mut [f64],
-) {
-    cols.differences_into(grid.window, diff);
-    // The channel count as a constant: the per-column loop over channels unrolls. At most
-    // MAX_CHANNELS − 3 = 5 (checked by the caller); the bases use 3 and 5, tests any count.
-    match cols.products.len() {
-        0 => slide_rows_n::<T, 0>(cols, diff, scales, grid, out),
-        1 => slide_rows_n::<T, 1>(cols, diff, scales, grid, out),
-        2 => slide_rows_n::<T, 2>(cols, diff, scales, grid, out),
-        3 => slide_rows_n::<T, 3>(cols, diff, scales, grid, out),
-        4 => slide_rows_n::<T, 4>(cols, diff, scales, grid, out),
-        n => {
-            assert_eq!(n, 5, "at most 5 product channels");
-            slide_rows_n::<T, 5>(cols, diff, scales, grid, out)
+        let ints = &self.ints;
+        if let Some(row) = rows.next() {
+            blocks.windows(&ints.sum_i, &mut scratch.narrow, 1.0, row);
+        }
+        if let Some(row) = rows.next() {
+            blocks.windows(&ints.sum_ii, &mut scratch.wide, 1.0, row);
+        }
+        if let Some(row) = rows.next() {
+            blocks.windows(&ints.saturated, &mut scratch.narrow, 1.0, row);
         }
     }
 }
 
-// x indexes six arrays in step: an index loop says it plainest
-#[allow(clippy::needless_range_loop)]
-fn slide_rows_n<T: Accum, const NP: usize>(
-    cols: &Columns<T>,
-    diff: &Columns<T>,
-    scales: &[f64; MAX_CHANNELS],
-    grid: &Grid,
-    out: &mut [f64],
-) {
-    let (n, w) = (grid.window, grid.width);
-    let p: [&[T]; NP] = std::array::from_fn(|c| &cols.products[c][..w]);
-    let d: [&[T]; NP] = std::array::from_fn(|c| &diff.products[c][..w - n]);
-    let ints = &cols.ints;
-    let (sum_i, sum_ii, saturated) = (&ints.sum_i[..w], &ints.sum_ii[..w], &ints.saturated[..w]);
-    let dints = &diff.ints;
-    let (d_i, d_ii, d_sat) = (&dints.sum_i[..w - n], &dints.sum_ii[..w - n], &dints.saturated[..w - n]);
-    let mut s = [T::default(); NP];
-    let (mut si, mut sii, mut ssat) = (0u32, 0u64, 0u32);
-    let mut prev_x0: Option<usize> = None;
-    let n_cols = grid.cols();
-    for i in 0..n_cols {
-        let x0 = grid.x0(i);
-        match prev_x0 {
-            // x0 ≤ w − n, so every x < x0 has a difference
-            Some(q) if x0 - q < n => {
-                let mut r = [T::default(); NP];
-                let (mut ri, mut rii, mut rsat) = (0u32, 0u64, 0u32);
-                for x in q..x0 {
-                    for c in 0..NP {
-                        r[c] += d[c][x];
-                    }
-                    ri = ri.wrapping_add(d_i[x]);
-                    rii = rii.wrapping_add(d_ii[x]);
-                    rsat = rsat.wrapping_add(d_sat[x]);
+/// A value the horizontal pass adds: floats as floats, the integer channels wrapping (exact: a
+/// window's true sum fits the type, whatever the wrap of the column sums it is made of).
+pub trait Lane: Copy + Default {
+    /// `self + o` (wrapping for integers)
+    fn add(self, o: Self) -> Self;
+    /// as f64
+    fn widen(self) -> f64;
+}
+impl Lane for f32 {
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self + o
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        f64::from(self)
+    }
+}
+impl Lane for f64 {
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self + o
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        self
+    }
+}
+impl Lane for u32 {
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self.wrapping_add(o)
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        f64::from(self)
+    }
+}
+impl Lane for u64 {
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self.wrapping_add(o)
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        self as f64
+    }
+}
+
+/// Scratch of the horizontal pass for one value type: block sums and their run sums.
+#[derive(Default)]
+struct Runs<V> {
+    ping: Vec<V>,
+    pong: Vec<V>,
+    heads: Vec<V>,
+    sums: Vec<V>,
+}
+
+/// Scratch of the horizontal pass, per value type of the channels.
+#[derive(Default)]
+struct RunScratch<T> {
+    products: Runs<T>,
+    narrow: Runs<u32>,
+    wide: Runs<u64>,
+}
+
+/// Where the windows of an output row lie along x. The windows not clamped at an image edge
+/// (the interior) start `stride` columns apart, so cut the row into blocks of `stride` columns
+/// starting at the first interior window: interior window `t` is the `whole` blocks from block
+/// `t` plus the first `rest` columns of the block after them (`window = whole·stride + rest`).
+/// Each window is then a sum of a few block sums, taken for all windows at once in vectorized
+/// passes over the ~width/stride blocks, with no running sum to drift.
+#[derive(Debug, Clone, Copy)]
+struct RowBlocks {
+    grid: Grid,
+    cols: usize,
+    /// output columns whose window is not clamped
+    interior: (usize, usize),
+    /// first column of the first interior window
+    x_first: usize,
+    whole: usize,
+    rest: usize,
+}
+
+impl RowBlocks {
+    fn new(grid: &Grid) -> Self {
+        let (s, n, w, cols) = (grid.stride, grid.window, grid.width, grid.cols());
+        let unclamped = |i: usize| (i * s + s / 2).checked_sub(n / 2).is_some_and(|x| x + n <= w);
+        let first = (0..cols).find(|&i| unclamped(i)).unwrap_or(cols);
+        let end = (first..cols).find(|&i| !unclamped(i)).unwrap_or(cols);
+        let x_first = if first < end { grid.x0(first) } else { 0 };
+        Self { grid: *grid, cols, interior: (first, end), x_first, whole: n / s, rest: n % s }
+    }
+
+    /// The window sums of one channel's column sums `col` (one output row), times `scale`.
+    #[inline(always)]
+    fn windows<V: Lane>(&self, col: &[V], runs: &mut Runs<V>, scale: f64, out: &mut [f64]) {
+        let (first, end) = self.interior;
+        let interior = end - first;
+        let (s, n) = (self.grid.stride, self.grid.window);
+        let direct = |x0: usize| col[x0..x0 + n].iter().fold(V::default(), |a, &v| a.add(v)).widen() * scale;
+        // clamped windows: those at one edge are all the same window
+        let mut last: Option<(usize, f64)> = None;
+        for i in (0..first).chain(end..self.cols) {
+            let x0 = self.grid.x0(i);
+            let v = match last {
+                Some((x, v)) if x == x0 => v,
+                _ => direct(x0),
+            };
+            out[i] = v;
+            last = Some((x0, v));
+        }
+        if interior == 0 {
+            return;
+        }
+        let Runs { ping, pong, heads, sums } = runs;
+        // blocks 0..interior + whole: every window's whole blocks, and the block whose first
+        // `rest` columns end it (the last of them only for those columns: it may end past the
+        // row)
+        let blocks = interior + self.whole;
+        for v in [&mut *ping, &mut *heads] {
+            v.clear();
+            v.resize(blocks, V::default());
+        }
+        let src = &col[self.x_first..];
+        block_sums(&src[..(blocks - 1) * s], s, self.rest, &mut ping[..blocks - 1], &mut heads[..blocks - 1]);
+        heads[blocks - 1] = src[(blocks - 1) * s..][..self.rest].iter().fold(V::default(), |a, &v| a.add(v));
+        sums.clear();
+        sums.resize(interior, V::default());
+        if self.whole > 0 {
+            ping.truncate(blocks - 1);
+            run_sums(ping, pong, self.whole, sums);
+        }
+        sums.iter_mut().zip(&heads[self.whole..]).for_each(|(o, &h)| *o = o.add(h));
+        for (o, v) in out[first..end].iter_mut().zip(sums.iter()) {
+            *o = v.widen() * scale;
+        }
+    }
+}
+
+/// `full[k]` = the sum of block `src[k·s .. (k+1)·s]`, `heads[k]` the sum of its first `rest`
+/// columns. The common strides get a constant block length, so the loop unrolls and
+/// vectorizes.
+#[inline(always)]
+fn block_sums<V: Lane>(src: &[V], s: usize, rest: usize, full: &mut [V], heads: &mut [V]) {
+    #[inline(always)]
+    fn fixed<V: Lane, const S: usize>(src: &[V], rest: usize, full: &mut [V], heads: &mut [V]) {
+        for ((f, h), c) in full.iter_mut().zip(heads.iter_mut()).zip(src.chunks_exact(S)) {
+            let (mut acc, mut head) = (V::default(), V::default());
+            for (u, &v) in c.iter().enumerate() {
+                acc = acc.add(v);
+                if u + 1 == rest {
+                    head = acc;
                 }
-                for c in 0..NP {
-                    s[c] += r[c];
-                }
-                si = si.wrapping_add(ri);
-                sii = sii.wrapping_add(rii);
-                ssat = ssat.wrapping_add(rsat);
             }
-            _ => {
-                s = [T::default(); NP];
-                (si, sii, ssat) = (0, 0, 0);
-                for x in x0..x0 + n {
-                    for c in 0..NP {
-                        s[c] += p[c][x];
-                    }
-                    si = si.wrapping_add(sum_i[x]);
-                    sii = sii.wrapping_add(sum_ii[x]);
-                    ssat = ssat.wrapping_add(saturated[x]);
-                }
+            (*f, *h) = (acc, head);
+        }
+    }
+    match s {
+        1 => fixed::<V, 1>(src, rest, full, heads),
+        2 => fixed::<V, 2>(src, rest, full, heads),
+        4 => fixed::<V, 4>(src, rest, full, heads),
+        8 => fixed::<V, 8>(src, rest, full, heads),
+        _ => {
+            for ((f, h), c) in full.iter_mut().zip(heads.iter_mut()).zip(src.chunks_exact(s)) {
+                *h = c[..rest].iter().fold(V::default(), |a, &v| a.add(v));
+                *f = c[rest..].iter().fold(*h, |a, &v| a.add(v));
             }
         }
-        prev_x0 = Some(x0);
-        for c in 0..NP {
-            out[c * n_cols + i] = s[c].into() * scales[c];
+    }
+}
+
+/// `out[t]` = the sum of `a` consecutive blocks from `blocks[t]` (`blocks.len()` ≥ `out.len() +
+/// a − 1`), by doubling: about 2·log2(a) vectorized passes. `blocks` and `spare` are consumed
+/// as scratch.
+#[inline(always)]
+fn run_sums<V: Lane>(blocks: &mut Vec<V>, spare: &mut Vec<V>, a: usize, out: &mut [V]) {
+    let l = out.len();
+    // `blocks[k]` holds the sum of `span` blocks from block k, for k < blocks.len()
+    let (mut span, mut offset, mut started, mut bits) = (1usize, 0usize, false, a);
+    while bits > 0 {
+        if bits & 1 == 1 {
+            let src = &blocks[offset..offset + l];
+            if started {
+                out.iter_mut().zip(src).for_each(|(o, &v)| *o = o.add(v));
+            } else {
+                out.copy_from_slice(src);
+                started = true;
+            }
+            offset += span;
         }
-        out[NP * n_cols + i] = f64::from(si);
-        out[(NP + 1) * n_cols + i] = sii as f64;
-        out[(NP + 2) * n_cols + i] = f64::from(ssat);
+        bits >>= 1;
+        if bits > 0 {
+            let len = blocks.len() - span;
+            spare.clear();
+            spare.extend(blocks[..len].iter().zip(&blocks[span..]).map(|(&x, &y)| x.add(y)));
+            std::mem::swap(blocks, spare);
+            span *= 2;
+        }
     }
 }
 
