@@ -12,7 +12,9 @@ use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
-use crate::rowfit::{RowFits, RowModel, WindowCentre, WindowConsts, fit_row, inverse_index, inverse_row_len};
+use crate::rowfit::{
+    InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, fit_row, inverse_index, inverse_row_len,
+};
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
 use serde::{Deserialize, Serialize};
@@ -219,10 +221,11 @@ struct Prepared {
     planes: Vec<QuantPlane>,
     /// packed symmetric Gram inverses per cell, in the chunked layout of `rowfit` (one stream
     /// per output row; `Auto` derives its 3-term fit from the 5-term inverse, so a window whose
-    /// 5-term Gram matrix is singular has no fit at all). f64: with the gradient terms the Gram
-    /// matrix is badly conditioned (x̂ barely varies across a window), and f32 inverses cost the
-    /// χ² test of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
-    ginv: std::sync::OnceLock<Vec<f64>>,
+    /// 5-term Gram matrix is singular has no fit at all), of the centred gradient terms of
+    /// `WindowCentre`. Stored in the configured precision: uncentred, f32 inverses cost the χ²
+    /// test of `Auto` its accuracy (measured: 3× more wrong pixels on the tilted plane)
+    ginv: std::sync::OnceLock<StoredInverses>,
+    precision: Precision,
     /// per grid column / row: the two neighbouring field zones along that axis and the weight of
     /// the second (zone interpolation is separable)
     zone_cols: Vec<(usize, usize, f64)>,
@@ -319,6 +322,7 @@ impl Prepared {
             basis: cfg.basis,
             planes,
             ginv: std::sync::OnceLock::new(),
+            precision: cfg.precision,
             zone_cols,
             zone_rows,
             zones_x: pc.zones_x,
@@ -329,7 +333,7 @@ impl Prepared {
     /// The packed Gram inverses of every cell, built on first use: multi-shot sets use only the
     /// basis planes, and building the inverses (a box sum of 15 product planes and an inversion
     /// per cell) was most of the cold-start time of a multi-shot cycle.
-    fn inverses(&self) -> &[f64] {
+    fn inverses(&self) -> &StoredInverses {
         self.ginv.get_or_init(|| {
             let (w, h, grid) = (self.grid.width, self.grid.height, self.grid);
             // The Gram matrices come from the quantized basis the kernel actually sums against.
@@ -358,13 +362,24 @@ impl Prepared {
             for cell in 0..grid.cells() {
                 let g = &sums[cell * m..][..m];
                 let (i, j) = (cell % cols, cell / cols);
+                let centred;
+                let g = if has_moments(self.basis) {
+                    let centre = self.window_centre(j);
+                    centred = centre.centre_gram(g, centre.x[i]);
+                    &centred[..]
+                } else {
+                    g
+                };
                 if let Some(inv) = invert_symmetric(g, p) {
                     for (k, v) in inv.iter().enumerate() {
                         ginv[inverse_index(cols, m, i, j, k)] = *v;
                     }
                 }
             }
-            ginv
+            match self.precision {
+                Precision::F32 => StoredInverses::F32(ginv.iter().map(|&v| v as f32).collect()),
+                Precision::F64 => StoredInverses::F64(ginv),
+            }
         })
     }
 
@@ -416,7 +431,7 @@ impl Prepared {
         let cols = self.cols;
         let k = WindowConsts::new(self.grid.window * self.grid.window);
         let m = packed_len(unknowns(self.basis));
-        let ginv = &self.inverses()[j * inverse_row_len(cols, m)..][..inverse_row_len(cols, m)];
+        let ginv = self.inverses().row(j * inverse_row_len(cols, m)..(j + 1) * inverse_row_len(cols, m));
         let model = match self.basis {
             FitBasis::Auto => RowModel::Auto { ginv, chi2: gradient_chi2, centre: self.window_centre(j) },
             b => RowModel::Single {
@@ -426,6 +441,22 @@ impl Prepared {
             },
         };
         fit_row(model, sums, cols, &k, noise, out);
+    }
+}
+
+/// The packed Gram inverses of every cell, as stored.
+#[derive(Debug)]
+enum StoredInverses {
+    F32(Vec<f32>),
+    F64(Vec<f64>),
+}
+
+impl StoredInverses {
+    fn row(&self, range: std::ops::Range<usize>) -> InverseRow<'_> {
+        match self {
+            Self::F32(v) => InverseRow::F32(&v[range]),
+            Self::F64(v) => InverseRow::F64(&v[range]),
+        }
     }
 }
 

@@ -197,6 +197,24 @@ fn load(s: &[f64], at: usize) -> Lanes {
     std::array::from_fn(|l| s.get(at + l).copied().unwrap_or(0.0))
 }
 
+/// [`load`] from stored inverses (f32 or f64), widened to f64.
+#[inline(always)]
+fn load_stored<G: Copy + Into<f64>>(s: &[G], at: usize) -> Lanes {
+    if let Some(&[a, b, c, d]) = s.get(at..at + LANES) {
+        return [a.into(), b.into(), c.into(), d.into()];
+    }
+    std::array::from_fn(|l| s.get(at + l).map_or(0.0, |&v| v.into()))
+}
+
+/// One output row of packed Gram inverses (chunked layout), as stored: f32 halves the bytes the
+/// fit reads per cell, which bounds its speed; the centred gradient terms (see
+/// [`WindowCentre`]) keep the inverses well conditioned enough for it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum InverseRow<'a> {
+    F32(&'a [f32]),
+    F64(&'a [f64]),
+}
+
 /// Store `v` at `at..at + LANES` of `d` (what fits).
 #[inline(always)]
 fn store(d: &mut [f64], at: usize, v: Lanes) {
@@ -221,21 +239,34 @@ pub(crate) fn inverse_index(cols: usize, m: usize, i: usize, j: usize, k: usize)
     j * inverse_row_len(cols, m) + ((i / LANES) * m + k) * LANES + i % LANES
 }
 
-/// The solve of one chunk of cells: β = G⁻¹b, βᵀb, and the packed inverses as loaded.
+/// The solve of one chunk of cells: β = G⁻¹b, βᵀb, and the packed inverses as loaded. With
+/// `centre`, unknowns 3 and 4 are the centred gradient terms of [`WindowCentre`], and their sums
+/// are centred here to match.
 #[inline(always)]
-fn solve_chunk<const P: usize>(
-    chunk: &[f64],
+fn solve_chunk<const P: usize, G: Copy + Into<f64>>(
+    chunk: &[G],
     sums: &[f64],
     cols: usize,
     at: usize,
+    centre: Option<&WindowCentre>,
 ) -> ([Lanes; P], Lanes, [Lanes; 15]) {
     let mut bi = [[0.0f64; LANES]; P];
     for (k, v) in bi.iter_mut().enumerate() {
         *v = load(&sums[k * cols..][..cols], at);
     }
+    if let Some(c) = centre
+        && P == 5
+    {
+        let xc = load(c.x, at);
+        let (inv_hx, inv_hy) = (1.0 / c.half_x, 1.0 / c.half_y);
+        for l in 0..LANES {
+            bi[3][l] = (bi[3][l] - xc[l] * bi[0][l]) * inv_hx;
+            bi[4][l] = (bi[4][l] - c.y * bi[0][l]) * inv_hy;
+        }
+    }
     let mut gi = [[0.0f64; LANES]; 15];
     for (k, v) in gi.iter_mut().enumerate().take(P * (P + 1) / 2) {
-        *v = load(chunk, k * LANES);
+        *v = load_stored(chunk, k * LANES);
     }
     let mut fitted = [0.0f64; LANES];
     let mut beta = [[0.0f64; LANES]; P];
@@ -256,7 +287,22 @@ fn solve_chunk<const P: usize>(
 /// β = G⁻¹b for every cell of a row with P unknowns (NaN where the inverse is NaN).
 #[inline(always)]
 fn solve_row<const P: usize>(
-    ginv: &[f64],
+    ginv: InverseRow,
+    sums: &[f64],
+    cols: usize,
+    inv_dof: f64,
+    centre: Option<WindowCentre>,
+    out: &mut RowSolve,
+) {
+    match ginv {
+        InverseRow::F32(g) => solve_row_stored::<P, f32>(g, sums, cols, inv_dof, centre, out),
+        InverseRow::F64(g) => solve_row_stored::<P, f64>(g, sums, cols, inv_dof, centre, out),
+    }
+}
+
+#[inline(always)]
+fn solve_row_stored<const P: usize, G: Copy + Into<f64>>(
+    ginv: &[G],
     sums: &[f64],
     cols: usize,
     inv_dof: f64,
@@ -264,16 +310,14 @@ fn solve_row<const P: usize>(
     out: &mut RowSolve,
 ) {
     out.resize(cols);
+    let centre = centre.filter(|_| P == 5);
     for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(P * (P + 1) / 2 * LANES)) {
-        let (beta, fitted, gi) = solve_chunk::<P>(chunk, sums, cols, at);
+        let (beta, fitted, gi) = solve_chunk::<P, G>(chunk, sums, cols, at, centre.as_ref());
         store(&mut out.fitted, at, fitted);
         let (mut level, mut variation) = (beta[0], [0.0; LANES]);
-        if let Some(centre) = centre
-            && P == 5
-        {
-            let xc = load(centre.x, at);
+        if centre.is_some() {
             for l in 0..LANES {
-                (level[l], variation[l]) = centre.level(beta[0][l], beta[3][l], beta[4][l], xc[l]);
+                (level[l], variation[l]) = level_and_variation(beta[0][l], beta[3][l], beta[4][l]);
             }
         }
         store(&mut out.beta0, at, level);
@@ -297,7 +341,25 @@ fn solve_row<const P: usize>(
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn solve_auto_row(
-    ginv: &[f64],
+    ginv: InverseRow,
+    sums: &[f64],
+    cols: usize,
+    k: &WindowConsts,
+    var_i: &[f64],
+    chi2: f64,
+    centre: WindowCentre,
+    out: &mut RowSolve,
+) {
+    match ginv {
+        InverseRow::F32(g) => solve_auto_row_stored::<f32>(g, sums, cols, k, var_i, chi2, centre, out),
+        InverseRow::F64(g) => solve_auto_row_stored::<f64>(g, sums, cols, k, var_i, chi2, centre, out),
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn solve_auto_row_stored<G: Copy + Into<f64>>(
+    ginv: &[G],
     sums: &[f64],
     cols: usize,
     k: &WindowConsts,
@@ -308,9 +370,8 @@ fn solve_auto_row(
 ) {
     out.resize(cols);
     for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(15 * LANES)) {
-        let (beta, fitted, h) = solve_chunk::<5>(chunk, sums, cols, at);
+        let (beta, fitted, h) = solve_chunk::<5, G>(chunk, sums, cols, at, Some(&centre));
         let v = load(var_i, at);
-        let xc = load(centre.x, at);
         let mut c = [[0.0f64; LANES]; 9];
         for l in 0..LANES {
             let (h33, h44, h34) = (h[idx(3, 3)][l], h[idx(4, 4)][l], h[idx(3, 4)][l]);
@@ -328,7 +389,7 @@ fn solve_auto_row(
                 ((h44 * hx(2, 3) - h34 * hx(2, 4)) * inv_det, (h33 * hx(2, 4) - h34 * hx(2, 3)) * inv_det);
             let reduced = det > 0.0 && explained <= chi2 * v[l];
             let pick = |full: f64, red: f64| if reduced { red } else { full };
-            let (level, variation) = centre.level(beta[0][l], beta[3][l], beta[4][l], xc[l]);
+            let (level, variation) = level_and_variation(beta[0][l], beta[3][l], beta[4][l]);
             c[0][l] = pick(level, beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
             c[8][l] = pick(variation, 0.0);
             c[1][l] = pick(beta[1][l], beta[1][l] - (hx(1, 3) * q0 + hx(1, 4) * q1));
@@ -355,18 +416,23 @@ fn solve_auto_row(
 #[derive(Debug, Clone, Copy)]
 pub(crate) enum RowModel<'a> {
     /// one model with P unknowns and its packed inverses; `centre` when unknowns 3 and 4 are
-    /// the gradient terms F·x̂, F·ŷ
-    Single { unknowns: usize, ginv: &'a [f64], centre: Option<WindowCentre<'a>> },
+    /// the gradient terms (the inverses then of their centred form, see [`WindowCentre`])
+    Single { unknowns: usize, ginv: InverseRow<'a>, centre: Option<WindowCentre<'a>> },
     /// `FitBasis::Auto`: the 3-term fit unless the 5-term one explains more than `chi2` noise
-    /// variances; `ginv` holds the 5-term inverses
-    Auto { ginv: &'a [f64], chi2: f64, centre: WindowCentre<'a> },
+    /// variances; `ginv` holds the 5-term inverses of the centred form
+    Auto { ginv: InverseRow<'a>, chi2: f64, centre: WindowCentre<'a> },
 }
 
 /// Where the windows of a row lie, in the centred coordinates x̂, ŷ of the gradient terms.
 ///
-/// A 5-term fit's level β₀ is the level at x̂ = ŷ = 0, the image centre; the window's own level,
-/// comparable to a 3-term fit's, is β₀ + β₃·x̂_c + β₄·ŷ_c at its centre. And β₃·half_x, β₄·half_y
-/// are how much the level changes from the window's centre to its edges.
+/// The fits use the gradient terms centred on each window and scaled to its half extent,
+/// F·(x̂ − x̂_c)/half_x and F·(ŷ − ŷ_c)/half_y, in place of the kernel's F·x̂, F·ŷ. The model is the
+/// same (the same span), but over a window x̂ barely varies, so F and F·x̂ are nearly collinear
+/// and the Gram matrix of the uncentred terms is ill conditioned (its inverse loses ~4 digits);
+/// the centred terms are nearly orthogonal to F. Their coefficients also say directly what the
+/// estimator needs: β₀ is the level at the window's centre (comparable to a 3-term fit's), and
+/// β₃, β₄ how much it changes from there to the window's edges. The amplitudes β₁, β₂, their
+/// covariance and the fitted energy are the same either way.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct WindowCentre<'a> {
     /// mean x̂ of each cell's window
@@ -379,13 +445,39 @@ pub(crate) struct WindowCentre<'a> {
 }
 
 impl WindowCentre<'_> {
-    /// From a 5-term fit's β₀, β₃, β₄ at a window whose mean x̂ is `x_c`: its level at the
-    /// window's centre, and that level's relative change to the window's edges.
-    #[inline(always)]
-    fn level(&self, b0: f64, b3: f64, b4: f64, x_c: f64) -> (f64, f64) {
-        let level = b0 + b3 * x_c + b4 * self.y;
-        (level, (b3.abs() * self.half_x + b4.abs() * self.half_y) / level.abs())
+    /// The packed 5 × 5 Gram matrix `g` of the kernel's unknowns (F, F·cos φ_x, F·cos φ_y, F·x̂,
+    /// F·ŷ) over the window of the cell whose mean x̂ is `x_c`, for the centred gradient terms.
+    pub fn centre_gram(&self, g: &[f64], x_c: f64) -> [f64; 15] {
+        // each centred unknown as a combination of the kernel's: (unknown, coefficient)
+        let (ax, ay) = (1.0 / self.half_x, 1.0 / self.half_y);
+        let terms = |u: usize| -> [(usize, f64); 2] {
+            match u {
+                3 => [(3, ax), (0, -x_c * ax)],
+                4 => [(4, ay), (0, -self.y * ay)],
+                u => [(u, 1.0), (u, 0.0)],
+            }
+        };
+        let mut out = [0.0; 15];
+        for i in 0..5 {
+            for j in 0..=i {
+                let mut v = 0.0;
+                for (a, ca) in terms(i) {
+                    for (b, cb) in terms(j) {
+                        v += ca * cb * g[idx(a, b)];
+                    }
+                }
+                out[idx(i, j)] = v;
+            }
+        }
+        out
     }
+}
+
+/// From a centred 5-term fit's β₀, β₃, β₄: the level at the window's centre, and its relative
+/// change to the window's edges.
+#[inline(always)]
+fn level_and_variation(b0: f64, b3: f64, b4: f64) -> (f64, f64) {
+    (b0, (b3.abs() + b4.abs()) / b0.abs())
 }
 
 avx2_twin! {
@@ -471,9 +563,9 @@ mod tests {
     use crate::linalg::{invert_symmetric, packed_len};
     use proptest::prelude::*;
 
-    /// A random well-posed packed 5 × 5 Gram matrix (AᵀA of random columns): its inverse, and the
-    /// inverse of its leading 3 × 3 block.
-    fn random_inverses(seed: &mut u64) -> (Vec<f64>, Vec<f64>) {
+    /// A random well-posed packed 5 × 5 Gram matrix (AᵀA of random columns): its inverse, the
+    /// inverse of its leading 3 × 3 block, and the matrix.
+    fn random_inverses(seed: &mut u64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let p = 5;
         let mut next = || {
             *seed ^= *seed << 13;
@@ -489,7 +581,28 @@ mod tests {
                 g[idx(r, c)] = (0..rows).map(|k| a[k * p + r] * a[k * p + c]).sum();
             }
         }
-        (invert_symmetric(&g, p).unwrap(), invert_symmetric(&g[..6], 3).unwrap())
+        (invert_symmetric(&g, p).unwrap(), invert_symmetric(&g[..6], 3).unwrap(), g)
+    }
+
+    /// The inverse of the Gram matrix `g` of the gradient terms centred as [`WindowCentre`]
+    /// says, written out as the dense product TᵀGT with T the change of unknowns (column u of T:
+    /// the centred unknown u in the kernel's unknowns).
+    fn centred_inverse(g: &[f64], x_c: f64, y_c: f64, (hx, hy): (f64, f64)) -> Vec<f64> {
+        let mut t = [[0.0f64; 5]; 5];
+        for (u, row) in t.iter_mut().enumerate() {
+            row[u] = 1.0;
+        }
+        (t[3][3], t[0][3], t[4][4], t[0][4]) = (1.0 / hx, -x_c / hx, 1.0 / hy, -y_c / hy);
+        let mut c = vec![0.0; 15];
+        for j in 0..5 {
+            for k in 0..=j {
+                c[idx(j, k)] = (0..5)
+                    .flat_map(|a| (0..5).map(move |b| (a, b)))
+                    .map(|(a, b)| t[a][j] * g[idx(a, b)] * t[b][k])
+                    .sum();
+            }
+        }
+        invert_symmetric(&c, 5).unwrap()
     }
 
     fn close(a: f64, b: f64) -> bool {
@@ -515,14 +628,17 @@ mod tests {
             let noise = NoiseModel { var_offset_dn2: 4.0, var_per_dn: 0.8 };
             let k = WindowConsts::new(256);
             let mut ginv5 = vec![0.0; inverse_row_len(cols, 15)];
+            let mut ginv5_centred = vec![0.0; inverse_row_len(cols, 15)];
             let mut ginv3 = vec![0.0; inverse_row_len(cols, 6)];
             let mut sums = vec![0.0; m * cols];
             let mut cells = Vec::new();
             for i in 0..cols {
-                let (g5, g3) = random_inverses(&mut s);
+                let (g5, g3, g) = random_inverses(&mut s);
                 let singular = (s >> 7) % 5 == 0;
-                for (kk, v) in g5.iter().enumerate() {
+                let g5_centred = centred_inverse(&g, centre_x[i], centre_y, half);
+                for (kk, (v, c)) in g5.iter().zip(&g5_centred).enumerate() {
                     ginv5[inverse_index(cols, 15, i, 0, kk)] = if singular { f64::NAN } else { *v };
+                    ginv5_centred[inverse_index(cols, 15, i, 0, kk)] = if singular { f64::NAN } else { *c };
                 }
                 for (kk, v) in g3.iter().enumerate() {
                     ginv3[inverse_index(cols, 6, i, 0, kk)] = if singular { f64::NAN } else { *v };
@@ -538,21 +654,34 @@ mod tests {
                 }
                 cells.push((g5, g3, b, singular));
             }
-            let row_model = match model {
-                0 => RowModel::Single { unknowns: 3, ginv: &ginv3, centre: None },
-                1 => RowModel::Single { unknowns: 5, ginv: &ginv5, centre: None },
-                2 => RowModel::Single { unknowns: 5, ginv: &ginv5, centre: Some(centre) },
-                _ => RowModel::Auto { ginv: &ginv5, chi2, centre },
+            let narrow = |g: &[f64]| g.iter().map(|&v| v as f32).collect::<Vec<f32>>();
+            let (ginv3_f32, ginv5_f32, ginv5_centred_f32) = (narrow(&ginv3), narrow(&ginv5), narrow(&ginv5_centred));
+            let row_model = |wide: bool| {
+                let (g3, g5, g5c) = if wide {
+                    (InverseRow::F64(&ginv3), InverseRow::F64(&ginv5), InverseRow::F64(&ginv5_centred))
+                } else {
+                    (InverseRow::F32(&ginv3_f32), InverseRow::F32(&ginv5_f32), InverseRow::F32(&ginv5_centred_f32))
+                };
+                match model {
+                    0 => RowModel::Single { unknowns: 3, ginv: g3, centre: None },
+                    1 => RowModel::Single { unknowns: 5, ginv: g5, centre: None },
+                    2 => RowModel::Single { unknowns: 5, ginv: g5c, centre: Some(centre) },
+                    _ => RowModel::Auto { ginv: g5c, chi2, centre },
+                }
             };
             let mut out = RowFits::default();
-            fit_row(row_model, &sums, cols, &k, &noise, &mut out);
-            // the dispatched copy (AVX2 where the CPU has it) and the baseline one agree exactly
-            let mut baseline = RowFits::default();
-            fit_row_any(row_model, &sums, cols, &k, &noise, &mut baseline);
-            for i in 0..cols {
-                let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
-                    f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
-                prop_assert_eq!(bits(out.get(i)), bits(baseline.get(i)), "cell {}", i);
+            fit_row(row_model(true), &sums, cols, &k, &noise, &mut out);
+            // the dispatched copy (AVX2 where the CPU has it) and the baseline one agree exactly,
+            // with inverses stored in either precision
+            for wide in [true, false] {
+                let (mut dispatched, mut baseline) = (RowFits::default(), RowFits::default());
+                fit_row(row_model(wide), &sums, cols, &k, &noise, &mut dispatched);
+                fit_row_any(row_model(wide), &sums, cols, &k, &noise, &mut baseline);
+                for i in 0..cols {
+                    let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
+                        f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
+                    prop_assert_eq!(bits(dispatched.get(i)), bits(baseline.get(i)), "cell {}", i);
+                }
             }
             for (i, (g5, g3, b, singular)) in cells.iter().enumerate() {
                 let nan = [f64::NAN; 15];
