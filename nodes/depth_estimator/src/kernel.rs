@@ -107,38 +107,88 @@ pub const MAX_CHANNELS: usize = 8;
 const BLOCK_ROWS: usize = 8;
 
 /// Integer column sums (exact, wrapping: differences of two prefix sums are exact whatever the
-/// wrap in between).
+/// wrap in between). `Q` holds the sums of squares.
 #[derive(Clone)]
-struct IntSums {
+struct IntSums<Q> {
     sum_i: Vec<u32>,
-    sum_ii: Vec<u64>,
+    sum_ii: Vec<Q>,
     saturated: Vec<u32>,
 }
 
-impl IntSums {
+impl<Q: Square> IntSums<Q> {
     fn zeros(w: usize) -> Self {
-        Self { sum_i: vec![0; w], sum_ii: vec![0; w], saturated: vec![0; w] }
+        Self { sum_i: vec![0; w], sum_ii: vec![Q::default(); w], saturated: vec![0; w] }
+    }
+}
+
+/// The type of the Σ I² prefix sums. u32 when the true sum of squares of a window's column fits
+/// it (12-bit samples and windows up to 255 rows): then the differences of the wrapping prefix
+/// sums are exact, with half the bytes and twice the lanes of u64.
+trait Square: Copy + Default + Send {
+    /// the largest sum of squares the type holds exactly
+    const MAX: u64;
+    fn square(i: u16) -> Self;
+    fn wrapping_add(self, o: Self) -> Self;
+    fn wrapping_sub(self, o: Self) -> Self;
+    fn widen(self) -> u64;
+}
+impl Square for u32 {
+    const MAX: u64 = u32::MAX as u64;
+    #[inline(always)]
+    fn square(i: u16) -> Self {
+        u32::from(i).wrapping_mul(u32::from(i))
+    }
+    #[inline(always)]
+    fn wrapping_add(self, o: Self) -> Self {
+        u32::wrapping_add(self, o)
+    }
+    #[inline(always)]
+    fn wrapping_sub(self, o: Self) -> Self {
+        u32::wrapping_sub(self, o)
+    }
+    #[inline(always)]
+    fn widen(self) -> u64 {
+        u64::from(self)
+    }
+}
+impl Square for u64 {
+    const MAX: u64 = u64::MAX;
+    #[inline(always)]
+    fn square(i: u16) -> Self {
+        u64::from(i) * u64::from(i)
+    }
+    #[inline(always)]
+    fn wrapping_add(self, o: Self) -> Self {
+        u64::wrapping_add(self, o)
+    }
+    #[inline(always)]
+    fn wrapping_sub(self, o: Self) -> Self {
+        u64::wrapping_sub(self, o)
+    }
+    #[inline(always)]
+    fn widen(self) -> u64 {
+        self
     }
 }
 
 /// Prefix column sums of every channel over the rows read so far.
-struct Prefix<T> {
+struct Prefix<T, Q> {
     /// f64 sums of the rows up to the current block, per product channel (Σ I·B_k per plane,
     /// then Σ I·B_0·ŷ with moments)
     base: Vec<Vec<f64>>,
     /// the current block's rows, in the accumulator type
     partial: Vec<Vec<T>>,
     rows_in_partial: usize,
-    ints: IntSums,
+    ints: IntSums<Q>,
 }
 
 /// The prefix sums at one row (products combined into f64).
-struct Snapshot {
+struct Snapshot<Q> {
     products: Vec<Vec<f64>>,
-    ints: IntSums,
+    ints: IntSums<Q>,
 }
 
-impl<T: Accum> Prefix<T> {
+impl<T: Accum, Q: Square> Prefix<T, Q> {
     fn new(w: usize, n_products: usize) -> Self {
         Self {
             base: vec![vec![0.0; w]; n_products],
@@ -183,7 +233,7 @@ impl<T: Accum> Prefix<T> {
         }
         let ints = &mut self.ints;
         ints.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i)));
-        ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u64::from(i) * u64::from(i)));
+        ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(Q::square(i)));
         ints.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
         self.rows_in_partial += 1;
         if self.rows_in_partial == BLOCK_ROWS {
@@ -199,11 +249,11 @@ impl<T: Accum> Prefix<T> {
 
     avx2_twin! {
         /// The prefix sums now, into `snap`.
-        fn snapshot_into, snapshot_into_avx2 => snapshot_into_any(&self, snap: &mut Snapshot)
+        fn snapshot_into, snapshot_into_avx2 => snapshot_into_any(&self, snap: &mut Snapshot<Q>)
     }
 
     #[inline(always)]
-    fn snapshot_into_any(&self, snap: &mut Snapshot) {
+    fn snapshot_into_any(&self, snap: &mut Snapshot<Q>) {
         for ((out, b), p) in snap.products.iter_mut().zip(&self.base).zip(&self.partial) {
             out.iter_mut().zip(b.iter().zip(p)).for_each(|(o, (&b, &p))| *o = b + p.into());
         }
@@ -215,7 +265,7 @@ impl<T: Accum> Prefix<T> {
 /// (planes, then the x and y moments), the integer channels exact.
 struct Columns<T> {
     products: Vec<Vec<T>>,
-    ints: IntSums,
+    ints: IntSums<u64>,
 }
 
 /// Window sums of every cell of `grid` over the NIR channel of `raw`, one output row at a time:
@@ -244,7 +294,7 @@ pub fn window_sums_rows<T: Accum>(
     basis: &KernelBasis,
     grid: &Grid,
     rows: std::ops::Range<usize>,
-    mut emit: impl FnMut(usize, &[f64]),
+    emit: impl FnMut(usize, &[f64]),
 ) {
     let (w, h, n) = (grid.width, grid.height, grid.window);
     let rows = rows.start..rows.end.min(grid.rows());
@@ -255,16 +305,33 @@ pub fn window_sums_rows<T: Accum>(
     for p in basis.planes {
         assert_eq!(p.q.len(), w * h, "basis plane size");
     }
+    assert!(basis.channels() <= MAX_CHANNELS, "too many channels");
+    let max = u64::from(raw.max_value());
+    if (n as u64).saturating_mul(max * max) <= <u32 as Square>::MAX {
+        window_sums_with::<T, u32>(raw, basis, grid, rows, emit);
+    } else {
+        window_sums_with::<T, u64>(raw, basis, grid, rows, emit);
+    }
+}
+
+/// [`window_sums_rows`] with the sums of squares in `Q` (checked to hold a window's column).
+fn window_sums_with<T: Accum, Q: Square>(
+    raw: &RawMosaic,
+    basis: &KernelBasis,
+    grid: &Grid,
+    rows: std::ops::Range<usize>,
+    mut emit: impl FnMut(usize, &[f64]),
+) {
+    let (w, h, n) = (grid.width, grid.height, grid.window);
     let m = basis.channels();
-    assert!(m <= MAX_CHANNELS, "too many channels");
     let n_products = basis.planes.len() + usize::from(basis.moments);
     let max = raw.max_value();
     let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
     let new_snapshot = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
-    let mut prefix: Prefix<T> = Prefix::new(w, n_products);
+    let mut prefix: Prefix<T, Q> = Prefix::new(w, n_products);
     // Snapshots at window-start rows still needed, oldest first (row 0's is all zeros), spares.
-    let mut snaps: std::collections::VecDeque<(usize, Snapshot)> = std::collections::VecDeque::new();
-    let mut spare: Vec<Snapshot> = Vec::new();
+    let mut snaps: std::collections::VecDeque<(usize, Snapshot<Q>)> = std::collections::VecDeque::new();
+    let mut spare: Vec<Snapshot<Q>> = Vec::new();
     let zero = new_snapshot();
     let mut columns = Columns::new(w, basis.unknowns());
     let blocks = RowBlocks::new(grid);
@@ -317,15 +384,21 @@ pub fn window_sums_rows<T: Accum>(
     }
 }
 
-impl<T: Accum> Prefix<T> {
+impl<T: Accum, Q: Square> Prefix<T, Q> {
     avx2_twin! {
         /// Column sums of the rows from the snapshot `start` to now, into `out`.
-        fn columns_since, columns_since_avx2 => columns_since_any(&self, start: &Snapshot,
+        fn columns_since, columns_since_avx2 => columns_since_any(&self, start: &Snapshot<Q>,
             basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>)
     }
 
     #[inline(always)]
-    fn columns_since_any(&self, start: &Snapshot, basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>) {
+    fn columns_since_any(
+        &self,
+        start: &Snapshot<Q>,
+        basis: &KernelBasis,
+        x_hat: &[f64],
+        out: &mut Columns<T>,
+    ) {
         let np = basis.planes.len();
         for k in 0..self.base.len() {
             // product channel k lands at k for the planes; the y moment (last product) at np + 1
@@ -346,7 +419,7 @@ impl<T: Accum> Prefix<T> {
         o.sum_ii
             .iter_mut()
             .zip(e.sum_ii.iter().zip(&s.sum_ii))
-            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s));
+            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s).widen());
         o.saturated
             .iter_mut()
             .zip(e.saturated.iter().zip(&s.saturated))
@@ -744,7 +817,8 @@ mod tests {
             let basis = KernelBasis { planes: &pl, moments };
             let n_products = nplanes + usize::from(moments);
             let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
-            let (mut a, mut b) = (Prefix::<f32>::new(w, n_products), Prefix::<f32>::new(w, n_products));
+            let (mut a, mut b) =
+                (Prefix::<f32, u32>::new(w, n_products), Prefix::<f32, u32>::new(w, n_products));
             let (mut row, mut row_t) = (vec![0u16; w], vec![0f32; w]);
             let snap = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
             let (mut sa, mut sb) = (snap(), snap());
@@ -769,6 +843,39 @@ mod tests {
             assert_eq!(bits32(&ca.products), bits32(&cb.products));
             assert_eq!(ca.ints.sum_ii, cb.ints.sum_ii);
         }
+    }
+
+    /// With 12-bit samples the sums of squares run in u32: prefix sums over a tall frame wrap,
+    /// and a window's sum must still be exact.
+    #[test]
+    fn sums_of_squares_survive_the_wrap() {
+        let (w, h, win) = (210, 400, 200);
+        let samples = vec![4095u16; 4 * w * h];
+        let f = RawFrame {
+            header: Header::new(0, "f"),
+            mosaic: "RGBN".into(),
+            bit_depth: 12,
+            image: mono16(Header::new(0, "f"), 2 * w as u32, 2 * h as u32, &samples),
+            ..Default::default()
+        };
+        let raw = RawMosaic::from_raw_frame(&f).unwrap();
+        // a window column holds 200·4095² < 2³², the whole frame's column 400·4095² > 2³²
+        assert!(400 * 4095u64 * 4095 > u64::from(u32::MAX));
+        let pl = planes(w, h, 1, 7);
+        let basis = KernelBasis { planes: &pl, moments: false };
+        let grid = Grid::new(w, h, win, 8);
+        assert_eq!(grid.window, win);
+        let m = basis.channels();
+        let expect = 200.0 * 200.0 * 4095.0 * 4095.0;
+        let mut rows = 0;
+        window_sums::<f32>(&raw, &basis, &grid, |_, row| {
+            let cols = grid.cols();
+            for i in 0..cols {
+                assert_eq!(row[(m - 2) * cols + i], expect);
+            }
+            rows += 1;
+        });
+        assert_eq!(rows, grid.rows());
     }
 
     #[test]
