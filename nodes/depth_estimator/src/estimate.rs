@@ -193,12 +193,62 @@ impl CellFit {
     pub fn snr(&self) -> f64 {
         (self.a_x + self.a_y) / self.var_sum.sqrt()
     }
-    /// `snr() >= min_snr`, without the square root and division (a zero amplitude never
-    /// counts as signal)
-    fn has_signal(&self, min_snr: f64) -> bool {
-        let sum = self.a_x + self.a_y;
-        sum > 0.0 && self.var_sum >= 0.0 && sum * sum >= min_snr * min_snr * self.var_sum
+}
+
+/// `snr() >= min_snr` of a fit with these fields, without the square root and division (a zero
+/// amplitude never counts as signal).
+#[inline(always)]
+fn has_signal(a_x: f64, a_y: f64, var_sum: f64, min_snr: f64) -> bool {
+    let sum = a_x + a_y;
+    sum > 0.0 && var_sum >= 0.0 && sum * sum >= min_snr * min_snr * var_sum
+}
+
+/// The fields of a fit the tests before the curve read.
+#[derive(Debug, Clone, Copy, Default)]
+struct PretestFields {
+    saturated: f64,
+    a_x: f64,
+    a_y: f64,
+    var_sum: f64,
+    residual_ratio: f64,
+    level_variation: f64,
+}
+
+/// The fields of a fit the curve and the tests after it read.
+#[derive(Debug, Clone, Copy)]
+struct CurveFields {
+    dc: f64,
+    a_x: f64,
+    a_y: f64,
+    var_q: f64,
+}
+
+impl CellFit {
+    fn pretest_fields(&self) -> PretestFields {
+        PretestFields {
+            saturated: self.saturated,
+            a_x: self.a_x,
+            a_y: self.a_y,
+            var_sum: self.var_sum,
+            residual_ratio: self.residual_ratio,
+            level_variation: self.level_variation,
+        }
     }
+    fn curve_fields(&self) -> CurveFields {
+        CurveFields { dc: self.dc, a_x: self.a_x, a_y: self.a_y, var_q: self.var_q }
+    }
+}
+
+/// What the tests before the curve make of a cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pretest {
+    OutsideField,
+    Singular,
+    Saturated,
+    LowSnr,
+    Residual,
+    /// on to the curve
+    Curve,
 }
 
 /// Mean of [`centred`] over the `n` pixels from `x0` of `extent`.
@@ -802,17 +852,13 @@ impl Estimator {
         rows: std::ops::Range<usize>,
         maps: &mut CellMaps,
     ) {
-        let cols = prep.grid.cols();
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
         let mut fits = RowFits::default();
         let emit = |j: usize, row: &[f64]| {
             // Every cell is solved (branch-free, vectorized); outside the projected field the
             // answer is discarded unseen.
             prep.fit_row(j, row, &noise, chi2, &mut fits);
-            for i in 0..cols {
-                let fit = if prep.inside[j * cols + i] { fits.get(i) } else { None };
-                self.conclude(prep, (i, j), fit.as_ref(), maps);
-            }
+            self.conclude_row(prep, j, &fits, maps);
         };
         prep.window_sums(raw, self.cfg.precision, rows, emit);
     }
@@ -1055,44 +1101,109 @@ impl Estimator {
     fn conclude(&self, prep: &Prepared, (i, j): (usize, usize), fit: Option<&CellFit>, maps: &mut CellMaps) {
         // (the column count is kept: Grid::cols is an integer division, too slow per cell)
         let cell = j * prep.cols + i;
-        let signal = fit.is_some_and(|f| f.has_signal(self.cfg.min_snr));
-        let out = match fit {
-            _ if !prep.inside[cell] => {
-                maps.rejects.outside_field += 1;
-                None
-            }
-            None => {
-                maps.rejects.singular += 1;
-                None
-            }
-            Some(f) if f.saturated > self.cfg.max_saturated_fraction => {
-                maps.rejects.saturated += 1;
-                None
-            }
-            Some(_) if !signal => {
-                maps.rejects.low_snr += 1;
-                None
-            }
-            Some(f) => self.judge(f, &prep.curves, &prep.zones(i, j), &mut maps.rejects),
-        };
-        maps.record(&prep.grid, (i, j), cell, signal, out);
+        let pre = fit.map_or_else(PretestFields::default, CellFit::pretest_fields);
+        let (verdict, signal) = self.pretest(prep.inside[cell], fit.is_some(), &pre);
+        let curve = fit.map(CellFit::curve_fields);
+        self.finish(prep, (i, j), verdict, signal, curve, maps);
     }
 
-    /// Apply the rejection rules after the saturation and signal tests, and the curve: (depth m,
-    /// σ m) or None. Written with few divisions and square roots: this runs for every cell of
-    /// every frame.
+    /// [`Estimator::conclude`] for every cell of output row `j`, reading the fields each test
+    /// needs straight from the row's arrays (building a whole `CellFit` per cell cost a quarter
+    /// of the per-cell time).
+    fn conclude_row(&self, prep: &Prepared, j: usize, fits: &RowFits, maps: &mut CellMaps) {
+        let cols = prep.cols;
+        let inside = &prep.inside[j * cols..][..cols];
+        let (ok, dc, a_x, a_y) = (&fits.ok[..cols], &fits.dc[..cols], &fits.a_x[..cols], &fits.a_y[..cols]);
+        let (var_sum, var_q) = (&fits.var_sum[..cols], &fits.var_q[..cols]);
+        let (saturated, residual_ratio, level_variation) =
+            (&fits.saturated[..cols], &fits.residual_ratio[..cols], &fits.level_variation[..cols]);
+        for i in 0..cols {
+            let pre = PretestFields {
+                saturated: saturated[i],
+                a_x: a_x[i],
+                a_y: a_y[i],
+                var_sum: var_sum[i],
+                residual_ratio: residual_ratio[i],
+                level_variation: level_variation[i],
+            };
+            let (verdict, signal) = self.pretest(inside[i], ok[i], &pre);
+            let curve = CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i] };
+            self.finish(prep, (i, j), verdict, signal, Some(curve), maps);
+        }
+    }
+
+    /// The tests before the curve, in order: the cell's window inside the projected field, a
+    /// fit at all (`fitted` false: singular window), saturation, signal, the fit's residual and
+    /// the level's variation across the window. And whether the cell has pattern signal.
+    #[inline(always)]
+    fn pretest(&self, inside: bool, fitted: bool, f: &PretestFields) -> (Pretest, bool) {
+        let c = &self.cfg;
+        let signal = inside && fitted && has_signal(f.a_x, f.a_y, f.var_sum, c.min_snr);
+        let verdict = if !inside {
+            Pretest::OutsideField
+        } else if !fitted {
+            Pretest::Singular
+        } else if f.saturated > c.max_saturated_fraction {
+            Pretest::Saturated
+        } else if !signal {
+            Pretest::LowSnr
+        } else if !(f.residual_ratio <= c.max_residual_ratio && f.level_variation <= c.max_level_variation) {
+            Pretest::Residual
+        } else {
+            Pretest::Curve
+        };
+        (verdict, signal)
+    }
+
+    /// Count the verdict of the tests before the curve, apply the curve to a cell that passed
+    /// them, and record the cell.
+    #[inline(always)]
+    fn finish(
+        &self,
+        prep: &Prepared,
+        (i, j): (usize, usize),
+        verdict: Pretest,
+        signal: bool,
+        curve: Option<CurveFields>,
+        maps: &mut CellMaps,
+    ) {
+        let rejects = &mut maps.rejects;
+        let out = match (verdict, curve) {
+            (Pretest::Curve, Some(f)) => self.judge(&f, &prep.curves, &prep.zones(i, j), rejects),
+            (Pretest::OutsideField, _) => {
+                rejects.outside_field += 1;
+                None
+            }
+            (Pretest::Singular, _) | (Pretest::Curve, None) => {
+                rejects.singular += 1;
+                None
+            }
+            (Pretest::Saturated, _) => {
+                rejects.saturated += 1;
+                None
+            }
+            (Pretest::LowSnr, _) => {
+                rejects.low_snr += 1;
+                None
+            }
+            (Pretest::Residual, _) => {
+                rejects.residual += 1;
+                None
+            }
+        };
+        maps.record(&prep.grid, (i, j), j * prep.cols + i, signal, out);
+    }
+
+    /// The curve and the rejection rules after it: (depth m, σ m) or None. Written with few
+    /// divisions and square roots: this runs for most cells of every frame.
     fn judge(
         &self,
-        f: &CellFit,
+        f: &CurveFields,
         curves: &ZoneCurves,
         zones: &[(usize, f64); 4],
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
         let c = &self.cfg;
-        if !(f.residual_ratio <= c.max_residual_ratio && f.level_variation <= c.max_level_variation) {
-            rejects.residual += 1;
-            return None;
-        }
         let sum = f.a_x + f.a_y;
         let q = (f.a_x - f.a_y) / sum;
         let margin = c.interval_sigma * f.var_q.max(0.0).sqrt();

@@ -129,17 +129,17 @@ impl RowSolve {
 /// fit exists (false: singular window).
 #[derive(Debug, Default, Clone)]
 pub(crate) struct RowFits {
-    ok: Vec<bool>,
-    dc: Vec<f64>,
-    a_x: Vec<f64>,
-    a_y: Vec<f64>,
-    var_sum: Vec<f64>,
-    var_q: Vec<f64>,
-    residual_ratio: Vec<f64>,
-    saturated: Vec<f64>,
+    pub ok: Vec<bool>,
+    pub dc: Vec<f64>,
+    pub a_x: Vec<f64>,
+    pub a_y: Vec<f64>,
+    pub var_sum: Vec<f64>,
+    pub var_q: Vec<f64>,
+    pub residual_ratio: Vec<f64>,
+    pub saturated: Vec<f64>,
     mean: Vec<f64>,
     residual_var: Vec<f64>,
-    level_variation: Vec<f64>,
+    pub level_variation: Vec<f64>,
     /// scratch: the variance of one sample at each window's mean, and the chosen solutions
     var_i: Vec<f64>,
     chosen: RowSolve,
