@@ -90,39 +90,21 @@ impl<const P: usize> Solve<P> {
     }
 }
 
-/// The solutions of one output row, structure of arrays.
-#[derive(Debug, Default, Clone)]
-pub(crate) struct RowSolve {
+/// The chosen solution of one chunk of cells, lane by lane.
+#[derive(Debug, Clone, Copy)]
+struct ChunkSolve {
     /// the window's level (at its centre)
-    beta0: Vec<f64>,
+    beta0: Lanes,
     /// for a fit with gradient terms, the level's relative change from the window's centre to
     /// its edges; 0 without them
-    level_variation: Vec<f64>,
-    beta1: Vec<f64>,
-    beta2: Vec<f64>,
-    fitted: Vec<f64>,
-    g11: Vec<f64>,
-    g22: Vec<f64>,
-    g12: Vec<f64>,
-    inv_dof: Vec<f64>,
-}
-
-impl RowSolve {
-    fn resize(&mut self, cols: usize) {
-        for v in [
-            &mut self.beta0,
-            &mut self.level_variation,
-            &mut self.beta1,
-            &mut self.beta2,
-            &mut self.fitted,
-            &mut self.g11,
-            &mut self.g22,
-            &mut self.g12,
-            &mut self.inv_dof,
-        ] {
-            v.resize(cols, 0.0);
-        }
-    }
+    level_variation: Lanes,
+    beta1: Lanes,
+    beta2: Lanes,
+    fitted: Lanes,
+    g11: Lanes,
+    g22: Lanes,
+    g12: Lanes,
+    inv_dof: Lanes,
 }
 
 /// The fits of one output row, structure of arrays: the fields of [`CellFit`], and whether the
@@ -140,9 +122,8 @@ pub(crate) struct RowFits {
     mean: Vec<f64>,
     residual_var: Vec<f64>,
     pub level_variation: Vec<f64>,
-    /// scratch: the variance of one sample at each window's mean, and the chosen solutions
+    /// scratch: the variance of one sample at each window's mean
     var_i: Vec<f64>,
-    chosen: RowSolve,
 }
 
 impl RowFits {
@@ -284,131 +265,93 @@ fn solve_chunk<const P: usize, G: Copy + Into<f64>>(
     (beta, fitted, gi)
 }
 
-/// β = G⁻¹b for every cell of a row with P unknowns (NaN where the inverse is NaN).
+/// One chunk of a model with P unknowns (NaN where the inverse is NaN).
 #[inline(always)]
-fn solve_row<const P: usize>(
-    ginv: InverseRow,
+fn single_chunk<const P: usize, G: Copy + Into<f64>>(
+    chunk: &[G],
     sums: &[f64],
     cols: usize,
+    at: usize,
     inv_dof: f64,
-    centre: Option<WindowCentre>,
-    out: &mut RowSolve,
-) {
-    match ginv {
-        InverseRow::F32(g) => solve_row_stored::<P, f32>(g, sums, cols, inv_dof, centre, out),
-        InverseRow::F64(g) => solve_row_stored::<P, f64>(g, sums, cols, inv_dof, centre, out),
-    }
-}
-
-#[inline(always)]
-fn solve_row_stored<const P: usize, G: Copy + Into<f64>>(
-    ginv: &[G],
-    sums: &[f64],
-    cols: usize,
-    inv_dof: f64,
-    centre: Option<WindowCentre>,
-    out: &mut RowSolve,
-) {
-    out.resize(cols);
+    centre: Option<&WindowCentre>,
+) -> ChunkSolve {
     let centre = centre.filter(|_| P == 5);
-    for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(P * (P + 1) / 2 * LANES)) {
-        let (beta, fitted, gi) = solve_chunk::<P, G>(chunk, sums, cols, at, centre.as_ref());
-        store(&mut out.fitted, at, fitted);
-        let (mut level, mut variation) = (beta[0], [0.0; LANES]);
-        if centre.is_some() {
-            for l in 0..LANES {
-                (level[l], variation[l]) = level_and_variation(beta[0][l], beta[3][l], beta[4][l]);
-            }
+    let (beta, fitted, gi) = solve_chunk::<P, G>(chunk, sums, cols, at, centre);
+    let (mut level, mut variation) = (beta[0], [0.0; LANES]);
+    if centre.is_some() {
+        for l in 0..LANES {
+            (level[l], variation[l]) = level_and_variation(beta[0][l], beta[3][l], beta[4][l]);
         }
-        store(&mut out.beta0, at, level);
-        store(&mut out.level_variation, at, variation);
-        store(&mut out.beta1, at, beta[1]);
-        store(&mut out.beta2, at, beta[2]);
-        store(&mut out.g11, at, gi[idx(1, 1)]);
-        store(&mut out.g22, at, gi[idx(2, 2)]);
-        store(&mut out.g12, at, gi[idx(1, 2)]);
-        store(&mut out.inv_dof, at, [inv_dof; LANES]);
+    }
+    ChunkSolve {
+        beta0: level,
+        level_variation: variation,
+        beta1: beta[1],
+        beta2: beta[2],
+        fitted,
+        g11: gi[idx(1, 1)],
+        g22: gi[idx(2, 2)],
+        g12: gi[idx(1, 2)],
+        inv_dof: [inv_dof; LANES],
     }
 }
 
-/// `FitBasis::Auto` for a row: the 5-term solve, and from the same inverse H the 3-term one
+/// One chunk of `FitBasis::Auto`: the 5-term solve, and from the same inverse H the 3-term one
 /// (no second inverse is stored or read: the per-cell fit is bound by reading inverses). With
 /// H partitioned into the kept unknowns (1) and the gradient terms (2):
 /// β_reduced = β₁ − H₁₂ H₂₂⁻¹ β₂, its covariance H₁₁ − H₁₂ H₂₂⁻¹ H₂₁, and the energy the gradient
 /// terms explain β₂ᵀ H₂₂⁻¹ β₂. The 3-term fit is kept unless that energy exceeds `chi2` noise
-/// variances (or H₂₂ is not positive definite). Where H is singular (NaN) there is no fit at
+/// variances `v` (or H₂₂ is not positive definite). Where H is singular (NaN) there is no fit at
 /// all: unlike a separately inverted 3 × 3 block, the reduced fit cannot stand in.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn solve_auto_row(
-    ginv: InverseRow,
+fn auto_chunk<G: Copy + Into<f64>>(
+    chunk: &[G],
     sums: &[f64],
     cols: usize,
+    at: usize,
     k: &WindowConsts,
-    var_i: &[f64],
+    v: Lanes,
     chi2: f64,
-    centre: WindowCentre,
-    out: &mut RowSolve,
-) {
-    match ginv {
-        InverseRow::F32(g) => solve_auto_row_stored::<f32>(g, sums, cols, k, var_i, chi2, centre, out),
-        InverseRow::F64(g) => solve_auto_row_stored::<f64>(g, sums, cols, k, var_i, chi2, centre, out),
+    centre: &WindowCentre,
+) -> ChunkSolve {
+    let (beta, fitted, h) = solve_chunk::<5, G>(chunk, sums, cols, at, Some(centre));
+    let mut c = [[0.0f64; LANES]; 9];
+    for l in 0..LANES {
+        let (h33, h44, h34) = (h[idx(3, 3)][l], h[idx(4, 4)][l], h[idx(3, 4)][l]);
+        let det = h33 * h44 - h34 * h34;
+        let inv_det = 1.0 / det;
+        // H₂₂⁻¹ β₂
+        let q0 = (h44 * beta[3][l] - h34 * beta[4][l]) * inv_det;
+        let q1 = (h33 * beta[4][l] - h34 * beta[3][l]) * inv_det;
+        let explained = beta[3][l] * q0 + beta[4][l] * q1;
+        let hx = |a: usize, b: usize| h[idx(a, b)][l];
+        // H₂₂⁻¹ H₂₁ for the two amplitude unknowns
+        let u1 = ((h44 * hx(1, 3) - h34 * hx(1, 4)) * inv_det, (h33 * hx(1, 4) - h34 * hx(1, 3)) * inv_det);
+        let u2 = ((h44 * hx(2, 3) - h34 * hx(2, 4)) * inv_det, (h33 * hx(2, 4) - h34 * hx(2, 3)) * inv_det);
+        let reduced = det > 0.0 && explained <= chi2 * v[l];
+        let pick = |full: f64, red: f64| if reduced { red } else { full };
+        let (level, variation) = level_and_variation(beta[0][l], beta[3][l], beta[4][l]);
+        c[0][l] = pick(level, beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
+        c[8][l] = pick(variation, 0.0);
+        c[1][l] = pick(beta[1][l], beta[1][l] - (hx(1, 3) * q0 + hx(1, 4) * q1));
+        c[2][l] = pick(beta[2][l], beta[2][l] - (hx(2, 3) * q0 + hx(2, 4) * q1));
+        c[3][l] = pick(fitted[l], fitted[l] - explained);
+        c[4][l] = pick(hx(1, 1), hx(1, 1) - (hx(1, 3) * u1.0 + hx(1, 4) * u1.1));
+        c[5][l] = pick(hx(2, 2), hx(2, 2) - (hx(2, 3) * u2.0 + hx(2, 4) * u2.1));
+        c[6][l] = pick(hx(1, 2), hx(1, 2) - (hx(1, 3) * u2.0 + hx(1, 4) * u2.1));
+        c[7][l] = pick(k.inv_dof5, k.inv_dof3);
     }
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn solve_auto_row_stored<G: Copy + Into<f64>>(
-    ginv: &[G],
-    sums: &[f64],
-    cols: usize,
-    k: &WindowConsts,
-    var_i: &[f64],
-    chi2: f64,
-    centre: WindowCentre,
-    out: &mut RowSolve,
-) {
-    out.resize(cols);
-    for (at, chunk) in (0..cols).step_by(LANES).zip(ginv.chunks_exact(15 * LANES)) {
-        let (beta, fitted, h) = solve_chunk::<5, G>(chunk, sums, cols, at, Some(&centre));
-        let v = load(var_i, at);
-        let mut c = [[0.0f64; LANES]; 9];
-        for l in 0..LANES {
-            let (h33, h44, h34) = (h[idx(3, 3)][l], h[idx(4, 4)][l], h[idx(3, 4)][l]);
-            let det = h33 * h44 - h34 * h34;
-            let inv_det = 1.0 / det;
-            // H₂₂⁻¹ β₂
-            let q0 = (h44 * beta[3][l] - h34 * beta[4][l]) * inv_det;
-            let q1 = (h33 * beta[4][l] - h34 * beta[3][l]) * inv_det;
-            let explained = beta[3][l] * q0 + beta[4][l] * q1;
-            let hx = |a: usize, b: usize| h[idx(a, b)][l];
-            // H₂₂⁻¹ H₂₁ for the two amplitude unknowns
-            let u1 =
-                ((h44 * hx(1, 3) - h34 * hx(1, 4)) * inv_det, (h33 * hx(1, 4) - h34 * hx(1, 3)) * inv_det);
-            let u2 =
-                ((h44 * hx(2, 3) - h34 * hx(2, 4)) * inv_det, (h33 * hx(2, 4) - h34 * hx(2, 3)) * inv_det);
-            let reduced = det > 0.0 && explained <= chi2 * v[l];
-            let pick = |full: f64, red: f64| if reduced { red } else { full };
-            let (level, variation) = level_and_variation(beta[0][l], beta[3][l], beta[4][l]);
-            c[0][l] = pick(level, beta[0][l] - (hx(0, 3) * q0 + hx(0, 4) * q1));
-            c[8][l] = pick(variation, 0.0);
-            c[1][l] = pick(beta[1][l], beta[1][l] - (hx(1, 3) * q0 + hx(1, 4) * q1));
-            c[2][l] = pick(beta[2][l], beta[2][l] - (hx(2, 3) * q0 + hx(2, 4) * q1));
-            c[3][l] = pick(fitted[l], fitted[l] - explained);
-            c[4][l] = pick(hx(1, 1), hx(1, 1) - (hx(1, 3) * u1.0 + hx(1, 4) * u1.1));
-            c[5][l] = pick(hx(2, 2), hx(2, 2) - (hx(2, 3) * u2.0 + hx(2, 4) * u2.1));
-            c[6][l] = pick(hx(1, 2), hx(1, 2) - (hx(1, 3) * u2.0 + hx(1, 4) * u2.1));
-            c[7][l] = pick(k.inv_dof5, k.inv_dof3);
-        }
-        store(&mut out.beta0, at, c[0]);
-        store(&mut out.beta1, at, c[1]);
-        store(&mut out.beta2, at, c[2]);
-        store(&mut out.fitted, at, c[3]);
-        store(&mut out.g11, at, c[4]);
-        store(&mut out.g22, at, c[5]);
-        store(&mut out.g12, at, c[6]);
-        store(&mut out.inv_dof, at, c[7]);
-        store(&mut out.level_variation, at, c[8]);
+    ChunkSolve {
+        beta0: c[0],
+        beta1: c[1],
+        beta2: c[2],
+        fitted: c[3],
+        g11: c[4],
+        g22: c[5],
+        g12: c[6],
+        inv_dof: c[7],
+        level_variation: c[8],
     }
 }
 
@@ -509,51 +452,82 @@ fn fit_row_any(
     out.resize(cols);
     out.mean.iter_mut().zip(sum_i).for_each(|(m, &s)| *m = s * k.inv_n);
     out.saturated.iter_mut().zip(sat).for_each(|(m, &s)| *m = s * k.inv_n);
-    out.var_i.resize(cols, 0.0);
-    out.var_i.iter_mut().zip(&out.mean).for_each(|(v, &m)| *v = noise.variance(m));
-    let var_i = &out.var_i;
-    let chosen = match model {
-        RowModel::Single { unknowns: 3, ginv, .. } => {
-            solve_row::<3>(ginv, sums, cols, k.inv_dof3, None, &mut out.chosen);
-            &out.chosen
-        }
-        RowModel::Single { ginv, centre, .. } => {
-            solve_row::<5>(ginv, sums, cols, k.inv_dof5, centre, &mut out.chosen);
-            &out.chosen
-        }
-        RowModel::Auto { ginv, chi2, centre } => {
-            solve_auto_row(ginv, sums, cols, k, var_i, chi2, centre, &mut out.chosen);
-            &out.chosen
-        }
+    // (taken out while `out` is written chunk by chunk, and put back for the next row)
+    let mut var_i = std::mem::take(&mut out.var_i);
+    var_i.resize(cols, 0.0);
+    var_i.iter_mut().zip(&out.mean).for_each(|(v, &m)| *v = noise.variance(m));
+    let ginv = match model {
+        RowModel::Single { ginv, .. } | RowModel::Auto { ginv, .. } => ginv,
     };
-    for at in (0..cols).step_by(LANES) {
-        let v = load(var_i, at);
-        let (fitted, inv_dof, s_ii) = (load(&chosen.fitted, at), load(&chosen.inv_dof, at), load(s_ii, at));
-        let (ax, ay) = (load(&chosen.beta1, at), load(&chosen.beta2, at));
-        let (g11, g22, g12) = (load(&chosen.g11, at), load(&chosen.g22, at), load(&chosen.g12, at));
-        let (mut var_sum, mut var_q, mut residual_var, mut ratio) =
-            ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
-        for l in 0..LANES {
-            let rss = (s_ii[l] - fitted[l]).max(0.0);
-            residual_var[l] = rss * inv_dof[l];
-            let inv_sum = 1.0 / (ax[l] + ay[l]);
-            let (dqx, dqy) = (2.0 * ay[l] * inv_sum * inv_sum, -2.0 * ax[l] * inv_sum * inv_sum);
-            var_sum[l] = v[l] * (g11[l] + g22[l] + 2.0 * g12[l]);
-            var_q[l] = v[l] * (dqx * dqx * g11[l] + dqy * dqy * g22[l] + 2.0 * dqx * dqy * g12[l]);
-            ratio[l] = residual_var[l] / v[l];
-        }
-        for (l, ok) in out.ok.iter_mut().skip(at).take(LANES).enumerate() {
-            *ok = !fitted[l].is_nan();
-        }
-        store(&mut out.dc, at, load(&chosen.beta0, at));
-        store(&mut out.a_x, at, ax);
-        store(&mut out.a_y, at, ay);
-        store(&mut out.var_sum, at, var_sum);
-        store(&mut out.var_q, at, var_q);
-        store(&mut out.residual_var, at, residual_var);
-        store(&mut out.residual_ratio, at, ratio);
-        store(&mut out.level_variation, at, load(&chosen.level_variation, at));
+    let m = unknowns * (unknowns + 1) / 2 * LANES;
+    // One pass per chunk of cells: solve, then the fields of the fits, so the chosen solutions
+    // stay in registers. The model and the storage of the inverses are fixed per row.
+    macro_rules! chunks {
+        ($g:expr, |$chunk:ident, $at:ident, $v:ident| $solve:expr) => {
+            for ($at, $chunk) in (0..cols).step_by(LANES).zip($g.chunks_exact(m)) {
+                let $v = load(&var_i, $at);
+                let solved = $solve;
+                finish_chunk(&solved, $at, $v, load(s_ii, $at), out);
+            }
+        };
     }
+    macro_rules! by_model {
+        ($g:expr) => {
+            match model {
+                RowModel::Single { unknowns: 3, .. } => {
+                    chunks!($g, |c, at, _v| single_chunk::<3, _>(c, sums, cols, at, k.inv_dof3, None))
+                }
+                RowModel::Single { centre, .. } => {
+                    chunks!($g, |c, at, _v| single_chunk::<5, _>(
+                        c,
+                        sums,
+                        cols,
+                        at,
+                        k.inv_dof5,
+                        centre.as_ref()
+                    ))
+                }
+                RowModel::Auto { chi2, centre, .. } => {
+                    chunks!($g, |c, at, v| auto_chunk(c, sums, cols, at, k, v, chi2, &centre))
+                }
+            }
+        };
+    }
+    match ginv {
+        InverseRow::F32(g) => by_model!(g),
+        InverseRow::F64(g) => by_model!(g),
+    }
+    out.var_i = var_i;
+}
+
+/// The fields of the fits of one chunk of cells from their chosen solutions, into `out`.
+#[inline(always)]
+fn finish_chunk(cs: &ChunkSolve, at: usize, v: Lanes, s_ii: Lanes, out: &mut RowFits) {
+    let (fitted, inv_dof) = (cs.fitted, cs.inv_dof);
+    let (ax, ay) = (cs.beta1, cs.beta2);
+    let (g11, g22, g12) = (cs.g11, cs.g22, cs.g12);
+    let (mut var_sum, mut var_q, mut residual_var, mut ratio) =
+        ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+    for l in 0..LANES {
+        let rss = (s_ii[l] - fitted[l]).max(0.0);
+        residual_var[l] = rss * inv_dof[l];
+        let inv_sum = 1.0 / (ax[l] + ay[l]);
+        let (dqx, dqy) = (2.0 * ay[l] * inv_sum * inv_sum, -2.0 * ax[l] * inv_sum * inv_sum);
+        var_sum[l] = v[l] * (g11[l] + g22[l] + 2.0 * g12[l]);
+        var_q[l] = v[l] * (dqx * dqx * g11[l] + dqy * dqy * g22[l] + 2.0 * dqx * dqy * g12[l]);
+        ratio[l] = residual_var[l] / v[l];
+    }
+    for (l, ok) in out.ok.iter_mut().skip(at).take(LANES).enumerate() {
+        *ok = !fitted[l].is_nan();
+    }
+    store(&mut out.dc, at, cs.beta0);
+    store(&mut out.a_x, at, ax);
+    store(&mut out.a_y, at, ay);
+    store(&mut out.var_sum, at, var_sum);
+    store(&mut out.var_q, at, var_q);
+    store(&mut out.residual_var, at, residual_var);
+    store(&mut out.residual_ratio, at, ratio);
+    store(&mut out.level_variation, at, cs.level_variation);
 }
 
 #[cfg(test)]
