@@ -567,7 +567,18 @@ impl RowBlocks {
         let (first, end) = self.interior;
         let interior = end - first;
         let (s, n) = (self.grid.stride, self.grid.window);
-        let direct = |x0: usize| col[x0..x0 + n].iter().fold(V::default(), |a, &v| a.add(v)).widen() * scale;
+        // four interleaved partial sums: a single chain of n dependent additions is slow
+        let direct = |x0: usize| {
+            let span = &col[x0..x0 + n];
+            let mut acc = [V::default(); 4];
+            for quad in span.chunks_exact(4) {
+                for (a, &v) in acc.iter_mut().zip(quad) {
+                    *a = a.add(v);
+                }
+            }
+            let tail = span.chunks_exact(4).remainder().iter().fold(V::default(), |a, &v| a.add(v));
+            acc[0].add(acc[1]).add(acc[2].add(acc[3])).add(tail).widen() * scale
+        };
         // clamped windows: those at one edge are all the same window
         let mut last: Option<(usize, f64)> = None;
         for i in (0..first).chain(end..self.cols) {
