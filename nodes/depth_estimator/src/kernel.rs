@@ -102,9 +102,9 @@ impl Accum for f64 {
 pub const MAX_CHANNELS: usize = 8;
 
 /// Rows summed in the accumulator type before being folded into the f64 prefix sums: short
-/// enough that f32 partial sums (≤ 8·I·B) round at ~1e-3 DN, long enough that the f64 work is a
-/// small fraction of the per-pixel work.
-const BLOCK_ROWS: usize = 8;
+/// enough that f32 partial sums (≤ 16·I·B, 12-bit I) round at ~1e-2 DN against a shot noise of
+/// ~30 DN per sample, long enough that the f64 work is a small fraction of the per-pixel work.
+const BLOCK_ROWS: usize = 16;
 
 /// Integer column sums (exact, wrapping: differences of two prefix sums are exact whatever the
 /// wrap in between). `Q` holds the sums of squares.
