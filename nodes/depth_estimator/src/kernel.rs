@@ -216,6 +216,8 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         y_hat: T,
         max: u16,
     ) {
+        // (samples above the bit depth's maximum arrive as the maximum: saturated, and unable
+        // to overflow the exact sums of squares)
         raw.nir_row_into(v, row);
         for (t, &s) in row_t.iter_mut().zip(row.iter()) {
             *t = T::from(s);
@@ -887,6 +889,51 @@ mod tests {
             rows += 1;
         });
         assert_eq!(rows, grid.rows());
+    }
+
+    /// A frame whose samples exceed its declared bit depth gives the sums of the clamped
+    /// frame, with those samples counted as saturated (u32 squares of 16-bit values would wrap).
+    #[test]
+    fn samples_above_the_bit_depth_are_saturated() {
+        let (w, h) = (40, 30);
+        let lying = frame(w, h, 16, 11);
+        let mut clamped = lying.clone();
+        clamped.bit_depth = 12;
+        let mut lying = lying;
+        lying.bit_depth = 12;
+        let samples = coax_msgs::image::mono16_samples(&lying.image).unwrap();
+        assert!(samples.iter().any(|&s| s > 4095));
+        let fixed: Vec<u16> = samples.iter().map(|&s| s.min(4095)).collect();
+        clamped.image = mono16(Header::new(0, "f"), 2 * w as u32, 2 * h as u32, &fixed);
+        let pl = planes(w, h, 3, 4);
+        let basis = KernelBasis { planes: &pl, moments: true };
+        let grid = Grid::new(w, h, 16, 4);
+        let sums = |f: &RawFrame| {
+            let raw = RawMosaic::from_raw_frame(f).unwrap();
+            let mut all = Vec::new();
+            window_sums::<f32>(&raw, &basis, &grid, |_, row| all.extend_from_slice(row));
+            all
+        };
+        let (a, b) = (sums(&lying), sums(&clamped));
+        assert_eq!(a, b);
+        // the saturated count of every window is positive (the frame is full of such samples)
+        let m = basis.channels();
+        let cols = grid.cols();
+        assert!(a.chunks_exact(m * cols).all(|row| row[(m - 1) * cols..].iter().all(|&s| s > 0.0)));
+        // and the oracle agrees on the integer channels
+        let raw = RawMosaic::from_raw_frame(&lying).unwrap();
+        let reference = window_sums_reference(&raw, &basis, &grid);
+        for (j, row) in a.chunks_exact(m * cols).enumerate() {
+            for i in 0..cols {
+                for c in m - 3..m {
+                    assert_eq!(
+                        row[c * cols + i],
+                        reference[(j * cols + i) * m + c],
+                        "cell {i},{j} channel {c}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -111,20 +111,24 @@ impl<'a> RawMosaic<'a> {
         &self.data[r * self.step..][..2 * self.width]
     }
 
-    /// Samples of channel `(dr, dc)` in mosaic row `v`, written to `out` (`nir_width` long).
+    /// Samples of channel `(dr, dc)` in mosaic row `v`, written to `out` (`nir_width` long). A
+    /// sample above the bit depth's maximum (a device that lies about its bit depth) reads as
+    /// that maximum: saturated, and within the range the exact sums are sized for.
     #[inline(always)]
     fn channel_row_into(&self, (dr, dc): (usize, usize), v: usize, out: &mut [u16]) {
         let row = self.raw_row(2 * v + dr);
+        let max = self.max_value();
         // Constant offsets per branch let the compiler turn the gather into shuffles.
         let cells = out.iter_mut().zip(row.chunks_exact(4));
         if dc == 0 {
-            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[0], cell[1]]));
+            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[0], cell[1]]).min(max));
         } else {
-            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[2], cell[3]]));
+            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[2], cell[3]]).min(max));
         }
     }
 
-    /// NIR samples of mosaic row `v` into `out` (`nir_width` long).
+    /// NIR samples of mosaic row `v` into `out` (`nir_width` long), clamped to the bit depth's
+    /// maximum.
     #[inline(always)]
     pub fn nir_row_into(&self, v: usize, out: &mut [u16]) {
         self.channel_row_into(self.layout.nir, v, out);
