@@ -600,22 +600,26 @@ impl RowBlocks {
         // `rest` columns end it (the last of them only for those columns: it may end past the
         // row)
         let blocks = interior + self.whole;
+        // (every value is written below before it is read: resizing keeps the lengths without
+        // clearing the scratch each row)
         for v in [&mut *ping, &mut *heads] {
-            v.clear();
             v.resize(blocks, V::default());
         }
         let src = &col[self.x_first..];
         block_sums(&src[..(blocks - 1) * s], s, self.rest, &mut ping[..blocks - 1], &mut heads[..blocks - 1]);
         heads[blocks - 1] = src[(blocks - 1) * s..][..self.rest].iter().fold(V::default(), |a, &v| a.add(v));
-        sums.clear();
-        sums.resize(interior, V::default());
+        let out = &mut out[first..end];
         if self.whole > 0 {
             ping.truncate(blocks - 1);
+            sums.resize(interior, V::default());
             run_sums(ping, pong, self.whole, sums);
-        }
-        sums.iter_mut().zip(&heads[self.whole..]).for_each(|(o, &h)| *o = o.add(h));
-        for (o, v) in out[first..end].iter_mut().zip(sums.iter()) {
-            *o = v.widen() * scale;
+            for ((o, &v), &h) in out.iter_mut().zip(sums.iter()).zip(&heads[self.whole..]) {
+                *o = v.add(h).widen() * scale;
+            }
+        } else {
+            for (o, &h) in out.iter_mut().zip(heads.iter()) {
+                *o = h.widen() * scale;
+            }
         }
     }
 }
