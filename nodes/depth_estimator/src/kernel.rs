@@ -76,6 +76,7 @@ pub trait Accum:
     Lane
     + std::ops::AddAssign
     + std::ops::SubAssign
+    + std::ops::Add<Output = Self>
     + std::ops::Sub<Output = Self>
     + std::ops::Mul<Output = Self>
     + From<u16>
@@ -101,10 +102,10 @@ impl Accum for f64 {
 /// Most channels a window can have (5 unknowns + 3).
 pub const MAX_CHANNELS: usize = 8;
 
-/// Rows summed in the accumulator type before being folded into the f64 prefix sums: short
-/// enough that f32 partial sums (≤ 16·I·B, 12-bit I) round at ~1e-2 DN against a shot noise of
-/// ~30 DN per sample, long enough that the f64 work is a small fraction of the per-pixel work.
-const BLOCK_ROWS: usize = 16;
+/// Shortest epoch of the product prefix sums, rows (see [`Prefix`]): f32 sums of 64 rows of
+/// 12-bit samples round at ~0.03 DN, against a shot noise of ~30 DN per sample. (The unit tests'
+/// frames are a few tens of rows: they use 8, so their windows cross epochs too.)
+const MIN_EPOCH_ROWS: usize = if cfg!(test) { 8 } else { 64 };
 
 /// Integer column sums (exact, wrapping: differences of two prefix sums are exact whatever the
 /// wrap in between). `Q` holds the sums of squares.
@@ -172,28 +173,39 @@ impl Square for u64 {
 }
 
 /// Prefix column sums of every channel over the rows read so far.
+///
+/// The product channels restart at every epoch of `epoch_rows` rows (at least a window), so
+/// they stay small enough for the accumulator type: a window then spans at most two epochs, and
+/// its column sums are the sums now minus those at its start, plus, when an epoch ended in
+/// between, that epoch's final sums. So no f64 prefix, and no widening, is needed.
 struct Prefix<T, Q> {
-    /// f64 sums of the rows up to the current block, per product channel (Σ I·B_k per plane,
-    /// then Σ I·B_0·ŷ with moments)
-    base: Vec<Vec<f64>>,
-    /// the current block's rows, in the accumulator type
-    partial: Vec<Vec<T>>,
-    rows_in_partial: usize,
+    /// sums since the start of the current epoch, per product channel (Σ I·B_k per plane, then
+    /// Σ I·B_0·ŷ with moments)
+    epoch_sums: Vec<Vec<T>>,
+    /// the final sums of the previous epoch
+    last_epoch: Vec<Vec<T>>,
+    epoch: usize,
+    rows_in_epoch: usize,
+    epoch_rows: usize,
     ints: IntSums<Q>,
 }
 
-/// The prefix sums at one row (products combined into f64).
-struct Snapshot<Q> {
-    products: Vec<Vec<f64>>,
+/// The prefix sums at one row: the products within their epoch.
+struct Snapshot<T, Q> {
+    epoch: usize,
+    products: Vec<Vec<T>>,
     ints: IntSums<Q>,
 }
 
 impl<T: Accum, Q: Square> Prefix<T, Q> {
-    fn new(w: usize, n_products: usize) -> Self {
+    /// Prefix sums over rows of `w` columns for windows of up to `window` rows.
+    fn new(w: usize, n_products: usize, window: usize) -> Self {
         Self {
-            base: vec![vec![0.0; w]; n_products],
-            partial: vec![vec![T::default(); w]; n_products],
-            rows_in_partial: 0,
+            epoch_sums: vec![vec![T::default(); w]; n_products],
+            last_epoch: vec![vec![T::default(); w]; n_products],
+            epoch: 0,
+            rows_in_epoch: 0,
+            epoch_rows: window.max(MIN_EPOCH_ROWS),
             ints: IntSums::zeros(w),
         }
     }
@@ -224,40 +236,38 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         }
         let (row, row_t) = (&*row, &*row_t);
         let w = row.len();
-        for (acc, plane) in self.partial.iter_mut().zip(basis.planes) {
+        for (acc, plane) in self.epoch_sums.iter_mut().zip(basis.planes) {
             let q = &plane.q[v * w..][..w];
             acc.iter_mut().zip(row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q));
         }
         if basis.moments {
             let q = &basis.planes[0].q[v * w..][..w];
-            let acc = &mut self.partial[basis.planes.len()];
+            let acc = &mut self.epoch_sums[basis.planes.len()];
             acc.iter_mut().zip(row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q) * y_hat);
         }
         let ints = &mut self.ints;
         ints.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i)));
         ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(Q::square(i)));
         ints.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
-        self.rows_in_partial += 1;
-        if self.rows_in_partial == BLOCK_ROWS {
-            for (b, p) in self.base.iter_mut().zip(&mut self.partial) {
-                b.iter_mut().zip(p.iter_mut()).for_each(|(b, p)| {
-                    *b += (*p).into();
-                    *p = T::default();
-                });
-            }
-            self.rows_in_partial = 0;
+        self.rows_in_epoch += 1;
+        if self.rows_in_epoch == self.epoch_rows {
+            std::mem::swap(&mut self.epoch_sums, &mut self.last_epoch);
+            self.epoch_sums.iter_mut().for_each(|p| p.fill(T::default()));
+            self.epoch += 1;
+            self.rows_in_epoch = 0;
         }
     }
 
     avx2_twin! {
         /// The prefix sums now, into `snap`.
-        fn snapshot_into, snapshot_into_avx2 => snapshot_into_any(&self, snap: &mut Snapshot<Q>)
+        fn snapshot_into, snapshot_into_avx2 => snapshot_into_any(&self, snap: &mut Snapshot<T, Q>)
     }
 
     #[inline(always)]
-    fn snapshot_into_any(&self, snap: &mut Snapshot<Q>) {
-        for ((out, b), p) in snap.products.iter_mut().zip(&self.base).zip(&self.partial) {
-            out.iter_mut().zip(b.iter().zip(p)).for_each(|(o, (&b, &p))| *o = b + p.into());
+    fn snapshot_into_any(&self, snap: &mut Snapshot<T, Q>) {
+        snap.epoch = self.epoch;
+        for (out, p) in snap.products.iter_mut().zip(&self.epoch_sums) {
+            out.copy_from_slice(p);
         }
         snap.ints.clone_from(&self.ints);
     }
@@ -328,12 +338,13 @@ fn window_sums_with<T: Accum, Q: Square>(
     let m = basis.channels();
     let n_products = basis.planes.len() + usize::from(basis.moments);
     let max = raw.max_value();
-    let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
-    let new_snapshot = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
-    let mut prefix: Prefix<T, Q> = Prefix::new(w, n_products);
+    let x_hat: Vec<T> = (0..w).map(|x| T::from_f64(centred(x, w))).collect();
+    let new_snapshot =
+        || Snapshot { epoch: 0, products: vec![vec![T::default(); w]; n_products], ints: IntSums::zeros(w) };
+    let mut prefix: Prefix<T, Q> = Prefix::new(w, n_products, n);
     // Snapshots at window-start rows still needed, oldest first (row 0's is all zeros), spares.
-    let mut snaps: std::collections::VecDeque<(usize, Snapshot<Q>)> = std::collections::VecDeque::new();
-    let mut spare: Vec<Snapshot<Q>> = Vec::new();
+    let mut snaps: std::collections::VecDeque<(usize, Snapshot<T, Q>)> = std::collections::VecDeque::new();
+    let mut spare: Vec<Snapshot<T, Q>> = Vec::new();
     let zero = new_snapshot();
     let mut columns = Columns::new(w, basis.unknowns());
     let blocks = RowBlocks::new(grid);
@@ -389,31 +400,40 @@ fn window_sums_with<T: Accum, Q: Square>(
 impl<T: Accum, Q: Square> Prefix<T, Q> {
     avx2_twin! {
         /// Column sums of the rows from the snapshot `start` to now, into `out`.
-        fn columns_since, columns_since_avx2 => columns_since_any(&self, start: &Snapshot<Q>,
-            basis: &KernelBasis, x_hat: &[f64], out: &mut Columns<T>)
+        fn columns_since, columns_since_avx2 => columns_since_any(&self, start: &Snapshot<T, Q>,
+            basis: &KernelBasis, x_hat: &[T], out: &mut Columns<T>)
     }
 
     #[inline(always)]
     fn columns_since_any(
         &self,
-        start: &Snapshot<Q>,
+        start: &Snapshot<T, Q>,
         basis: &KernelBasis,
-        x_hat: &[f64],
+        x_hat: &[T],
         out: &mut Columns<T>,
     ) {
         let np = basis.planes.len();
-        for k in 0..self.base.len() {
+        // a window spans at most two epochs (`epoch_rows` ≥ the window)
+        assert!(start.epoch + 1 >= self.epoch, "window spans more than two epochs");
+        let crossed = start.epoch < self.epoch;
+        for k in 0..self.epoch_sums.len() {
             // product channel k lands at k for the planes; the y moment (last product) at np + 1
             let slot = if k < np { k } else { np + 1 };
-            let diff = self.base[k].iter().zip(&self.partial[k]).zip(&start.products[k]);
-            for (o, ((&b, &p), &s)) in out.products[slot].iter_mut().zip(diff) {
-                *o = T::from_f64(b + p.into() - s);
+            let (now, then) = (&self.epoch_sums[k], &start.products[k]);
+            let o = &mut out.products[slot];
+            if crossed {
+                let ended = &self.last_epoch[k];
+                o.iter_mut()
+                    .zip(now.iter().zip(then).zip(ended))
+                    .for_each(|(o, ((&n, &t), &e))| *o = (e - t) + n);
+            } else {
+                o.iter_mut().zip(now.iter().zip(then)).for_each(|(o, (&n, &t))| *o = n - t);
             }
         }
         if basis.moments {
             let (head, tail) = out.products.split_at_mut(np);
             for ((o, &c0), &xh) in tail[0].iter_mut().zip(head[0].iter()).zip(x_hat) {
-                *o = T::from_f64(c0.into() * xh);
+                *o = c0 * xh;
             }
         }
         let (e, s, o) = (&self.ints, &start.ints, &mut out.ints);
@@ -833,28 +853,36 @@ mod tests {
             let pl = planes(w, h, nplanes, seed);
             let basis = KernelBasis { planes: &pl, moments };
             let n_products = nplanes + usize::from(moments);
-            let x_hat: Vec<f64> = (0..w).map(|x| centred(x, w)).collect();
-            let (mut a, mut b) =
-                (Prefix::<f32, u32>::new(w, n_products), Prefix::<f32, u32>::new(w, n_products));
+            let x_hat: Vec<f32> = (0..w).map(|x| centred(x, w) as f32).collect();
+            // epochs of 4 rows: the snapshot's epoch ends before the columns are taken
+            let window = 4;
+            let (mut a, mut b) = (
+                Prefix::<f32, u32>::new(w, n_products, window),
+                Prefix::<f32, u32>::new(w, n_products, window),
+            );
+            (a.epoch_rows, b.epoch_rows) = (window, window);
             let (mut row, mut row_t) = (vec![0u16; w], vec![0f32; w]);
-            let snap = || Snapshot { products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
+            let snap =
+                || Snapshot { epoch: 0, products: vec![vec![0.0; w]; n_products], ints: IntSums::zeros(w) };
             let (mut sa, mut sb) = (snap(), snap());
+            // after row h − 3 (h − 2 rows read); every h here has an epoch end in the last two
+            let snap_row = h - 3;
             let (mut ca, mut cb) =
                 (Columns::<f32>::new(w, basis.unknowns()), Columns::new(w, basis.unknowns()));
             for y in 0..h {
                 let y_hat = centred(y, h) as f32;
                 a.add_row_any(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());
                 b.add_row(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());
-                if y == h / 2 {
+                if y == snap_row {
                     a.snapshot_into_any(&mut sa);
                     b.snapshot_into(&mut sb);
                 }
             }
-            let bits = |v: &[Vec<f64>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(sa.epoch + 1, a.epoch, "the test crosses an epoch");
             let bits32 = |v: &[Vec<f32>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&a.base), bits(&b.base));
-            assert_eq!(bits32(&a.partial), bits32(&b.partial));
-            assert_eq!(bits(&sa.products), bits(&sb.products));
+            assert_eq!(bits32(&a.epoch_sums), bits32(&b.epoch_sums));
+            assert_eq!(bits32(&a.last_epoch), bits32(&b.last_epoch));
+            assert_eq!(bits32(&sa.products), bits32(&sb.products));
             a.columns_since_any(&sa, &basis, &x_hat, &mut ca);
             b.columns_since(&sb, &basis, &x_hat, &mut cb);
             assert_eq!(bits32(&ca.products), bits32(&cb.products));
