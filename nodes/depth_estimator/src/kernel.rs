@@ -114,11 +114,14 @@ struct IntSums<Q> {
     sum_i: Vec<u32>,
     sum_ii: Vec<Q>,
     saturated: Vec<u32>,
+    /// rows with a saturated sample: where there are none, the saturated counts are all zero
+    /// and are neither added up nor differenced (the common case)
+    saturated_rows: usize,
 }
 
 impl<Q: Square> IntSums<Q> {
     fn zeros(w: usize) -> Self {
-        Self { sum_i: vec![0; w], sum_ii: vec![Q::default(); w], saturated: vec![0; w] }
+        Self { sum_i: vec![0; w], sum_ii: vec![Q::default(); w], saturated: vec![0; w], saturated_rows: 0 }
     }
 }
 
@@ -248,7 +251,10 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         let ints = &mut self.ints;
         ints.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i)));
         ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(Q::square(i)));
-        ints.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
+        if row.iter().fold(0, |m, &i| m.max(i)) >= max {
+            ints.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
+            ints.saturated_rows += 1;
+        }
         self.rows_in_epoch += 1;
         if self.rows_in_epoch == self.epoch_rows {
             std::mem::swap(&mut self.epoch_sums, &mut self.last_epoch);
@@ -442,10 +448,13 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
             .iter_mut()
             .zip(e.sum_ii.iter().zip(&s.sum_ii))
             .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s).widen());
-        o.saturated
-            .iter_mut()
-            .zip(e.saturated.iter().zip(&s.saturated))
-            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s));
+        o.saturated_rows = e.saturated_rows - s.saturated_rows;
+        if o.saturated_rows > 0 {
+            o.saturated
+                .iter_mut()
+                .zip(e.saturated.iter().zip(&s.saturated))
+                .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s));
+        }
     }
 }
 
@@ -484,7 +493,11 @@ impl<T: Accum> Columns<T> {
             blocks.windows(&ints.sum_ii, &mut scratch.wide, 1.0, row);
         }
         if let Some(row) = rows.next() {
-            blocks.windows(&ints.saturated, &mut scratch.narrow, 1.0, row);
+            if ints.saturated_rows > 0 {
+                blocks.windows(&ints.saturated, &mut scratch.narrow, 1.0, row);
+            } else {
+                row.fill(0.0);
+            }
         }
     }
 }
@@ -759,12 +772,21 @@ mod tests {
 
     /// A raw frame whose NIR samples are random in 0..=max, some of them at max.
     fn frame(w: usize, h: usize, bits: u8, seed: u64) -> RawFrame {
+        frame_saturated_every(w, h, bits, seed, 1)
+    }
+
+    /// [`frame`] with samples at max only in every `every`-th NIR row (the others below max).
+    fn frame_saturated_every(w: usize, h: usize, bits: u8, seed: u64, every: usize) -> RawFrame {
         let mut s = seed | 1;
         let max = (1u32 << bits) - 1;
         let samples: Vec<u16> = (0..4 * w * h)
-            .map(|_| {
+            .map(|k| {
                 let r = xorshift(&mut s);
-                if r.is_multiple_of(17) { max as u16 } else { (r % u64::from(max + 1)) as u16 }
+                if (k / (4 * w)).is_multiple_of(every) {
+                    if r.is_multiple_of(17) { max as u16 } else { (r % u64::from(max + 1)) as u16 }
+                } else {
+                    (r % u64::from(max)) as u16
+                }
             })
             .collect();
         RawFrame {
@@ -797,10 +819,11 @@ mod tests {
         fn fast_matches_reference(
             w in 1usize..60, h in 1usize..45, win in 1usize..40, stride in 1usize..9,
             nplanes in 1usize..6, moments in any::<bool>(), bits in prop::sample::select(vec![8u8, 12, 16]),
-            seed in any::<u64>(),
+            seed in any::<u64>(), saturated_every in prop::sample::select(vec![1usize, 7, 50]),
         ) {
             let nplanes = if moments { nplanes.min(3) } else { nplanes };
-            let f = frame(w, h, bits, seed);
+            // rows without saturated samples skip the saturated counts: some frames have few
+            let f = frame_saturated_every(w, h, bits, seed, saturated_every);
             let raw = RawMosaic::from_raw_frame(&f).unwrap();
             let grid = Grid::new(w, h, win, stride);
             let pl = planes(w, h, nplanes, seed);
