@@ -275,7 +275,14 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         for (out, p) in snap.products.iter_mut().zip(&self.epoch_sums) {
             out.copy_from_slice(p);
         }
-        snap.ints.clone_from(&self.ints);
+        let (to, from) = (&mut snap.ints, &self.ints);
+        to.sum_i.copy_from_slice(&from.sum_i);
+        to.sum_ii.copy_from_slice(&from.sum_ii);
+        // with no saturated row yet the counts are all zero, in every snapshot taken so far too
+        if from.saturated_rows > 0 {
+            to.saturated.copy_from_slice(&from.saturated);
+        }
+        to.saturated_rows = from.saturated_rows;
     }
 }
 
@@ -775,14 +782,15 @@ mod tests {
         frame_saturated_every(w, h, bits, seed, 1)
     }
 
-    /// [`frame`] with samples at max only in every `every`-th NIR row (the others below max).
+    /// [`frame`] with samples at max only in every `every`-th NIR row, the first of them row
+    /// `every − 1` (the others below max).
     fn frame_saturated_every(w: usize, h: usize, bits: u8, seed: u64, every: usize) -> RawFrame {
         let mut s = seed | 1;
         let max = (1u32 << bits) - 1;
         let samples: Vec<u16> = (0..4 * w * h)
             .map(|k| {
                 let r = xorshift(&mut s);
-                if (k / (4 * w)).is_multiple_of(every) {
+                if (k / (4 * w) + 1).is_multiple_of(every) {
                     if r.is_multiple_of(17) { max as u16 } else { (r % u64::from(max + 1)) as u16 }
                 } else {
                     (r % u64::from(max)) as u16
