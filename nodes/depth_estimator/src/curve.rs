@@ -363,8 +363,7 @@ impl ZoneCurves {
     fn flagged_zones(&self, k: usize, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> (f64, f64, f64) {
         let mut sum = (0.0, 0.0, 0.0);
         for &(z, w) in zones {
-            let [q_min, q_max] = self.bounds[z];
-            let w = if q - margin >= q_min && q + margin <= q_max { w } else { 0.0 };
+            let w = if self.holds(z, q, margin) { w } else { 0.0 };
             let c = &self.coeffs[z * self.intervals + k];
             if c[6] != 0.0 && w != 0.0 {
                 let (v, dv, cc) = self.exact_at(z, c[7] as usize, q);
@@ -372,6 +371,13 @@ impl ZoneCurves {
             }
         }
         sum
+    }
+
+    /// Whether zone `z`'s usable interval holds all of `q ± margin` (never for a NaN).
+    #[inline(always)]
+    fn holds(&self, z: usize, q: f64, margin: f64) -> bool {
+        let [q_min, q_max] = self.bounds[z];
+        q - margin >= q_min && q + margin <= q_max
     }
 
     /// Zone `z`'s own curve at `q`, starting the search at knot interval `first`.
@@ -393,12 +399,10 @@ impl ZoneCurves {
         // such a q is inside no zone, so the interval's coefficients get weight 0
         let k = (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1);
         let t = q - (self.q_origin + k as f64 * self.dq);
-        let (lo, hi) = (q - margin, q + margin);
         let mut acc = [0.0f64; 6];
         let (mut weight, mut flags) = (0.0, 0.0f32);
         for &(z, w) in zones {
-            let [q_min, q_max] = self.bounds[z];
-            let w = if lo >= q_min && hi <= q_max { w } else { 0.0 };
+            let w = if self.holds(z, q, margin) { w } else { 0.0 };
             // a flagged row's coefficients are zeros: it adds nothing here
             let c = &self.coeffs[z * self.intervals + k];
             for (a, &c) in acc.iter_mut().zip(c) {

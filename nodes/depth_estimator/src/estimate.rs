@@ -215,7 +215,7 @@ struct PretestFields {
 }
 
 /// The fields of a fit the curve and the tests after it read.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 struct CurveFields {
     dc: f64,
     a_x: f64,
@@ -1103,8 +1103,9 @@ impl Estimator {
         let cell = j * prep.cols + i;
         let pre = fit.map_or_else(PretestFields::default, CellFit::pretest_fields);
         let (verdict, signal) = self.pretest(prep.inside[cell], fit.is_some(), &pre);
-        let curve = fit.map(CellFit::curve_fields);
-        self.finish(prep, (i, j), verdict, signal, curve, maps);
+        // (without a fit the verdict is never `Curve`, so the default fields are never read)
+        let curve = fit.map_or_else(CurveFields::default, CellFit::curve_fields);
+        self.finish(prep, (i, j), verdict, signal, &curve, maps);
     }
 
     /// [`Estimator::conclude`] for every cell of output row `j`, reading the fields each test
@@ -1128,7 +1129,7 @@ impl Estimator {
             };
             let (verdict, signal) = self.pretest(inside[i], ok[i], &pre);
             let curve = CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i] };
-            self.finish(prep, (i, j), verdict, signal, Some(curve), maps);
+            self.finish(prep, (i, j), verdict, signal, &curve, maps);
         }
     }
 
@@ -1164,29 +1165,29 @@ impl Estimator {
         (i, j): (usize, usize),
         verdict: Pretest,
         signal: bool,
-        curve: Option<CurveFields>,
+        curve: &CurveFields,
         maps: &mut CellMaps,
     ) {
         let rejects = &mut maps.rejects;
-        let out = match (verdict, curve) {
-            (Pretest::Curve, Some(f)) => self.judge(&f, &prep.curves, &prep.zones(i, j), rejects),
-            (Pretest::OutsideField, _) => {
+        let out = match verdict {
+            Pretest::Curve => self.judge(curve, &prep.curves, &prep.zones(i, j), rejects),
+            Pretest::OutsideField => {
                 rejects.outside_field += 1;
                 None
             }
-            (Pretest::Singular, _) | (Pretest::Curve, None) => {
+            Pretest::Singular => {
                 rejects.singular += 1;
                 None
             }
-            (Pretest::Saturated, _) => {
+            Pretest::Saturated => {
                 rejects.saturated += 1;
                 None
             }
-            (Pretest::LowSnr, _) => {
+            Pretest::LowSnr => {
                 rejects.low_snr += 1;
                 None
             }
-            (Pretest::Residual, _) => {
+            Pretest::Residual => {
                 rejects.residual += 1;
                 None
             }

@@ -127,53 +127,35 @@ impl<Q: Square> IntSums<Q> {
 
 /// The type of the Σ I² prefix sums. u32 when the true sum of squares of a window's column fits
 /// it (12-bit samples and windows up to 255 rows): then the differences of the wrapping prefix
-/// sums are exact, with half the bytes and twice the lanes of u64.
-trait Square: Copy + Default + Send {
+/// sums are exact, with half the bytes and twice the lanes of u64. (Adding is [`Lane::add`],
+/// wrapping.)
+trait Square: Lane + Send {
     /// the largest sum of squares the type holds exactly
     const MAX: u64;
     fn square(i: u16) -> Self;
-    fn wrapping_add(self, o: Self) -> Self;
     fn wrapping_sub(self, o: Self) -> Self;
-    fn widen(self) -> u64;
+    fn to_u64(self) -> u64;
 }
-impl Square for u32 {
-    const MAX: u64 = u32::MAX as u64;
-    #[inline(always)]
-    fn square(i: u16) -> Self {
-        u32::from(i).wrapping_mul(u32::from(i))
-    }
-    #[inline(always)]
-    fn wrapping_add(self, o: Self) -> Self {
-        u32::wrapping_add(self, o)
-    }
-    #[inline(always)]
-    fn wrapping_sub(self, o: Self) -> Self {
-        u32::wrapping_sub(self, o)
-    }
-    #[inline(always)]
-    fn widen(self) -> u64 {
-        u64::from(self)
-    }
+macro_rules! square_impl {
+    ($($t:ty),*) => {$(
+        impl Square for $t {
+            const MAX: u64 = <$t>::MAX as u64;
+            #[inline(always)]
+            fn square(i: u16) -> Self {
+                <$t>::from(i).wrapping_mul(<$t>::from(i))
+            }
+            #[inline(always)]
+            fn wrapping_sub(self, o: Self) -> Self {
+                <$t>::wrapping_sub(self, o)
+            }
+            #[inline(always)]
+            fn to_u64(self) -> u64 {
+                u64::from(self)
+            }
+        }
+    )*};
 }
-impl Square for u64 {
-    const MAX: u64 = u64::MAX;
-    #[inline(always)]
-    fn square(i: u16) -> Self {
-        u64::from(i) * u64::from(i)
-    }
-    #[inline(always)]
-    fn wrapping_add(self, o: Self) -> Self {
-        u64::wrapping_add(self, o)
-    }
-    #[inline(always)]
-    fn wrapping_sub(self, o: Self) -> Self {
-        u64::wrapping_sub(self, o)
-    }
-    #[inline(always)]
-    fn widen(self) -> u64 {
-        self
-    }
-}
+square_impl!(u32, u64);
 
 /// Prefix column sums of every channel over the rows read so far.
 ///
@@ -250,7 +232,7 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         }
         let ints = &mut self.ints;
         ints.sum_i.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i)));
-        ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(Q::square(i)));
+        ints.sum_ii.iter_mut().zip(row).for_each(|(a, &i)| *a = a.add(Q::square(i)));
         if row.iter().fold(0, |m, &i| m.max(i)) >= max {
             ints.saturated.iter_mut().zip(row).for_each(|(a, &i)| *a = a.wrapping_add(u32::from(i >= max)));
             ints.saturated_rows += 1;
@@ -300,7 +282,8 @@ struct Columns<T> {
 ///
 /// Vertically it keeps prefix sums over rows, so each row is read and multiplied once, and
 /// snapshots them at the rows where windows start; a window's column sums are the prefix sums at
-/// its end minus the snapshot at its start, differenced in f64. Horizontally each window is a
+/// its end minus the snapshot at its start (the products within epochs, see [`Prefix`]; the
+/// integer channels exact). Horizontally each window is a
 /// short tree of block sums of the column sums in the accumulator type (see [`RowBlocks`]): no
 /// running sum, so no drift along the row.
 pub fn window_sums<T: Accum>(
@@ -454,7 +437,7 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         o.sum_ii
             .iter_mut()
             .zip(e.sum_ii.iter().zip(&s.sum_ii))
-            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s).widen());
+            .for_each(|(o, (e, s))| *o = e.wrapping_sub(*s).to_u64());
         o.saturated_rows = e.saturated_rows - s.saturated_rows;
         if o.saturated_rows > 0 {
             o.saturated
@@ -517,46 +500,24 @@ pub trait Lane: Copy + Default {
     /// as f64
     fn widen(self) -> f64;
 }
-impl Lane for f32 {
-    #[inline(always)]
-    fn add(self, o: Self) -> Self {
-        self + o
-    }
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        f64::from(self)
-    }
+macro_rules! lane_impl {
+    ($add:ident: $($t:ty),*) => {$(
+        impl Lane for $t {
+            #[inline(always)]
+            fn add(self, o: Self) -> Self {
+                lane_impl!(@$add self, o)
+            }
+            #[inline(always)]
+            fn widen(self) -> f64 {
+                self as f64
+            }
+        }
+    )*};
+    (@plain $a:expr, $b:expr) => { $a + $b };
+    (@wrapping $a:expr, $b:expr) => { $a.wrapping_add($b) };
 }
-impl Lane for f64 {
-    #[inline(always)]
-    fn add(self, o: Self) -> Self {
-        self + o
-    }
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        self
-    }
-}
-impl Lane for u32 {
-    #[inline(always)]
-    fn add(self, o: Self) -> Self {
-        self.wrapping_add(o)
-    }
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        f64::from(self)
-    }
-}
-impl Lane for u64 {
-    #[inline(always)]
-    fn add(self, o: Self) -> Self {
-        self.wrapping_add(o)
-    }
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        self as f64
-    }
-}
+lane_impl!(plain: f32, f64);
+lane_impl!(wrapping: u32, u64);
 
 /// Scratch of the horizontal pass for one value type: block sums and their run sums.
 #[derive(Default)]
@@ -959,11 +920,9 @@ mod tests {
     #[test]
     fn samples_above_the_bit_depth_are_saturated() {
         let (w, h) = (40, 30);
-        let lying = frame(w, h, 16, 11);
-        let mut clamped = lying.clone();
-        clamped.bit_depth = 12;
-        let mut lying = lying;
+        let mut lying = frame(w, h, 16, 11);
         lying.bit_depth = 12;
+        let mut clamped = lying.clone();
         let samples = coax_msgs::image::mono16_samples(&lying.image).unwrap();
         assert!(samples.iter().any(|&s| s > 4095));
         let fixed: Vec<u16> = samples.iter().map(|&s| s.min(4095)).collect();
