@@ -271,8 +271,9 @@ impl Curve {
 /// interval that holds one of the zone's knots has no single cubic: the Hermite cubic of its
 /// ends stands in where, at 17 points across the interval, it is within 1e-6 D, 0.1 % of the
 /// slope and 1e-3 of the contrast of the zone's curve; otherwise the interval is flagged and a
-/// cell that lands there evaluates the zone's own pieces. The coefficients are stored as f32
-/// (1e-7 relative, against a vergence noise of ~1e-3): one 32-byte row per zone and interval.
+/// cell that lands there evaluates the zone's own pieces. The coefficients are stored as f64,
+/// one 64-byte row (a cache line) per zone and interval: f32 rows were 3 % slower per frame
+/// (the widening of 24 values per judged cell), for half the table's 6.5 MB.
 /// Rows outside a zone's usable interval are zeros (the zone never has weight there).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZoneCurves {
@@ -285,12 +286,17 @@ pub struct ZoneCurves {
     /// per zone and interval: V = c0 + c1·t + c2·t² + c3·t³ and contrast c4 + c5·t, with t the
     /// offset of q from the interval start; lane 6 is 1 where the interval holds a knot, and
     /// lane 7 then the zone's knot interval at the grid interval's start
-    coeffs: Vec<[f32; 8]>,
+    coeffs: Vec<CoeffRow>,
     /// per zone, for the flagged intervals: its knots, and per knot interval its cubic and
     /// contrast as polynomials in the offset from the interval's first knot
     knots: Vec<Vec<f64>>,
     pieces: Vec<Vec<[f64; 6]>>,
 }
+
+/// One zone's row of [`ZoneCurves`] for one grid interval: one cache line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+struct CoeffRow([f64; 8]);
 
 /// The weighted sums over the zones of a cell whose usable interval holds q: vergence, slope
 /// dV/dq and expected contrast, each Σ w·value, and Σ w.
@@ -320,7 +326,7 @@ impl ZoneCurves {
         let intervals = ((span / Self::MAX_STEP_Q).ceil() as usize).max(1);
         let dq = span / intervals as f64;
         let grid = |k: usize| q_origin + k as f64 * dq;
-        let mut coeffs = vec![[0.0f32; 8]; curves.len() * intervals];
+        let mut coeffs = vec![CoeffRow([0.0; 8]); curves.len() * intervals];
         for (z, c) in curves.iter().enumerate() {
             let Some(c) = c else { continue };
             for k in 0..intervals {
@@ -337,14 +343,11 @@ impl ZoneCurves {
                 let holds_knot = p < c.q_knots.len() && c.q_knots[p] < grid(k + 1);
                 if holds_knot && !close_enough(c, &hermite, grid(k), h) {
                     let piece = p.saturating_sub(1).min(c.q_knots.len().saturating_sub(2));
-                    coeffs[z * intervals + k][6] = 1.0;
-                    coeffs[z * intervals + k][7] = piece as f32;
+                    coeffs[z * intervals + k].0[6] = 1.0;
+                    coeffs[z * intervals + k].0[7] = piece as f64;
                     continue;
                 }
-                let row = &mut coeffs[z * intervals + k];
-                for (r, v) in row.iter_mut().zip(hermite) {
-                    *r = v as f32;
-                }
+                coeffs[z * intervals + k].0[..6].copy_from_slice(&hermite);
             }
         }
         let bounds = curves
@@ -364,7 +367,7 @@ impl ZoneCurves {
         let mut sum = (0.0, 0.0, 0.0);
         for &(z, w) in zones {
             let w = if self.holds(z, q, margin) { w } else { 0.0 };
-            let c = &self.coeffs[z * self.intervals + k];
+            let c = &self.coeffs[z * self.intervals + k].0;
             if c[6] != 0.0 && w != 0.0 {
                 let (v, dv, cc) = self.exact_at(z, c[7] as usize, q);
                 sum = (sum.0 + w * v, sum.1 + w * dv, sum.2 + w * cc);
@@ -390,32 +393,37 @@ impl ZoneCurves {
         pieces.get(i).map_or((0.0, 0.0, 0.0), |c| eval_power(c, q - knots[i]))
     }
 
-    /// Blend the zones `(zone, weight)` at `q`, counting only zones whose usable interval holds
-    /// all of `q ± margin` (see [`Curve::eval_inside`]). A NaN q or margin holds in none; where
-    /// no zone holds q the weight is 0 and the other sums mean nothing (they may be NaN).
-    #[inline]
+    /// Blend the zones `(zone, weight)` (weights ≥ 0) at `q`, counting only zones whose usable
+    /// interval holds all of `q ± margin` (see [`Curve::eval_inside`]). A NaN q or margin holds
+    /// in none; where no zone holds q the weight is 0 and the other sums mean nothing (they may
+    /// be NaN).
+    #[inline(always)]
     pub fn blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> ZoneBlend {
         // saturating casts: q below the grid (or NaN) lands in interval 0, above in the last;
         // such a q is inside no zone, so the interval's coefficients get weight 0
         let k = (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1);
         let t = q - (self.q_origin + k as f64 * self.dq);
-        let mut acc = [0.0f64; 6];
-        let (mut weight, mut flags) = (0.0, 0.0f32);
-        for &(z, w) in zones {
-            let w = if self.holds(z, q, margin) { w } else { 0.0 };
-            // a flagged row's coefficients are zeros: it adds nothing here
-            let c = &self.coeffs[z * self.intervals + k];
-            for (a, &c) in acc.iter_mut().zip(c) {
-                *a += w * f64::from(c);
-            }
-            flags += if w != 0.0 { c[6] } else { 0.0 };
-            weight += w;
-        }
+        // All eight lanes of each row, without a branch: the six coefficients, then Σ w over
+        // the rows that are flagged (lane 6 is 1 there; the weights are ≥ 0, so the sum is
+        // nonzero exactly when a zone with weight holds a flagged row) and a lane unused here.
+        let w = zones.map(|(z, w)| {
+            debug_assert!(w >= 0.0, "negative zone weight");
+            if self.holds(z, q, margin) { w } else { 0.0 }
+        });
+        // a flagged row's coefficients are zeros: it adds nothing here
+        let rows = zones.map(|(z, _)| &self.coeffs[z * self.intervals + k].0);
+        // (sums as trees, and the cubic in Estrin's form below: this is the latency chain
+        // of every judged cell)
+        let acc: [f64; 8] = std::array::from_fn(|l| {
+            (w[0] * rows[0][l] + w[1] * rows[1][l]) + (w[2] * rows[2][l] + w[3] * rows[3][l])
+        });
+        let weight = (w[0] + w[1]) + (w[2] + w[3]);
         let mut direct = (0.0, 0.0, 0.0);
-        if flags != 0.0 {
+        if acc[6] != 0.0 {
             direct = self.flagged_zones(k, q, margin, zones);
         }
-        let (v, dv, cc) = eval_power(&acc, t);
+        let [c0, c1, c2, c3, k0, k1, _, _] = acc;
+        let (v, dv, cc) = eval_power(&[c0, c1, c2, c3, k0, k1], t);
         ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight }
     }
 }
@@ -445,7 +453,8 @@ fn power_form((y0, m0, k0): (f64, f64, f64), (y1, m1, k1): (f64, f64, f64), h: f
 /// (V, dV/dq, contrast) of a [`power_form`] row at offset `t`.
 #[inline(always)]
 fn eval_power(&[c0, c1, c2, c3, k0, k1]: &[f64; 6], t: f64) -> (f64, f64, f64) {
-    (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t)
+    let t2 = t * t;
+    ((c0 + c1 * t) + (c2 + c3 * t) * t2, (c1 + 2.0 * c2 * t) + 3.0 * c3 * t2, k0 + k1 * t)
 }
 
 /// Fritsch–Carlson monotone slopes.

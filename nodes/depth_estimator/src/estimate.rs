@@ -13,7 +13,8 @@ use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
 use crate::rowfit::{
-    InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, fit_row, inverse_index, inverse_row_len,
+    InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, contrast_measure, fit_row, inverse_index,
+    inverse_row_len, sd_q,
 };
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::RawFrame;
@@ -221,6 +222,9 @@ struct CurveFields {
     a_x: f64,
     a_y: f64,
     var_q: f64,
+    /// [`contrast_measure`] and [`sd_q`] of the fields above
+    q: f64,
+    sd_q: f64,
 }
 
 impl CellFit {
@@ -235,7 +239,14 @@ impl CellFit {
         }
     }
     fn curve_fields(&self) -> CurveFields {
-        CurveFields { dc: self.dc, a_x: self.a_x, a_y: self.a_y, var_q: self.var_q }
+        CurveFields {
+            dc: self.dc,
+            a_x: self.a_x,
+            a_y: self.a_y,
+            var_q: self.var_q,
+            q: contrast_measure(self.a_x, self.a_y),
+            sd_q: sd_q(self.var_q),
+        }
     }
 }
 
@@ -286,6 +297,10 @@ struct Prepared {
     curves: Arc<ZoneCurves>,
     /// the cell's window lies inside the projected field
     inside: Vec<bool>,
+    /// the output rows and columns that hold a cell inside the field (empty without one): the
+    /// others are rejected unread, and the image columns only their windows cover are not read
+    active_rows: std::ops::Range<usize>,
+    active_cols: std::ops::Range<usize>,
 }
 
 fn unknowns(basis: FitBasis) -> usize {
@@ -339,6 +354,13 @@ impl Prepared {
                 inside.push(pc.illuminated.contains_window(grid.x0(i), grid.y0(j), grid.window));
             }
         }
+        let (cols, rows) = (grid.cols(), grid.rows());
+        let span = |hit: &dyn Fn(usize) -> bool, n: usize| match (0..n).position(hit) {
+            Some(a) => a..n - (0..n).rev().position(hit).unwrap_or(0),
+            None => 0..0,
+        };
+        let active_rows = span(&|j| inside[j * cols..][..cols].contains(&true), rows);
+        let active_cols = span(&|i| (0..rows).any(|j| inside[j * cols + i]), cols);
         // zone_weights is separable: the x part depends on the grid column only, the y part on the row.
         let axis = |weights: [(usize, f64); 4], zones_x: usize, along_x: bool| {
             let (a, b) = if along_x { (weights[0].0, weights[1].0) } else { (weights[0].0, weights[2].0) };
@@ -365,6 +387,8 @@ impl Prepared {
             .collect();
         Self {
             inside,
+            active_rows,
+            active_cols,
             grid,
             cols: grid.cols(),
             window_x_hat: (0..grid.cols()).map(|i| mean_centred(grid.x0(i), grid.window, w)).collect(),
@@ -450,17 +474,20 @@ impl Prepared {
         KernelBasis { planes: &self.planes, moments: has_moments(self.basis) }
     }
 
-    /// The window sums of the cells of output rows `rows` of `raw`, one output row at a time.
+    /// The window sums of the cells of output rows `rows` and columns `cols` of `raw`, one
+    /// output row at a time.
     fn window_sums(
         &self,
         raw: &RawMosaic,
         precision: Precision,
         rows: std::ops::Range<usize>,
+        cols: std::ops::Range<usize>,
         emit: impl FnMut(usize, &[f64]),
     ) {
+        let (basis, grid) = (&self.kernel_basis(), &self.grid);
         match precision {
-            Precision::F32 => window_sums_rows::<f32>(raw, &self.kernel_basis(), &self.grid, rows, emit),
-            Precision::F64 => window_sums_rows::<f64>(raw, &self.kernel_basis(), &self.grid, rows, emit),
+            Precision::F32 => window_sums_rows::<f32>(raw, basis, grid, rows, cols, emit),
+            Precision::F64 => window_sums_rows::<f64>(raw, basis, grid, rows, cols, emit),
         }
     }
 
@@ -475,9 +502,16 @@ impl Prepared {
         }
     }
 
-    /// The fits of every cell of output row `j` from its planar window sums, into `out` (the
-    /// row form of `rowfit::Solve`, which its tests check it against).
-    fn fit_row(&self, j: usize, sums: &[f64], noise: &NoiseModel, gradient_chi2: f64, out: &mut RowFits) {
+    /// The fits of the cells `cols` of output row `j` from its planar window sums, into `out`
+    /// (the row form of `rowfit::Solve`, which its tests check it against).
+    fn fit_row(
+        &self,
+        (j, cols_fitted): (usize, std::ops::Range<usize>),
+        sums: &[f64],
+        noise: &NoiseModel,
+        gradient_chi2: f64,
+        out: &mut RowFits,
+    ) {
         let cols = self.cols;
         let k = WindowConsts::new(self.grid.window * self.grid.window);
         let m = packed_len(unknowns(self.basis));
@@ -490,7 +524,7 @@ impl Prepared {
                 centre: has_moments(b).then(|| self.window_centre(j)),
             },
         };
-        fit_row(model, sums, cols, &k, noise, out);
+        fit_row(model, sums, cols, cols_fitted, &k, noise, out);
     }
 }
 
@@ -783,8 +817,8 @@ impl Estimator {
         let mut fits = Vec::with_capacity(prep.grid.cells());
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
         let mut row_fits = RowFits::default();
-        prep.window_sums(&raw, self.cfg.precision, 0..prep.grid.rows(), |j, row| {
-            prep.fit_row(j, row, &noise, chi2, &mut row_fits);
+        prep.window_sums(&raw, self.cfg.precision, 0..prep.grid.rows(), 0..cols, |j, row| {
+            prep.fit_row((j, 0..cols), row, &noise, chi2, &mut row_fits);
             fits.extend((0..cols).map(|i| row_fits.get(i)));
         });
         Ok((prep.grid, fits))
@@ -853,14 +887,19 @@ impl Estimator {
         maps: &mut CellMaps,
     ) {
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
+        // Rows and columns without a cell inside the projected field are rejected unread.
+        let active = rows.start.max(prep.active_rows.start)..rows.end.min(prep.active_rows.end);
+        let skipped = rows.len() - active.len();
+        maps.rejects.outside_field += u32::try_from(skipped * prep.cols).unwrap_or(u32::MAX);
         let mut fits = RowFits::default();
+        let cols = prep.active_cols.clone();
         let emit = |j: usize, row: &[f64]| {
-            // Every cell is solved (branch-free, vectorized); outside the projected field the
-            // answer is discarded unseen.
-            prep.fit_row(j, row, &noise, chi2, &mut fits);
+            // Every active cell is solved (branch-free, vectorized); outside the projected field
+            // the answer is discarded unseen.
+            prep.fit_row((j, cols.clone()), row, &noise, chi2, &mut fits);
             self.conclude_row(prep, j, &fits, maps);
         };
-        prep.window_sums(raw, self.cfg.precision, rows, emit);
+        prep.window_sums(raw, self.cfg.precision, active, prep.active_cols.clone(), emit);
     }
 
     /// Multi-shot depth from K phase-shifted frames of one sub-range and pattern: amplitudes are
@@ -1108,14 +1147,21 @@ impl Estimator {
         self.finish(prep, (i, j), verdict, signal, &curve, maps);
     }
 
-    /// [`Estimator::conclude`] for every cell of output row `j`, reading the fields each test
-    /// needs straight from the row's arrays (building a whole `CellFit` per cell cost a quarter
-    /// of the per-cell time).
-    fn conclude_row(&self, prep: &Prepared, j: usize, fits: &RowFits, maps: &mut CellMaps) {
+    avx2_twin! {
+        /// [`Estimator::conclude`] for every cell of output row `j`, reading the fields each test
+        /// needs straight from the row's arrays (building a whole `CellFit` per cell cost a quarter
+        /// of the per-cell time).
+        fn conclude_row, conclude_row_avx2 => conclude_row_any(&self, prep: &Prepared, j: usize, fits: &RowFits,
+        maps: &mut CellMaps)
+    }
+
+    #[inline(always)]
+    fn conclude_row_any(&self, prep: &Prepared, j: usize, fits: &RowFits, maps: &mut CellMaps) {
         let cols = prep.cols;
         let inside = &prep.inside[j * cols..][..cols];
         let (ok, dc, a_x, a_y) = (&fits.ok[..cols], &fits.dc[..cols], &fits.a_x[..cols], &fits.a_y[..cols]);
         let (var_sum, var_q) = (&fits.var_sum[..cols], &fits.var_q[..cols]);
+        let (q, sd_q) = (&fits.q[..cols], &fits.sd_q[..cols]);
         let (saturated, residual_ratio, level_variation) =
             (&fits.saturated[..cols], &fits.residual_ratio[..cols], &fits.level_variation[..cols]);
         for i in 0..cols {
@@ -1128,7 +1174,8 @@ impl Estimator {
                 level_variation: level_variation[i],
             };
             let (verdict, signal) = self.pretest(inside[i], ok[i], &pre);
-            let curve = CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i] };
+            let curve =
+                CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i], q: q[i], sd_q: sd_q[i] };
             self.finish(prep, (i, j), verdict, signal, &curve, maps);
         }
     }
@@ -1195,8 +1242,10 @@ impl Estimator {
         maps.record(&prep.grid, (i, j), j * prep.cols + i, signal, out);
     }
 
-    /// The curve and the rejection rules after it: (depth m, σ m) or None. Written with few
-    /// divisions and square roots: this runs for most cells of every frame.
+    /// The curve and the rejection rules after it: (depth m, σ m) or None. q and σ_q come with
+    /// the fit, and the tests here use one division: this runs for most cells of every frame,
+    /// and its chain of dependent divisions was most of its time.
+    #[inline(always)]
     fn judge(
         &self,
         f: &CurveFields,
@@ -1206,9 +1255,9 @@ impl Estimator {
     ) -> Option<(f64, f64)> {
         let c = &self.cfg;
         let sum = f.a_x + f.a_y;
-        let q = (f.a_x - f.a_y) / sum;
-        let margin = c.interval_sigma * f.var_q.max(0.0).sqrt();
-        let blend = curves.blend(q, margin, zones);
+        // (a negative or NaN variance gets no margin here, and fails the σ test below)
+        let (q, sd_q) = (f.q, f.sd_q);
+        let blend = curves.blend(q, c.interval_sigma * sd_q, zones);
         let (v, dv, cexp, wsum) = (blend.vergence, blend.slope, blend.contrast, blend.weight);
         // At least half of the interpolation weight must come from zones whose calibrated
         // interval holds this q; otherwise the answer would be an extrapolation.
@@ -1217,9 +1266,12 @@ impl Estimator {
             return None;
         }
         // The weighted means are v/wsum, dv/wsum, cexp/wsum; the contrast ratio
-        // (sum/dc)/(cexp/wsum) is tested as sum·wsum/(dc·cexp).
-        let ratio = sum * wsum / (f.dc * cexp);
-        if !(ratio >= c.contrast_ratio_min && ratio <= c.contrast_ratio_max) {
+        // (sum/dc)/(cexp/wsum) = num/den must lie in [min, max], tested without dividing (a
+        // zero den, whose ratio is infinite or NaN, fails).
+        let (num, den) = (sum * wsum, f.dc * cexp);
+        let (lo, hi) = (c.contrast_ratio_min * den, c.contrast_ratio_max * den);
+        let in_ratio = if den > 0.0 { num >= lo && num <= hi } else { den < 0.0 && num <= lo && num >= hi };
+        if !in_ratio {
             rejects.contrast += 1;
             return None;
         }
@@ -1227,10 +1279,18 @@ impl Estimator {
             rejects.out_of_range += 1;
             return None;
         }
-        let z = wsum / v;
-        // unclamped: a NaN or negative variance must fail the σ test, not pass with σ = 0
-        let sigma_z = (dv / wsum).abs() * f.var_q.sqrt() * z * z;
-        if !(sigma_z.is_finite() && sigma_z <= c.max_relative_sigma * z) {
+        // σ_z = |dv/wsum|·σ_q·z² with z = wsum/v, so σ_z ≤ max·z is |dv|·σ_q ≤ max·v (v > 0):
+        // tested before dividing, so the division is off the chain the verdict waits on.
+        // Unclamped variance: a NaN or negative one must fail, not pass with σ = 0.
+        let spread = dv.abs() * sd_q;
+        if !(f.var_q >= 0.0 && spread <= c.max_relative_sigma * v) {
+            rejects.sigma += 1;
+            return None;
+        }
+        let inv_v = 1.0 / v;
+        let z = wsum * inv_v;
+        let sigma_z = spread * z * inv_v;
+        if !(z.is_finite() && sigma_z.is_finite()) {
             rejects.sigma += 1;
             return None;
         }

@@ -196,9 +196,10 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
     }
 
     avx2_twin! {
-        /// Read NIR row `v` of `raw` (into `row`, and as `row_t`) and add it.
+        /// Read the columns `x_lo..` of NIR row `v` of `raw` (into `row`, and as `row_t`; as many
+        /// as the prefix has) and add them.
         fn add_row, add_row_avx2 => add_row_any(&mut self, raw: &RawMosaic, basis: &KernelBasis, v: usize,
-            row: &mut [u16], row_t: &mut [T], y_hat: T, max: u16)
+            x_lo: usize, row: &mut [u16], row_t: &mut [T], y_hat: T, max: u16)
     }
 
     #[inline(always)]
@@ -208,6 +209,7 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
         raw: &RawMosaic,
         basis: &KernelBasis,
         v: usize,
+        x_lo: usize,
         row: &mut [u16],
         row_t: &mut [T],
         y_hat: T,
@@ -215,18 +217,19 @@ impl<T: Accum, Q: Square> Prefix<T, Q> {
     ) {
         // (samples above the bit depth's maximum arrive as the maximum: saturated, and unable
         // to overflow the exact sums of squares)
-        raw.nir_row_into(v, row);
+        raw.nir_span_into(v, x_lo, row);
         for (t, &s) in row_t.iter_mut().zip(row.iter()) {
             *t = T::from(s);
         }
         let (row, row_t) = (&*row, &*row_t);
-        let w = row.len();
+        let (span, w) = (row.len(), raw.nir_width());
+        let at = v * w + x_lo;
         for (acc, plane) in self.epoch_sums.iter_mut().zip(basis.planes) {
-            let q = &plane.q[v * w..][..w];
+            let q = &plane.q[at..][..span];
             acc.iter_mut().zip(row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q));
         }
         if basis.moments {
-            let q = &basis.planes[0].q[v * w..][..w];
+            let q = &basis.planes[0].q[at..][..span];
             let acc = &mut self.epoch_sums[basis.planes.len()];
             acc.iter_mut().zip(row_t).zip(q).for_each(|((a, &i), &q)| *a += i * T::from(q) * y_hat);
         }
@@ -292,21 +295,27 @@ pub fn window_sums<T: Accum>(
     grid: &Grid,
     emit: impl FnMut(usize, &[f64]),
 ) {
-    window_sums_rows::<T>(raw, basis, grid, 0..grid.rows(), emit);
+    window_sums_rows::<T>(raw, basis, grid, 0..grid.rows(), 0..grid.cols(), emit);
 }
 
-/// [`window_sums`] for the output rows `rows` only (a row strip: strips run on separate threads,
-/// each reading the image rows its windows cover).
+/// [`window_sums`] for the cells of output rows `rows` and columns `cols` only: a row strip
+/// (strips run on separate threads, each reading the image rows its windows cover), and only the
+/// columns whose windows can matter (the projected field leaves the image's sides dark). Only
+/// the image columns those windows cover are read; the sums of the other columns stay as they
+/// were in the row `emit` gets. The sums of a cell do not depend on the ranges: they are those
+/// of [`window_sums`], bit for bit.
 pub fn window_sums_rows<T: Accum>(
     raw: &RawMosaic,
     basis: &KernelBasis,
     grid: &Grid,
     rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
     emit: impl FnMut(usize, &[f64]),
 ) {
     let (w, h, n) = (grid.width, grid.height, grid.window);
     let rows = rows.start..rows.end.min(grid.rows());
-    if rows.is_empty() {
+    let cols = cols.start..cols.end.min(grid.cols());
+    if rows.is_empty() || cols.is_empty() {
         return;
     }
     assert_eq!((raw.nir_width(), raw.nir_height()), (w, h), "grid size");
@@ -316,9 +325,9 @@ pub fn window_sums_rows<T: Accum>(
     assert!(basis.channels() <= MAX_CHANNELS, "too many channels");
     let max = u64::from(raw.max_value());
     if (n as u64).saturating_mul(max * max) <= <u32 as Square>::MAX {
-        window_sums_with::<T, u32>(raw, basis, grid, rows, emit);
+        window_sums_with::<T, u32>(raw, basis, grid, rows, cols, emit);
     } else {
-        window_sums_with::<T, u64>(raw, basis, grid, rows, emit);
+        window_sums_with::<T, u64>(raw, basis, grid, rows, cols, emit);
     }
 }
 
@@ -328,22 +337,29 @@ fn window_sums_with<T: Accum, Q: Square>(
     basis: &KernelBasis,
     grid: &Grid,
     rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
     mut emit: impl FnMut(usize, &[f64]),
 ) {
     let (w, h, n) = (grid.width, grid.height, grid.window);
     let m = basis.channels();
     let n_products = basis.planes.len() + usize::from(basis.moments);
     let max = raw.max_value();
-    let x_hat: Vec<T> = (0..w).map(|x| T::from_f64(centred(x, w))).collect();
-    let new_snapshot =
-        || Snapshot { epoch: 0, products: vec![vec![T::default(); w]; n_products], ints: IntSums::zeros(w) };
-    let mut prefix: Prefix<T, Q> = Prefix::new(w, n_products, n);
+    // the image columns the windows of `cols` cover (window starts never decrease along a row)
+    let x_lo = grid.x0(cols.start);
+    let span = grid.x0(cols.end - 1) + n - x_lo;
+    let x_hat: Vec<T> = (x_lo..x_lo + span).map(|x| T::from_f64(centred(x, w))).collect();
+    let new_snapshot = || Snapshot {
+        epoch: 0,
+        products: vec![vec![T::default(); span]; n_products],
+        ints: IntSums::zeros(span),
+    };
+    let mut prefix: Prefix<T, Q> = Prefix::new(span, n_products, n);
     // Snapshots at window-start rows still needed, oldest first (row 0's is all zeros), spares.
     let mut snaps: std::collections::VecDeque<(usize, Snapshot<T, Q>)> = std::collections::VecDeque::new();
     let mut spare: Vec<Snapshot<T, Q>> = Vec::new();
     let zero = new_snapshot();
-    let mut columns = Columns::new(w, basis.unknowns());
-    let blocks = RowBlocks::new(grid);
+    let mut columns = Columns::new(span, basis.unknowns());
+    let blocks = RowBlocks::new(grid, cols);
     let mut scratch = RunScratch::default();
     let mut scales = [1.0f64; MAX_CHANNELS];
     for (k, p) in basis.planes.iter().enumerate() {
@@ -353,7 +369,7 @@ fn window_sums_with<T: Accum, Q: Square>(
         scales[basis.planes.len()] = basis.planes[0].scale;
         scales[basis.planes.len() + 1] = basis.planes[0].scale;
     }
-    let (mut row, mut row_t) = (vec![0u16; w], vec![T::default(); w]);
+    let (mut row, mut row_t) = (vec![0u16; span], vec![T::default(); span]);
     let mut out = vec![0.0f64; grid.cols() * m];
     // The prefix starts at the first row of the strip's first window (`zero` is its snapshot).
     let first_row = grid.y0(rows.start);
@@ -389,7 +405,7 @@ fn window_sums_with<T: Accum, Q: Square>(
             prefix.snapshot_into(&mut s);
             snaps.push_back((y, s));
         }
-        prefix.add_row(raw, basis, y, &mut row, &mut row_t, T::from_f64(centred(y, h)), max);
+        prefix.add_row(raw, basis, y, x_lo, &mut row, &mut row_t, T::from_f64(centred(y, h)), max);
     }
 }
 
@@ -541,38 +557,46 @@ struct RunScratch<T> {
 /// starting at the first interior window: interior window `t` is the `whole` blocks from block
 /// `t` plus the first `rest` columns of the block after them (`window = whole·stride + rest`).
 /// Each window is then a sum of a few block sums, taken for all windows at once in vectorized
-/// passes over the ~width/stride blocks, with no running sum to drift.
-#[derive(Debug, Clone, Copy)]
+/// passes over the ~width/stride blocks, with no running sum to drift. Only the output columns
+/// `cols` are summed, from the column sums of the image columns from `x_lo` on.
+#[derive(Debug, Clone)]
 struct RowBlocks {
     grid: Grid,
+    /// output columns (all of the row: `out` holds them all)
     cols: usize,
-    /// output columns whose window is not clamped
+    /// the output columns summed
+    range: std::ops::Range<usize>,
+    /// the columns of `range` whose window is not clamped
     interior: (usize, usize),
-    /// first column of the first interior window
+    /// first image column of the first interior window, and of the column sums
     x_first: usize,
+    x_lo: usize,
     whole: usize,
     rest: usize,
 }
 
 impl RowBlocks {
-    fn new(grid: &Grid) -> Self {
+    fn new(grid: &Grid, range: std::ops::Range<usize>) -> Self {
         let (s, n, w, cols) = (grid.stride, grid.window, grid.width, grid.cols());
         let unclamped = |i: usize| (i * s + s / 2).checked_sub(n / 2).is_some_and(|x| x + n <= w);
-        let first = (0..cols).find(|&i| unclamped(i)).unwrap_or(cols);
-        let end = (first..cols).find(|&i| !unclamped(i)).unwrap_or(cols);
+        let first = range.clone().find(|&i| unclamped(i)).unwrap_or(range.end);
+        let end = (first..range.end).find(|&i| !unclamped(i)).unwrap_or(range.end);
         let x_first = if first < end { grid.x0(first) } else { 0 };
-        Self { grid: *grid, cols, interior: (first, end), x_first, whole: n / s, rest: n % s }
+        let x_lo = grid.x0(range.start);
+        Self { grid: *grid, cols, range, interior: (first, end), x_first, x_lo, whole: n / s, rest: n % s }
     }
 
-    /// The window sums of one channel's column sums `col` (one output row), times `scale`.
+    /// The window sums of one channel's column sums `col` (one output row, image columns from
+    /// `x_lo`), times `scale`, into the columns `range` of `out`.
     #[inline(always)]
     fn windows<V: Lane>(&self, col: &[V], runs: &mut Runs<V>, scale: f64, out: &mut [f64]) {
         let (first, end) = self.interior;
+        let x_lo = self.x_lo;
         let interior = end - first;
         let (s, n) = (self.grid.stride, self.grid.window);
         // four interleaved partial sums: a single chain of n dependent additions is slow
         let direct = |x0: usize| {
-            let span = &col[x0..x0 + n];
+            let span = &col[x0 - x_lo..][..n];
             let mut acc = [V::default(); 4];
             for quad in span.chunks_exact(4) {
                 for (a, &v) in acc.iter_mut().zip(quad) {
@@ -584,7 +608,7 @@ impl RowBlocks {
         };
         // clamped windows: those at one edge are all the same window
         let mut last: Option<(usize, f64)> = None;
-        for i in (0..first).chain(end..self.cols) {
+        for i in (self.range.start..first).chain(end..self.range.end) {
             let x0 = self.grid.x0(i);
             let v = match last {
                 Some((x, v)) if x == x0 => v,
@@ -606,7 +630,7 @@ impl RowBlocks {
         for v in [&mut *ping, &mut *heads] {
             v.resize(blocks, V::default());
         }
-        let src = &col[self.x_first..];
+        let src = &col[self.x_first - x_lo..];
         block_sums(&src[..(blocks - 1) * s], s, self.rest, &mut ping[..blocks - 1], &mut heads[..blocks - 1]);
         heads[blocks - 1] = src[(blocks - 1) * s..][..self.rest].iter().fold(V::default(), |a, &v| a.add(v));
         let out = &mut out[first..end];
@@ -814,10 +838,36 @@ mod tests {
                 if precision == 0 {
                     // in two strips: the split must not change the sums
                     let split = grid.rows() / 2;
-                    window_sums_rows::<f32>(&raw, &basis, &grid, 0..split, &mut sink);
-                    window_sums_rows::<f32>(&raw, &basis, &grid, split..grid.rows(), &mut sink);
+                    window_sums_rows::<f32>(&raw, &basis, &grid, 0..split, 0..cols, &mut sink);
+                    window_sums_rows::<f32>(&raw, &basis, &grid, split..grid.rows(), 0..cols, &mut sink);
                 } else {
                     window_sums::<f64>(&raw, &basis, &grid, &mut sink)
+                }
+                if precision == 0 {
+                    // a range of columns gets the sums of the whole row, bit for bit, reading
+                    // only the image columns its windows cover
+                    let cols = grid.cols();
+                    let lo = (seed % 7) as usize % cols;
+                    let hi = cols - (seed / 7 % 5) as usize % (cols - lo);
+                    let mut part = vec![f64::NAN; grid.cells() * m];
+                    let mut sink = |j: usize, row: &[f64]| {
+                        for i in lo..hi {
+                            for c in 0..m {
+                                part[(j * cols + i) * m + c] = row[c * cols + i];
+                            }
+                        }
+                    };
+                    // (in the same strips: a strip's prefix sums start at its first row)
+                    let split = grid.rows() / 2;
+                    window_sums_rows::<f32>(&raw, &basis, &grid, 0..split, lo..hi, &mut sink);
+                    window_sums_rows::<f32>(&raw, &basis, &grid, split..grid.rows(), lo..hi, &mut sink);
+                    for j in 0..grid.rows() {
+                        for i in lo..hi {
+                            let at = (j * cols + i) * m;
+                            let bits = |v: &[f64]| v[at..at + m].iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                            prop_assert_eq!(bits(&part), bits(&fast), "cell ({}, {}) of columns {}..{}", i, j, lo, hi);
+                        }
+                    }
                 }
                 for (cell, (a, b)) in reference.chunks_exact(m).zip(fast.chunks_exact(m)).enumerate() {
                     // integer channels are exact
@@ -863,8 +913,8 @@ mod tests {
                 (Columns::<f32>::new(w, basis.unknowns()), Columns::new(w, basis.unknowns()));
             for y in 0..h {
                 let y_hat = centred(y, h) as f32;
-                a.add_row_any(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());
-                b.add_row(&raw, &basis, y, &mut row, &mut row_t, y_hat, raw.max_value());
+                a.add_row_any(&raw, &basis, y, 0, &mut row, &mut row_t, y_hat, raw.max_value());
+                b.add_row(&raw, &basis, y, 0, &mut row, &mut row_t, y_hat, raw.max_value());
                 if y == snap_row {
                     a.snapshot_into_any(&mut sa);
                     b.snapshot_into(&mut sb);

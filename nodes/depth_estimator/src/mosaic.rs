@@ -111,12 +111,13 @@ impl<'a> RawMosaic<'a> {
         &self.data[r * self.step..][..2 * self.width]
     }
 
-    /// Samples of channel `(dr, dc)` in mosaic row `v`, written to `out` (`nir_width` long). A
-    /// sample above the bit depth's maximum (a device that lies about its bit depth) reads as
-    /// that maximum: saturated, and within the range the exact sums are sized for.
+    /// Samples of channel `(dr, dc)` in mosaic row `v` from channel column `x_lo` on, written to
+    /// `out` (as many as it holds). A sample above the bit depth's maximum (a device that lies
+    /// about its bit depth) reads as that maximum: saturated, and within the range the exact
+    /// sums are sized for.
     #[inline(always)]
-    fn channel_row_into(&self, (dr, dc): (usize, usize), v: usize, out: &mut [u16]) {
-        let row = self.raw_row(2 * v + dr);
+    fn channel_span_into(&self, (dr, dc): (usize, usize), v: usize, x_lo: usize, out: &mut [u16]) {
+        let row = &self.raw_row(2 * v + dr)[4 * x_lo..][..4 * out.len()];
         let max = self.max_value();
         // Constant offsets per branch let the compiler turn the gather into shuffles.
         let cells = out.iter_mut().zip(row.chunks_exact(4));
@@ -131,7 +132,13 @@ impl<'a> RawMosaic<'a> {
     /// maximum.
     #[inline(always)]
     pub fn nir_row_into(&self, v: usize, out: &mut [u16]) {
-        self.channel_row_into(self.layout.nir, v, out);
+        self.channel_span_into(self.layout.nir, v, 0, out);
+    }
+
+    /// [`RawMosaic::nir_row_into`] for the NIR columns from `x_lo` on, as many as `out` holds.
+    #[inline(always)]
+    pub fn nir_span_into(&self, v: usize, x_lo: usize, out: &mut [u16]) {
+        self.channel_span_into(self.layout.nir, v, x_lo, out);
     }
 
     /// Extract the NIR plane as f32 (row-major, `nir_width × nir_height`).
@@ -164,9 +171,9 @@ impl<'a> RawMosaic<'a> {
         let mut out = vec![0u8; w * self.nir_height() * 3];
         let (mut r, mut g, mut b) = (vec![0u16; w], vec![0u16; w], vec![0u16; w]);
         for (v, out_row) in out.chunks_exact_mut(3 * w).enumerate() {
-            self.channel_row_into(self.layout.r, v, &mut r);
-            self.channel_row_into(self.layout.g, v, &mut g);
-            self.channel_row_into(self.layout.b, v, &mut b);
+            self.channel_span_into(self.layout.r, v, 0, &mut r);
+            self.channel_span_into(self.layout.g, v, 0, &mut g);
+            self.channel_span_into(self.layout.b, v, 0, &mut b);
             for (u, px) in out_row.chunks_exact_mut(3).enumerate() {
                 px.copy_from_slice(&[to8(r[u]), to8(g[u]), to8(b[u])]);
             }

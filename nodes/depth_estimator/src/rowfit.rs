@@ -107,6 +107,18 @@ struct ChunkSolve {
     inv_dof: Lanes,
 }
 
+/// The bounded contrast measure q = (A_x − A_y)/(A_x + A_y).
+#[inline(always)]
+pub(crate) fn contrast_measure(a_x: f64, a_y: f64) -> f64 {
+    (a_x - a_y) / (a_x + a_y)
+}
+
+/// σ_q from its variance; 0 for a negative or NaN variance (which the σ test rejects on its own).
+#[inline(always)]
+pub(crate) fn sd_q(var_q: f64) -> f64 {
+    var_q.max(0.0).sqrt()
+}
+
 /// The fits of one output row, structure of arrays: the fields of [`CellFit`], and whether the
 /// fit exists (false: singular window).
 #[derive(Debug, Default, Clone)]
@@ -117,6 +129,10 @@ pub(crate) struct RowFits {
     pub a_y: Vec<f64>,
     pub var_sum: Vec<f64>,
     pub var_q: Vec<f64>,
+    /// q = (A_x − A_y)/(A_x + A_y) and σ_q, as [`contrast_measure`] and [`sd_q`]: computed
+    /// here four cells at a time, so the per-cell curve lookup does not wait on a division
+    pub q: Vec<f64>,
+    pub sd_q: Vec<f64>,
     pub residual_ratio: Vec<f64>,
     pub saturated: Vec<f64>,
     mean: Vec<f64>,
@@ -152,6 +168,8 @@ impl RowFits {
             &mut self.a_y,
             &mut self.var_sum,
             &mut self.var_q,
+            &mut self.q,
+            &mut self.sd_q,
             &mut self.residual_ratio,
             &mut self.saturated,
             &mut self.mean,
@@ -424,11 +442,12 @@ fn level_and_variation(b0: f64, b3: f64, b4: f64) -> (f64, f64) {
 }
 
 avx2_twin! {
-    /// The fits of every cell of one output row from its planar window sums (`m` channels: the
-    /// unknowns, then Σ I, Σ I², saturated count). Same values as the scalar `Solve` cell by
-    /// cell. (The AVX2 copy works four f64 lanes per instruction instead of two.)
+    /// The fits of the cells `range` of one output row of `cols` cells from its planar window
+    /// sums (`m` channels: the unknowns, then Σ I, Σ I², saturated count), into `out` (whose
+    /// other cells may hold anything). Same values as the scalar `Solve` cell by cell. (The AVX2
+    /// copy works four f64 lanes per instruction instead of two.)
     pub(crate) fn fit_row, fit_row_avx2 => fit_row_any(model: RowModel, sums: &[f64], cols: usize,
-        k: &WindowConsts, noise: &NoiseModel, out: &mut RowFits)
+        range: std::ops::Range<usize>, k: &WindowConsts, noise: &NoiseModel, out: &mut RowFits)
 }
 
 #[inline(always)]
@@ -436,6 +455,7 @@ fn fit_row_any(
     model: RowModel,
     sums: &[f64],
     cols: usize,
+    range: std::ops::Range<usize>,
     k: &WindowConsts,
     noise: &NoiseModel,
     out: &mut RowFits,
@@ -460,16 +480,19 @@ fn fit_row_any(
         RowModel::Single { ginv, .. } | RowModel::Auto { ginv, .. } => ginv,
     };
     let m = unknowns * (unknowns + 1) / 2 * LANES;
+    // the chunks that hold `range`
+    let (first_chunk, end) = (range.start / LANES, range.end.min(cols));
     // One pass per chunk of cells: solve, then the fields of the fits, so the chosen solutions
     // stay in registers. The model and the storage of the inverses are fixed per row.
     macro_rules! chunks {
-        ($g:expr, |$chunk:ident, $at:ident, $v:ident| $solve:expr) => {
-            for ($at, $chunk) in (0..cols).step_by(LANES).zip($g.chunks_exact(m)) {
+        ($g:expr, |$chunk:ident, $at:ident, $v:ident| $solve:expr) => {{
+            let g = $g.get(first_chunk * m..).unwrap_or_default();
+            for ($at, $chunk) in (first_chunk * LANES..end).step_by(LANES).zip(g.chunks_exact(m)) {
                 let $v = load(&var_i, $at);
                 let solved = $solve;
                 finish_chunk(&solved, $at, $v, load(s_ii, $at), out);
             }
-        };
+        }};
     }
     macro_rules! by_model {
         ($g:expr) => {
@@ -508,6 +531,7 @@ fn finish_chunk(cs: &ChunkSolve, at: usize, v: Lanes, s_ii: Lanes, out: &mut Row
     let (g11, g22, g12) = (cs.g11, cs.g22, cs.g12);
     let (mut var_sum, mut var_q, mut residual_var, mut ratio) =
         ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+    let (mut q, mut sd) = ([0.0; LANES], [0.0; LANES]);
     for l in 0..LANES {
         let rss = (s_ii[l] - fitted[l]).max(0.0);
         residual_var[l] = rss * inv_dof[l];
@@ -516,6 +540,8 @@ fn finish_chunk(cs: &ChunkSolve, at: usize, v: Lanes, s_ii: Lanes, out: &mut Row
         var_sum[l] = v[l] * (g11[l] + g22[l] + 2.0 * g12[l]);
         var_q[l] = v[l] * (dqx * dqx * g11[l] + dqy * dqy * g22[l] + 2.0 * dqx * dqy * g12[l]);
         ratio[l] = residual_var[l] / v[l];
+        q[l] = contrast_measure(ax[l], ay[l]);
+        sd[l] = sd_q(var_q[l]);
     }
     for (l, ok) in out.ok.iter_mut().skip(at).take(LANES).enumerate() {
         *ok = !fitted[l].is_nan();
@@ -525,6 +551,8 @@ fn finish_chunk(cs: &ChunkSolve, at: usize, v: Lanes, s_ii: Lanes, out: &mut Row
     store(&mut out.a_y, at, ay);
     store(&mut out.var_sum, at, var_sum);
     store(&mut out.var_q, at, var_q);
+    store(&mut out.q, at, q);
+    store(&mut out.sd_q, at, sd);
     store(&mut out.residual_var, at, residual_var);
     store(&mut out.residual_ratio, at, ratio);
     store(&mut out.level_variation, at, cs.level_variation);
@@ -644,13 +672,22 @@ mod tests {
                 }
             };
             let mut out = RowFits::default();
-            fit_row(row_model(true), &sums, cols, &k, &noise, &mut out);
+            fit_row(row_model(true), &sums, cols, 0..cols, &k, &noise, &mut out);
+            // a range of cells (not starting at a chunk) gets the same fits, bit for bit
+            let range = cols / 3 + 1..cols - cols / 4;
+            let mut part = RowFits::default();
+            fit_row(row_model(true), &sums, cols, range.clone(), &k, &noise, &mut part);
+            for i in range {
+                let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
+                    f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
+                prop_assert_eq!(bits(part.get(i)), bits(out.get(i)), "cell {} of a range", i);
+            }
             // the dispatched copy (AVX2 where the CPU has it) and the baseline one agree exactly,
             // with inverses stored in either precision
             for wide in [true, false] {
                 let (mut dispatched, mut baseline) = (RowFits::default(), RowFits::default());
-                fit_row(row_model(wide), &sums, cols, &k, &noise, &mut dispatched);
-                fit_row_any(row_model(wide), &sums, cols, &k, &noise, &mut baseline);
+                fit_row(row_model(wide), &sums, cols, 0..cols, &k, &noise, &mut dispatched);
+                fit_row_any(row_model(wide), &sums, cols, 0..cols, &k, &noise, &mut baseline);
                 for i in 0..cols {
                     let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
                         f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
