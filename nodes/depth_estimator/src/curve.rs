@@ -380,7 +380,9 @@ impl ZoneCurves {
     #[inline(always)]
     fn holds(&self, z: usize, q: f64, margin: f64) -> bool {
         let [q_min, q_max] = self.bounds[z];
-        q - margin >= q_min && q + margin <= q_max
+        // (`&`, not `&&`: two compares and no branch, as cells near an interval's end would
+        // mispredict one)
+        (q - margin >= q_min) & (q + margin <= q_max)
     }
 
     /// Zone `z`'s own curve at `q`, starting the search at knot interval `first`.
@@ -399,33 +401,70 @@ impl ZoneCurves {
     /// be NaN).
     #[inline(always)]
     pub fn blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> ZoneBlend {
+        let mut coeffs = BlendCoeffs::default();
+        self.blend_coeffs(q, margin, zones, &mut coeffs);
+        self.eval_blend(q, margin, zones, &coeffs)
+    }
+
+    /// The first half of [`ZoneCurves::blend`]: the blended coefficients of q's grid interval,
+    /// into `out`. Split from the evaluation so a row of cells can be blended in one loop with
+    /// nothing else in it, which the compiler vectorizes and the CPU overlaps across cells.
+    #[inline(always)]
+    pub fn blend_coeffs(&self, q: f64, margin: f64, zones: &[(usize, f64); 4], out: &mut BlendCoeffs) {
         // saturating casts: q below the grid (or NaN) lands in interval 0, above in the last;
         // such a q is inside no zone, so the interval's coefficients get weight 0
         let k = (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1);
-        let t = q - (self.q_origin + k as f64 * self.dq);
         // All eight lanes of each row, without a branch: the six coefficients, then Σ w over
         // the rows that are flagged (lane 6 is 1 there; the weights are ≥ 0, so the sum is
         // nonzero exactly when a zone with weight holds a flagged row) and a lane unused here.
-        let w = zones.map(|(z, w)| {
+        // (written out: `[T; N]::map` and `array::from_fn` stayed out-of-line calls here)
+        let held = |(z, w): (usize, f64)| {
             debug_assert!(w >= 0.0, "negative zone weight");
             if self.holds(z, q, margin) { w } else { 0.0 }
-        });
+        };
+        let w = [held(zones[0]), held(zones[1]), held(zones[2]), held(zones[3])];
         // a flagged row's coefficients are zeros: it adds nothing here
-        let rows = zones.map(|(z, _)| &self.coeffs[z * self.intervals + k].0);
-        // (sums as trees, and the cubic in Estrin's form below: this is the latency chain
-        // of every judged cell)
-        let acc: [f64; 8] = std::array::from_fn(|l| {
-            (w[0] * rows[0][l] + w[1] * rows[1][l]) + (w[2] * rows[2][l] + w[3] * rows[3][l])
-        });
-        let weight = (w[0] + w[1]) + (w[2] + w[3]);
-        let mut direct = (0.0, 0.0, 0.0);
-        if acc[6] != 0.0 {
-            direct = self.flagged_zones(k, q, margin, zones);
+        let row = |n: usize| &self.coeffs[zones[n].0 * self.intervals + k].0;
+        let rows = [row(0), row(1), row(2), row(3)];
+        // (summed in a local array and stored whole: stores into `out` between the loads
+        // would have to stay ordered with them, as far as the compiler knows, and that kept
+        // this from vectorizing)
+        let mut sums = [0.0f64; 8];
+        for (l, a) in sums.iter_mut().enumerate() {
+            *a = (w[0] * rows[0][l] + w[1] * rows[1][l]) + (w[2] * rows[2][l] + w[3] * rows[3][l]);
         }
-        let [c0, c1, c2, c3, k0, k1, _, _] = acc;
-        let (v, dv, cc) = eval_power(&[c0, c1, c2, c3, k0, k1], t);
-        ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight }
+        out.sums = sums;
+        out.weight = (w[0] + w[1]) + (w[2] + w[3]);
+        out.t = q - (self.q_origin + k as f64 * self.dq);
+        out.interval = k;
     }
+
+    /// The second half of [`ZoneCurves::blend`]: evaluate blended coefficients (of the same `q`,
+    /// `margin` and `zones`).
+    #[inline(always)]
+    pub fn eval_blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4], b: &BlendCoeffs) -> ZoneBlend {
+        let mut direct = (0.0, 0.0, 0.0);
+        if b.sums[6] != 0.0 {
+            direct = self.flagged_zones(b.interval, q, margin, zones);
+        }
+        let [c0, c1, c2, c3, k0, k1, _, _] = b.sums;
+        // (the cubic in Estrin's form: this is the latency chain of every judged cell)
+        let (v, dv, cc) = eval_power(&[c0, c1, c2, c3, k0, k1], b.t);
+        ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight: b.weight }
+    }
+}
+
+/// The blended coefficient row of one cell, between [`ZoneCurves::blend_coeffs`] and
+/// [`ZoneCurves::eval_blend`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BlendCoeffs {
+    /// Σ w·row over the zones that hold q (lane 6: Σ w over the flagged rows)
+    sums: [f64; 8],
+    /// Σ w of those zones
+    weight: f64,
+    /// q's offset in its grid interval, and the interval
+    t: f64,
+    interval: usize,
 }
 
 /// Whether the cubic `row` (power form at `q0`, over `[q0, q0 + h]`) stands in for `c` there: at

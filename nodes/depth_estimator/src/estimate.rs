@@ -7,7 +7,7 @@
 //! inverse precomputed from the calibrated phase maps.
 
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
-use crate::curve::ZoneCurves;
+use crate::curve::{BlendCoeffs, ZoneBlend, ZoneCurves};
 use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
@@ -553,11 +553,24 @@ struct CellMaps<'a> {
     valid: u32,
     signal: u32,
     rejects: RejectCounts,
+    /// per output row: the cells on to the curve, and their blended curve coefficients
+    to_judge: Vec<usize>,
+    coeffs: Vec<BlendCoeffs>,
 }
 
 impl<'a> CellMaps<'a> {
     fn new(depth: &'a mut [f32], sigma: &'a mut [f32], first_cell: usize) -> Self {
-        Self { depth, sigma, first_cell, valid: 0, signal: 0, rejects: RejectCounts::default() }
+        let (to_judge, coeffs) = (Vec::new(), Vec::new());
+        Self {
+            depth,
+            sigma,
+            first_cell,
+            valid: 0,
+            signal: 0,
+            rejects: RejectCounts::default(),
+            to_judge,
+            coeffs,
+        }
     }
 
     /// Record one cell: `signal` when it had pattern signal, its depth and σ when accepted.
@@ -1164,6 +1177,12 @@ impl Estimator {
         let (q, sd_q) = (&fits.q[..cols], &fits.sd_q[..cols]);
         let (saturated, residual_ratio, level_variation) =
             (&fits.saturated[..cols], &fits.residual_ratio[..cols], &fits.level_variation[..cols]);
+        // Three passes: the tests before the curve, then the curve's blend for the cells that
+        // passed them, then its evaluation and the tests after it. With its sums stored, the
+        // blend vectorizes; used in place by scalar code, it stayed scalar (measured: the
+        // blend was most of the judged cells' time, and this saves ~0.1 ms per frame).
+        let mut to_judge = std::mem::take(&mut maps.to_judge);
+        to_judge.clear();
         for i in 0..cols {
             let pre = PretestFields {
                 saturated: saturated[i],
@@ -1174,10 +1193,29 @@ impl Estimator {
                 level_variation: level_variation[i],
             };
             let (verdict, signal) = self.pretest(inside[i], ok[i], &pre);
+            if verdict == Pretest::Curve {
+                to_judge.push(i);
+            } else {
+                // (the curve fields are read only for the verdict `Curve`)
+                self.finish(prep, (i, j), verdict, signal, &CurveFields::default(), maps);
+            }
+        }
+        let mut coeffs = std::mem::take(&mut maps.coeffs);
+        coeffs.resize(to_judge.len(), BlendCoeffs::default());
+        let margin_sigmas = self.cfg.interval_sigma;
+        for (c, &i) in coeffs.iter_mut().zip(&to_judge) {
+            prep.curves.blend_coeffs(q[i], margin_sigmas * sd_q[i], &prep.zones(i, j), c);
+        }
+        for (c, &i) in coeffs.iter().zip(&to_judge) {
             let curve =
                 CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i], q: q[i], sd_q: sd_q[i] };
-            self.finish(prep, (i, j), verdict, signal, &curve, maps);
+            let blend = prep.curves.eval_blend(q[i], margin_sigmas * sd_q[i], &prep.zones(i, j), c);
+            let out = self.judge_blend(&curve, blend, &mut maps.rejects);
+            // (a cell on to the curve has signal: the signal test is one before it)
+            maps.record(&prep.grid, (i, j), j * cols + i, true, out);
         }
+        maps.to_judge = to_judge;
+        maps.coeffs = coeffs;
     }
 
     /// The tests before the curve, in order: the cell's window inside the projected field, a
@@ -1253,11 +1291,21 @@ impl Estimator {
         zones: &[(usize, f64); 4],
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
+        // (a negative or NaN variance gets no margin here, and fails the σ test after it)
+        let blend = curves.blend(f.q, self.cfg.interval_sigma * f.sd_q, zones);
+        self.judge_blend(f, blend, rejects)
+    }
+
+    /// The rejection rules after the curve, on the cell's curve `blend`: (depth m, σ m) or None.
+    #[inline(always)]
+    fn judge_blend(
+        &self,
+        f: &CurveFields,
+        blend: ZoneBlend,
+        rejects: &mut RejectCounts,
+    ) -> Option<(f64, f64)> {
         let c = &self.cfg;
-        let sum = f.a_x + f.a_y;
-        // (a negative or NaN variance gets no margin here, and fails the σ test below)
-        let (q, sd_q) = (f.q, f.sd_q);
-        let blend = curves.blend(q, c.interval_sigma * sd_q, zones);
+        let (sum, sd_q) = (f.a_x + f.a_y, f.sd_q);
         let (v, dv, cexp, wsum) = (blend.vergence, blend.slope, blend.contrast, blend.weight);
         // At least half of the interpolation weight must come from zones whose calibrated
         // interval holds this q; otherwise the answer would be an extrapolation.
