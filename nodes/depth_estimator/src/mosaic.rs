@@ -119,13 +119,12 @@ impl<'a> RawMosaic<'a> {
     fn channel_span_into(&self, (dr, dc): (usize, usize), v: usize, x_lo: usize, out: &mut [u16]) {
         let row = &self.raw_row(2 * v + dr)[4 * x_lo..][..4 * out.len()];
         let max = self.max_value();
-        // Constant offsets per branch let the compiler turn the gather into shuffles.
-        let cells = out.iter_mut().zip(row.chunks_exact(4));
-        if dc == 0 {
-            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[0], cell[1]]).min(max));
-        } else {
-            cells.for_each(|(o, cell)| *o = u16::from_le_bytes([cell[2], cell[3]]).min(max));
-        }
+        // Each cell as one little-endian u32 word, the channel its low or high half: the
+        // compiler turns that into a mask or shift and a pack (byte gathers compiled to slower
+        // shuffles).
+        let shift = 16 * dc as u32;
+        let words = row.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]));
+        out.iter_mut().zip(words).for_each(|(o, word)| *o = ((word >> shift) as u16).min(max));
     }
 
     /// NIR samples of mosaic row `v` into `out` (`nir_width` long), clamped to the bit depth's
@@ -179,5 +178,62 @@ impl<'a> RawMosaic<'a> {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use coax_msgs::image::mono16;
+    use coax_msgs::std_msgs::Header;
+
+    /// Raw sample at raw (row, col): its position in the cell in the thousands, its cell in the
+    /// units, and above the 12-bit maximum for one cell of each channel.
+    fn sample(row: usize, col: usize) -> u16 {
+        let (u, v) = (col / 2, row / 2);
+        if (u, v) == (3, 1) {
+            60000 + (2 * (row % 2) + col % 2) as u16
+        } else {
+            (1000 * (2 * (row % 2) + col % 2) + 10 * v + u) as u16
+        }
+    }
+
+    /// Golden values: each channel of every layout comes from its place in the cell, as whole
+    /// rows and as spans, and a sample above the bit depth reads as its maximum.
+    #[test]
+    fn channels_come_from_their_place_in_the_cell() {
+        let (w, h) = (10, 6);
+        let samples: Vec<u16> = (0..w * h).map(|k| sample(k / w, k % w)).collect();
+        for mosaic in ["RGBN", "NRGB", "GNRB", "BGNR"] {
+            let frame = RawFrame {
+                header: Header::new(0, "f"),
+                mosaic: mosaic.into(),
+                bit_depth: 12,
+                image: mono16(Header::new(0, "f"), w as u32, h as u32, &samples),
+                ..Default::default()
+            };
+            let raw = RawMosaic::from_raw_frame(&frame).unwrap();
+            let (dr, dc) = raw.layout.nir;
+            let expect = |u: usize, v: usize| sample(2 * v + dr, 2 * u + dc).min(4095);
+            for v in 0..h / 2 {
+                let mut row = vec![0u16; w / 2];
+                raw.nir_row_into(v, &mut row);
+                assert_eq!(row, (0..w / 2).map(|u| expect(u, v)).collect::<Vec<_>>(), "{mosaic} row {v}");
+                let mut span = vec![0u16; 3];
+                raw.nir_span_into(v, 2, &mut span);
+                assert_eq!(span, (2..5).map(|u| expect(u, v)).collect::<Vec<_>>(), "{mosaic} span {v}");
+            }
+            // (rgb8 scales 12 bits to 8 by a shift of 4)
+            let rgb = raw.rgb8();
+            for (c, pos) in [raw.layout.r, raw.layout.g, raw.layout.b].into_iter().enumerate() {
+                let got = rgb[3 * (w / 2 + 2) + c]; // NIR cell (2, 1)
+                assert_eq!(
+                    u16::from(got),
+                    sample(2 + pos.0, 4 + pos.1).min(4095) >> 4,
+                    "{mosaic} channel {c}"
+                );
+            }
+        }
     }
 }
