@@ -24,6 +24,9 @@ use std::hint::black_box;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+/// Depth of the plane of the all-valid case, inside sub-range 1.
+const PLANE_DEPTH_M: f64 = 0.7;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
@@ -132,6 +135,16 @@ fn benches(c: &mut Criterion) {
         est.estimate(&raw).expect("warm-up");
         g.bench_function(name, |b| b.iter(|| est.estimate(black_box(&raw)).expect("estimate")));
     }
+    // The same default on a scene where nearly every cell is valid (a fronto-parallel plane
+    // inside the sub-range): every cell goes on to the curve, the judge's worst case.
+    let mut plane_sim =
+        Simulator::new(sensor.clone(), Scene::flat_target(PLANE_DEPTH_M, 0.8), 3).expect("sim");
+    let plane = frame(&mut plane_sim, 1, sensor.subranges[1].pattern_id, 0, 0.0);
+    let mut est = Estimator::new(cal.clone(), EstimatorConfig::default()).expect("estimator");
+    est.estimate(&plane).expect("warm-up");
+    g.bench_function("default_auto_f32_w16_s4_plane_all_valid", |b| {
+        b.iter(|| est.estimate(black_box(&plane)).expect("estimate"))
+    });
     let frames: Vec<RawFrame> =
         (0..5).map(|k| frame(&mut sim, 1, sensor.subranges[1].pattern_id, k, 1.0 + f64::from(k))).collect();
     let refs: Vec<&RawFrame> = frames.iter().collect();

@@ -406,26 +406,51 @@ impl ZoneCurves {
         self.eval_blend(q, margin, zones, &coeffs)
     }
 
-    /// The first half of [`ZoneCurves::blend`]: the blended coefficients of q's grid interval,
-    /// into `out`. Split from the evaluation so a row of cells can be blended in one loop with
-    /// nothing else in it, which the compiler vectorizes and the CPU overlaps across cells.
+    /// What [`ZoneCurves::blend_coeffs_in`] needs of a cell's four zones, which it would
+    /// otherwise look up per cell: where their rows start in the table, and the intersection of
+    /// their usable intervals.
+    pub fn cell_zones(&self, zones: &[(usize, f64); 4]) -> CellZones {
+        let bounds = zones.map(|(z, _)| self.bounds[z]);
+        CellZones {
+            q_min: bounds.iter().fold(f64::NEG_INFINITY, |m, b| m.max(b[0])),
+            q_max: bounds.iter().fold(f64::INFINITY, |m, b| m.min(b[1])),
+            first_row: zones.map(|(z, _)| z * self.intervals),
+        }
+    }
+
+    /// [`ZoneCurves::blend_coeffs`] of a cell with the constants `cell` of its `zones`: the
+    /// same coefficients, bit for bit. When all four zones hold `q ± margin` (most cells), their
+    /// weights are taken as they are, with two compares instead of eight.
     #[inline(always)]
-    pub fn blend_coeffs(&self, q: f64, margin: f64, zones: &[(usize, f64); 4], out: &mut BlendCoeffs) {
-        // saturating casts: q below the grid (or NaN) lands in interval 0, above in the last;
-        // such a q is inside no zone, so the interval's coefficients get weight 0
-        let k = (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1);
-        // All eight lanes of each row, without a branch: the six coefficients, then Σ w over
-        // the rows that are flagged (lane 6 is 1 there; the weights are ≥ 0, so the sum is
-        // nonzero exactly when a zone with weight holds a flagged row) and a lane unused here.
-        // (written out: `[T; N]::map` and `array::from_fn` stayed out-of-line calls here)
-        let held = |(z, w): (usize, f64)| {
-            debug_assert!(w >= 0.0, "negative zone weight");
-            if self.holds(z, q, margin) { w } else { 0.0 }
-        };
-        let w = [held(zones[0]), held(zones[1]), held(zones[2]), held(zones[3])];
-        // a flagged row's coefficients are zeros: it adds nothing here
-        let row = |n: usize| &self.coeffs[zones[n].0 * self.intervals + k].0;
-        let rows = [row(0), row(1), row(2), row(3)];
+    pub fn blend_coeffs_in(
+        &self,
+        cell: &CellZones,
+        q: f64,
+        margin: f64,
+        zones: &[(usize, f64); 4],
+        out: &mut BlendCoeffs,
+    ) {
+        if !((q - margin >= cell.q_min) & (q + margin <= cell.q_max)) {
+            self.blend_coeffs(q, margin, zones, out);
+            return;
+        }
+        let k = self.interval_of(q);
+        let w = zones.map(|(_, w)| w);
+        let row = |n: usize| &self.coeffs[cell.first_row[n] + k].0;
+        self.sum_rows(k, q, &w, [row(0), row(1), row(2), row(3)], out);
+    }
+
+    /// q's grid interval. Saturating casts: q below the grid (or NaN) lands in interval 0,
+    /// above in the last; such a q is inside no zone, so the interval's coefficients get
+    /// weight 0.
+    #[inline(always)]
+    fn interval_of(&self, q: f64) -> usize {
+        (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1)
+    }
+
+    /// Σ w·row over four rows of interval `k`, into `out`.
+    #[inline(always)]
+    fn sum_rows(&self, k: usize, q: f64, w: &[f64; 4], rows: [&[f64; 8]; 4], out: &mut BlendCoeffs) {
         // (summed in a local array and stored whole: stores into `out` between the loads
         // would have to stay ordered with them, as far as the compiler knows, and that kept
         // this from vectorizing)
@@ -437,6 +462,26 @@ impl ZoneCurves {
         out.weight = (w[0] + w[1]) + (w[2] + w[3]);
         out.t = q - (self.q_origin + k as f64 * self.dq);
         out.interval = k;
+    }
+
+    /// The first half of [`ZoneCurves::blend`]: the blended coefficients of q's grid interval,
+    /// into `out`. Split from the evaluation so a row of cells can be blended in one loop with
+    /// nothing else in it, which the compiler vectorizes.
+    #[inline(always)]
+    pub fn blend_coeffs(&self, q: f64, margin: f64, zones: &[(usize, f64); 4], out: &mut BlendCoeffs) {
+        let k = self.interval_of(q);
+        // All eight lanes of each row, without a branch: the six coefficients, then Σ w over
+        // the rows that are flagged (lane 6 is 1 there; the weights are ≥ 0, so the sum is
+        // nonzero exactly when a zone with weight holds a flagged row) and a lane unused here.
+        // (written out: `[T; N]::map` and `array::from_fn` stayed out-of-line calls here)
+        let held = |(z, w): (usize, f64)| {
+            debug_assert!(w >= 0.0, "negative zone weight");
+            if self.holds(z, q, margin) { w } else { 0.0 }
+        };
+        let w = [held(zones[0]), held(zones[1]), held(zones[2]), held(zones[3])];
+        // a flagged row's coefficients are zeros: it adds nothing here
+        let row = |n: usize| &self.coeffs[zones[n].0 * self.intervals + k].0;
+        self.sum_rows(k, q, &w, [row(0), row(1), row(2), row(3)], out);
     }
 
     /// The second half of [`ZoneCurves::blend`]: evaluate blended coefficients (of the same `q`,
@@ -452,6 +497,16 @@ impl ZoneCurves {
         let (v, dv, cc) = eval_power(&[c0, c1, c2, c3, k0, k1], b.t);
         ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight: b.weight }
     }
+}
+
+/// A cell's four zones as [`ZoneCurves::blend_coeffs_in`] reads them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellZones {
+    /// the intersection of the four zones' usable intervals (empty where one has no curve)
+    q_min: f64,
+    q_max: f64,
+    /// the table rows of each zone's first interval
+    first_row: [usize; 4],
 }
 
 /// The blended coefficient row of one cell, between [`ZoneCurves::blend_coeffs`] and
@@ -591,6 +646,12 @@ mod zone_tests {
             let zc = ZoneCurves::new(&curves);
             let zones: [(usize, f64); 4] = std::array::from_fn(|z| (z, weights[z]));
             let b = zc.blend(q, margin, &zones);
+            // with the cell's zone constants: the same coefficients, bit for bit
+            let (mut slow, mut fast) = (BlendCoeffs::default(), BlendCoeffs::default());
+            zc.blend_coeffs(q, margin, &zones, &mut slow);
+            zc.blend_coeffs_in(&zc.cell_zones(&zones), q, margin, &zones, &mut fast);
+            let bits = |b: &BlendCoeffs| (b.sums.map(f64::to_bits), b.weight.to_bits(), b.t.to_bits(), b.interval);
+            prop_assert_eq!(bits(&slow), bits(&fast));
             let (mut v, mut dv, mut c, mut w) = (0.0, 0.0, 0.0, 0.0);
             for (z, cv) in curves.iter().enumerate() {
                 if let Some((vz, dz, cz)) = cv.as_ref().and_then(|cv| cv.eval_inside(q, margin)) {

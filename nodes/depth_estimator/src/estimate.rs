@@ -7,7 +7,7 @@
 //! inverse precomputed from the calibrated phase maps.
 
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
-use crate::curve::{BlendCoeffs, ZoneBlend, ZoneCurves};
+use crate::curve::{BlendCoeffs, CellZones, ZoneBlend, ZoneCurves};
 use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
@@ -291,6 +291,10 @@ struct Prepared {
     /// the second (zone interpolation is separable)
     zone_cols: Vec<(usize, usize, f64)>,
     zone_rows: Vec<(usize, usize, f64)>,
+    /// the curve blend's constants of each cell's zones, per band of output rows with the same
+    /// two zone rows (a few bands), per column; and each output row's band
+    band_zones: Vec<CellZones>,
+    band_of_row: Vec<usize>,
     /// zone columns of the calibration
     zones_x: usize,
     /// the calibration curves per field zone, prepared for fast evaluation
@@ -367,7 +371,7 @@ impl Prepared {
             let w_second = if along_x { weights[1].1 + weights[3].1 } else { weights[2].1 + weights[3].1 };
             if along_x { (a % zones_x, b % zones_x, w_second) } else { (a / zones_x, b / zones_x, w_second) }
         };
-        let zone_cols = (0..grid.cols())
+        let zone_cols: Vec<(usize, usize, f64)> = (0..grid.cols())
             .map(|i| {
                 axis(
                     zone_weights(grid.centre(i, 0).0, h as f64 / 2.0, w, h, pc.zones_x, pc.zones_y),
@@ -376,7 +380,7 @@ impl Prepared {
                 )
             })
             .collect();
-        let zone_rows = (0..grid.rows())
+        let zone_rows: Vec<(usize, usize, f64)> = (0..grid.rows())
             .map(|j| {
                 axis(
                     zone_weights(w as f64 / 2.0, grid.centre(0, j).1, w, h, pc.zones_x, pc.zones_y),
@@ -385,10 +389,38 @@ impl Prepared {
                 )
             })
             .collect();
+        // The zones of a cell depend on its column and its row's two zone rows only.
+        let mut bands: Vec<(usize, usize)> = Vec::new();
+        let band_of_row = zone_rows
+            .iter()
+            .map(|&(y0, y1, _)| match bands.iter().position(|&b| b == (y0, y1)) {
+                Some(b) => b,
+                None => {
+                    bands.push((y0, y1));
+                    bands.len() - 1
+                }
+            })
+            .collect();
+        let band_zones = bands
+            .iter()
+            .flat_map(|&(y0, y1)| {
+                let (zx, curves) = (pc.zones_x, &curves);
+                zone_cols.iter().map(move |&(x0, x1, _)| {
+                    curves.cell_zones(&[
+                        (y0 * zx + x0, 0.0),
+                        (y0 * zx + x1, 0.0),
+                        (y1 * zx + x0, 0.0),
+                        (y1 * zx + x1, 0.0),
+                    ])
+                })
+            })
+            .collect();
         Self {
             inside,
             active_rows,
             active_cols,
+            band_zones,
+            band_of_row,
             grid,
             cols: grid.cols(),
             window_x_hat: (0..grid.cols()).map(|i| mean_centred(grid.x0(i), grid.window, w)).collect(),
@@ -1203,8 +1235,9 @@ impl Estimator {
         let mut coeffs = std::mem::take(&mut maps.coeffs);
         coeffs.resize(to_judge.len(), BlendCoeffs::default());
         let margin_sigmas = self.cfg.interval_sigma;
+        let band = &prep.band_zones[prep.band_of_row[j] * cols..][..cols];
         for (c, &i) in coeffs.iter_mut().zip(&to_judge) {
-            prep.curves.blend_coeffs(q[i], margin_sigmas * sd_q[i], &prep.zones(i, j), c);
+            prep.curves.blend_coeffs_in(&band[i], q[i], margin_sigmas * sd_q[i], &prep.zones(i, j), c);
         }
         for (c, &i) in coeffs.iter().zip(&to_judge) {
             let curve =
