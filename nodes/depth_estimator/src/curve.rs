@@ -435,7 +435,7 @@ impl ZoneCurves {
             return;
         }
         let k = self.interval_of(q);
-        let w = zones.map(|(_, w)| w);
+        let w = [zones[0].1, zones[1].1, zones[2].1, zones[3].1];
         let row = |n: usize| &self.coeffs[cell.first_row[n] + k].0;
         self.sum_rows(k, q, &w, [row(0), row(1), row(2), row(3)], out);
     }
@@ -445,7 +445,10 @@ impl ZoneCurves {
     /// weight 0.
     #[inline(always)]
     fn interval_of(&self, q: f64) -> usize {
-        (((q - self.q_origin) * self.inv_dq) as usize).min(self.intervals - 1)
+        // (through i32, and a grid of at most 2/MAX_STEP_Q intervals: one conversion
+        // instruction, where a saturating cast to usize takes several)
+        let last = self.intervals as i32 - 1;
+        (((q - self.q_origin) * self.inv_dq) as i32).clamp(0, last) as usize
     }
 
     /// Σ w·row over four rows of interval `k`, into `out`.
@@ -460,7 +463,7 @@ impl ZoneCurves {
         }
         out.sums = sums;
         out.weight = (w[0] + w[1]) + (w[2] + w[3]);
-        out.t = q - (self.q_origin + k as f64 * self.dq);
+        out.t = q - (self.q_origin + f64::from(k as u32) * self.dq);
         out.interval = k;
     }
 
