@@ -15,7 +15,7 @@
 macro_rules! avx2_twin {
     (@call $avx2:expr, $any:expr) => {{
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if $crate::vector_dispatch() && std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2, checked just above; nothing else is required.
             #[allow(unsafe_code)]
             return unsafe { $avx2 };
@@ -57,6 +57,20 @@ macro_rules! avx2_twin {
             $any($($a),*)
         }
     };
+}
+
+static VECTOR_DISPATCH: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+/// Whether the kernels with AVX2 copies run them on a CPU that has AVX2 (the default).
+pub fn vector_dispatch() -> bool {
+    VECTOR_DISPATCH.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Run the baseline copies of the kernels (`false`) or, where the CPU has AVX2, their AVX2
+/// copies (`true`, the default), for the whole process. The two give the same results bit for
+/// bit (a test runs whole estimates both ways); this is for that test and for diagnosis.
+pub fn set_vector_dispatch(enabled: bool) {
+    VECTOR_DISPATCH.store(enabled, std::sync::atomic::Ordering::Relaxed);
 }
 
 pub mod calib;

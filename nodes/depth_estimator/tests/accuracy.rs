@@ -260,6 +260,38 @@ fn stepped_middle_frame() -> coax_msgs::coax_msgs::RawFrame {
     settled_frame(&mut sim, 1, sensor.subranges[1].pattern_id, 0, 0.0, 1)
 }
 
+/// The AVX2 copies of the kernels (accumulation, column and window sums, row fit, the per-cell
+/// tests and curve) and their baseline copies give the same estimate bit for bit, whichever
+/// the suite ran on, for each basis and precision.
+#[test]
+fn dispatched_and_baseline_estimates_agree_exactly() {
+    let frame = stepped_middle_frame();
+    for (basis, precision) in [
+        (FitBasis::Auto, Precision::F32),
+        (FitBasis::KnownPhase, Precision::F64),
+        (FitBasis::Quadrature, Precision::F32),
+    ] {
+        let mut est = estimator(EstimatorConfig { basis, precision, ..Default::default() });
+        let vector = est.estimate(&frame).unwrap();
+        let vector_rejects = est.last_rejects;
+        // (process-wide: tests running meanwhile take the baseline copies too, which give
+        // them the same results)
+        coax_depth::set_vector_dispatch(false);
+        let baseline = est.estimate(&frame);
+        coax_depth::set_vector_dispatch(true);
+        let baseline = baseline.unwrap();
+        assert!(vector.valid_pixels > 10_000, "{basis:?}: {} valid pixels", vector.valid_pixels);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(bits(&vector.depth_m) == bits(&baseline.depth_m), "{basis:?} {precision:?}: depth differs");
+        assert!(bits(&vector.sigma_m) == bits(&baseline.sigma_m), "{basis:?} {precision:?}: σ differs");
+        assert_eq!(
+            (vector.valid_pixels, vector.signal_pixels, vector_rejects),
+            (baseline.valid_pixels, baseline.signal_pixels, est.last_rejects),
+            "{basis:?} {precision:?}"
+        );
+    }
+}
+
 /// f32 and f64 accumulators agree (fixed basis: `Auto` may legitimately pick a different model
 /// when its χ² statistic sits at the threshold).
 #[test]
