@@ -403,7 +403,7 @@ impl ZoneCurves {
     pub fn blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4]) -> ZoneBlend {
         let mut coeffs = BlendCoeffs::default();
         self.blend_coeffs(q, margin, zones, &mut coeffs);
-        self.eval_blend(q, margin, zones, &coeffs)
+        self.eval_blend(q, margin, || *zones, &coeffs)
     }
 
     /// What [`ZoneCurves::blend_coeffs_in`] needs of a cell's four zones, which it would
@@ -488,12 +488,19 @@ impl ZoneCurves {
     }
 
     /// The second half of [`ZoneCurves::blend`]: evaluate blended coefficients (of the same `q`,
-    /// `margin` and `zones`).
+    /// `margin` and zones; `zones` gives them, called only for a cell that needs them: one in a
+    /// few hundred).
     #[inline(always)]
-    pub fn eval_blend(&self, q: f64, margin: f64, zones: &[(usize, f64); 4], b: &BlendCoeffs) -> ZoneBlend {
+    pub fn eval_blend(
+        &self,
+        q: f64,
+        margin: f64,
+        zones: impl FnOnce() -> [(usize, f64); 4],
+        b: &BlendCoeffs,
+    ) -> ZoneBlend {
         let mut direct = (0.0, 0.0, 0.0);
         if b.sums[6] != 0.0 {
-            direct = self.flagged_zones(b.interval, q, margin, zones);
+            direct = self.flagged_zones(b.interval, q, margin, &zones());
         }
         let [c0, c1, c2, c3, k0, k1, _, _] = b.sums;
         // (the cubic in Estrin's form: this is the latency chain of every judged cell)

@@ -1242,7 +1242,7 @@ impl Estimator {
         for (c, &i) in coeffs.iter().zip(&to_judge) {
             let curve =
                 CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i], q: q[i], sd_q: sd_q[i] };
-            let blend = prep.curves.eval_blend(q[i], margin_sigmas * sd_q[i], &prep.zones(i, j), c);
+            let blend = prep.curves.eval_blend(q[i], margin_sigmas * sd_q[i], || prep.zones(i, j), c);
             let out = self.judge_blend(&curve, blend, &mut maps.rejects);
             // (a cell on to the curve has signal: the signal test is one before it)
             maps.record(&prep.grid, (i, j), j * cols + i, true, out);
