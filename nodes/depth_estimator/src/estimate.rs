@@ -1314,8 +1314,8 @@ impl Estimator {
     }
 
     /// The curve and the rejection rules after it: (depth m, σ m) or None. q and σ_q come with
-    /// the fit, and the tests here use one division: this runs for most cells of every frame,
-    /// and its chain of dependent divisions was most of its time.
+    /// the fit, and the tests after the curve use one division (this runs for most cells of
+    /// every frame). A row of cells takes the same steps in passes (`conclude_row`).
     #[inline(always)]
     fn judge(
         &self,
