@@ -412,8 +412,10 @@ impl ZoneCurves {
     pub fn cell_zones(&self, zones: &[(usize, f64); 4]) -> CellZones {
         let bounds = zones.map(|(z, _)| self.bounds[z]);
         CellZones {
-            q_min: bounds.iter().fold(f64::NEG_INFINITY, |m, b| m.max(b[0])),
-            q_max: bounds.iter().fold(f64::INFINITY, |m, b| m.min(b[1])),
+            // (a NaN bound, which `Curve::check` refuses, would make the intersection NaN: no
+            // cell then takes the fast path, as no cell holds in that zone)
+            q_min: bounds.iter().fold(f64::NEG_INFINITY, |m, b| nan_or(m, b[0], f64::max)),
+            q_max: bounds.iter().fold(f64::INFINITY, |m, b| nan_or(m, b[1], f64::min)),
             first_row: zones.map(|(z, _)| z * self.intervals),
         }
     }
@@ -507,6 +509,11 @@ impl ZoneCurves {
         let (v, dv, cc) = eval_power(&[c0, c1, c2, c3, k0, k1], b.t);
         ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight: b.weight }
     }
+}
+
+/// `f(a, b)`, or NaN when either is NaN (`f64::max` and `min` would drop it).
+fn nan_or(a: f64, b: f64, f: fn(f64, f64) -> f64) -> f64 {
+    if a.is_nan() || b.is_nan() { f64::NAN } else { f(a, b) }
 }
 
 /// A cell's four zones as [`ZoneCurves::blend_coeffs_in`] reads them.
@@ -672,7 +679,7 @@ mod zone_tests {
                 }
             }
             prop_assert!((b.weight - w).abs() <= 1e-12, "{:?} vs weight {}", b, w);
-            // f32 coefficients: ~1e-7 relative (knot intervals down to 1e-4 included, several
+            // rounding of the resampled cubics (knot intervals down to 1e-4 included, several
             // inside one grid step, shorter than calibrations make them)
             // plus, in an interval that holds a knot, the stand-in cubic's error bound (sampled
             // at build time at 17 points, so allowed twice that here)
@@ -704,6 +711,36 @@ mod zone_tests {
         let mut c = good.clone();
         c.q_max = f64::INFINITY;
         assert!(c.check().unwrap_err().contains("usable interval"));
+    }
+
+    /// The blend's fast path (all four zones hold q) is taken where it should be, for four
+    /// distinct zones and for the repeated zones of the field's edges, and gives the per-zone
+    /// path's coefficients bit for bit; a q near one zone's end takes the per-zone path.
+    #[test]
+    fn fast_blend_path_is_taken_and_exact() {
+        let steps = [0.05; 30];
+        let curves: Vec<Option<Curve>> =
+            (0..4).map(|z| Some(curve(&steps, z, -0.9 + 0.02 * z as f64))).collect();
+        let zc = ZoneCurves::new(&curves);
+        let all = |c: &CellZones, q: f64, m: f64| (q - m >= c.q_min) & (q + m <= c.q_max);
+        let (lo, hi) = (curves[3].as_ref().unwrap().q_min, curves[0].as_ref().unwrap().q_max);
+        for zones in [[(0, 0.1), (1, 0.2), (2, 0.3), (3, 0.4)], [(0, 0.5), (0, 0.0), (3, 0.5), (3, 0.0)]] {
+            let cell = zc.cell_zones(&zones);
+            let w = zones.map(|(_, w)| w);
+            for (q, margin, fast) in
+                [(0.0, 0.01, true), (0.3, 0.0, true), (lo + 0.001, 0.01, false), (hi, 0.0, true)]
+            {
+                assert_eq!(all(&cell, q, margin), fast, "q {q} margin {margin}");
+                let (mut slow, mut quick) = (BlendCoeffs::default(), BlendCoeffs::default());
+                zc.blend_coeffs(q, margin, &zones, &mut slow);
+                zc.blend_coeffs_in(&cell, q, margin, &zones, &mut quick);
+                assert_eq!(slow.sums.map(f64::to_bits), quick.sums.map(f64::to_bits), "q {q}");
+                assert_eq!((slow.weight, slow.t, slow.interval), (quick.weight, quick.t, quick.interval));
+                if fast {
+                    assert!((quick.weight - w.iter().sum::<f64>()).abs() < 1e-12, "all zones count");
+                }
+            }
+        }
     }
 
     #[test]

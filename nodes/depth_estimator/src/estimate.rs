@@ -1337,7 +1337,20 @@ impl Estimator {
         blend: ZoneBlend,
         rejects: &mut RejectCounts,
     ) -> Option<(f64, f64)> {
-        let c = &self.cfg;
+        after_curve(&self.cfg, f, blend, rejects)
+    }
+}
+
+/// The rejection rules after the curve under `c`, on a cell's fields `f` and curve `blend`:
+/// (depth m, σ m), or None with the reason counted in `rejects`.
+#[inline(always)]
+fn after_curve(
+    c: &EstimatorConfig,
+    f: &CurveFields,
+    blend: ZoneBlend,
+    rejects: &mut RejectCounts,
+) -> Option<(f64, f64)> {
+    {
         let (sum, sd_q) = (f.a_x + f.a_y, f.sd_q);
         let (v, dv, cexp, wsum) = (blend.vergence, blend.slope, blend.contrast, blend.weight);
         // At least half of the interpolation weight must come from zones whose calibrated
@@ -1347,11 +1360,14 @@ impl Estimator {
             return None;
         }
         // The weighted means are v/wsum, dv/wsum, cexp/wsum; the contrast ratio
-        // (sum/dc)/(cexp/wsum) = num/den must lie in [min, max], tested without dividing (a
-        // zero den, whose ratio is infinite or NaN, fails).
+        // (sum/dc)/(cexp/wsum) = num/den must lie in [min, max], tested without dividing. A
+        // ratio that is not a finite number (zero or infinite den, infinite num) fails, even
+        // against `contrast_ratio_max = inf`.
         let (num, den) = (sum * wsum, f.dc * cexp);
         let (lo, hi) = (c.contrast_ratio_min * den, c.contrast_ratio_max * den);
-        let in_ratio = if den > 0.0 { num >= lo && num <= hi } else { den < 0.0 && num <= lo && num >= hi };
+        let in_ratio = num.is_finite()
+            && den.is_finite()
+            && if den > 0.0 { num >= lo && num <= hi } else { den < 0.0 && num <= lo && num >= hi };
         if !in_ratio {
             rejects.contrast += 1;
             return None;
@@ -1376,5 +1392,101 @@ impl Estimator {
             return None;
         }
         Some((z, sigma_z))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The rules after the curve as they were written with divisions: the oracle of
+    /// [`after_curve`], which tests the same bounds without dividing.
+    fn after_curve_by_division(
+        c: &EstimatorConfig,
+        f: &CurveFields,
+        b: ZoneBlend,
+    ) -> Result<(f64, f64), &'static str> {
+        let (v, dv, cexp, wsum) = (b.vergence, b.slope, b.contrast, b.weight);
+        if wsum < 0.5 {
+            return Err("out_of_range");
+        }
+        let ratio = (f.a_x + f.a_y) * wsum / (f.dc * cexp);
+        if !(ratio >= c.contrast_ratio_min && ratio <= c.contrast_ratio_max) {
+            return Err("contrast");
+        }
+        if !(v > 0.0) {
+            return Err("out_of_range");
+        }
+        let z = wsum / v;
+        let sigma_z = (dv / wsum).abs() * f.var_q.sqrt() * z * z;
+        if !(sigma_z.is_finite() && sigma_z <= c.max_relative_sigma * z) {
+            return Err("sigma");
+        }
+        Ok((z, sigma_z))
+    }
+
+    /// Accepted cells seen by the property test (it must see some).
+    static ACCEPTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+    #[test]
+    fn rules_after_the_curve_accept_some_cells() {
+        rules_after_the_curve_match_the_division_form();
+        assert!(ACCEPTED.load(std::sync::atomic::Ordering::Relaxed) > 1000, "too few accepted cells drawn");
+    }
+
+    /// A value of either sign over many decades, or one of the special values.
+    fn wild() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            6 => (-1.0f64..1.0, -6i32..6).prop_map(|(m, e)| m * 10f64.powi(e)),
+            1 => prop::sample::select(vec![0.0, -0.0, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, 1e-310]),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(20000))]
+        /// Same verdict, same reason and the same depth and σ (to rounding) as the division
+        /// form, for fields and curves of any sign, zero, infinite or NaN, away from the exact
+        /// bounds (where rounding may go either way).
+        #[test]
+        fn rules_after_the_curve_match_the_division_form(
+            (a_x, a_y, dc, var_q, v, dv, cexp, wsum) in prop_oneof![
+                (wild(), wild(), wild(), wild(), wild(), wild(), wild(), prop_oneof![0.0f64..1.0, wild()]),
+                // cells like real ones, near every bound: most are accepted
+                (10.0f64..1000.0, 10.0f64..1000.0, 500.0f64..3000.0, 0.0f64..1e-4, 0.3f64..3.0,
+                    -3.0f64..3.0, 0.4f64..1.1, 0.3f64..1.0)
+                    .prop_map(|(a_x, a_y, dc, var_q, v, dv, r, wsum)| {
+                        (a_x, a_y, dc, var_q, v, dv, (a_x + a_y) * wsum / dc * r, wsum)
+                    }),
+            ],
+        ) {
+            let c = EstimatorConfig::default();
+            let f = CurveFields { dc, a_x, a_y, var_q, q: contrast_measure(a_x, a_y), sd_q: sd_q(var_q) };
+            let b = ZoneBlend { vergence: v, slope: dv, contrast: cexp, weight: wsum };
+            let near = |x: f64, bound: f64| (x - bound).abs() <= 1e-9 * bound.abs();
+            let ratio = (a_x + a_y) * wsum / (dc * cexp);
+            let z = wsum / v;
+            let sigma_z = (dv / wsum).abs() * var_q.sqrt() * z * z;
+            prop_assume!(!near(ratio, c.contrast_ratio_min) && !near(ratio, c.contrast_ratio_max));
+            prop_assume!(!near(sigma_z, c.max_relative_sigma * z));
+            let mut rejects = RejectCounts::default();
+            let got = after_curve(&c, &f, b, &mut rejects);
+            let reason = match rejects {
+                r if r.out_of_range == 1 => "out_of_range",
+                r if r.contrast == 1 => "contrast",
+                r if r.sigma == 1 => "sigma",
+                _ => "none",
+            };
+            match (after_curve_by_division(&c, &f, b), got) {
+                (Ok((z0, s0)), Some((z1, s1))) => {
+                    ACCEPTED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    prop_assert_eq!(reason, "none");
+                    prop_assert!((z1 - z0).abs() <= 1e-12 * z0.abs() && (s1 - s0).abs() <= 1e-12 * s0.abs(),
+                        "({}, {}) vs ({}, {})", z1, s1, z0, s0);
+                }
+                (Err(why), None) => prop_assert_eq!(reason, why),
+                (want, got) => prop_assert!(false, "division form {:?}, now {:?} ({})", want, got, reason),
+            }
+        }
     }
 }

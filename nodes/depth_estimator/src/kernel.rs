@@ -302,8 +302,9 @@ pub fn window_sums<T: Accum>(
 /// (strips run on separate threads, each reading the image rows its windows cover), and only the
 /// columns whose windows can matter (the projected field leaves the image's sides dark). Only
 /// the image columns those windows cover are read; the sums of the other columns stay as they
-/// were in the row `emit` gets. The sums of a cell do not depend on the ranges: they are those
-/// of [`window_sums`], bit for bit.
+/// were in the row `emit` gets. The sums of a cell do not depend on the column range: they are
+/// those of the whole rows, bit for bit. (They do depend, in the last bits of the f32 products,
+/// on where the row strip starts: its epochs start there.)
 pub fn window_sums_rows<T: Accum>(
     raw: &RawMosaic,
     basis: &KernelBasis,
@@ -568,8 +569,9 @@ struct RowBlocks {
     range: std::ops::Range<usize>,
     /// the columns of `range` whose window is not clamped
     interior: (usize, usize),
-    /// first image column of the first interior window, and of the column sums
+    /// first image column of the first interior window
     x_first: usize,
+    /// the image column of the first column sum
     x_lo: usize,
     whole: usize,
     rest: usize,

@@ -681,6 +681,8 @@ mod tests {
                 let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
                     f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
                 prop_assert_eq!(bits(part.get(i)), bits(out.get(i)), "cell {} of a range", i);
+                let qs = |r: &RowFits| [r.q[i].to_bits(), r.sd_q[i].to_bits()];
+                prop_assert_eq!(qs(&part), qs(&out), "q, σ_q of cell {} of a range", i);
             }
             // the dispatched copy (AVX2 where the CPU has it) and the baseline one agree exactly,
             // with inverses stored in either precision
@@ -692,6 +694,8 @@ mod tests {
                     let bits = |f: Option<CellFit>| f.map(|f| [f.dc, f.a_x, f.a_y, f.var_sum, f.var_q,
                         f.residual_ratio, f.saturated, f.mean, f.residual_var, f.level_variation].map(f64::to_bits));
                     prop_assert_eq!(bits(dispatched.get(i)), bits(baseline.get(i)), "cell {}", i);
+                    let qs = |r: &RowFits| [r.q[i].to_bits(), r.sd_q[i].to_bits()];
+                    prop_assert_eq!(qs(&dispatched), qs(&baseline), "q, σ_q of cell {}", i);
                 }
             }
             for (i, (g5, g3, b, singular)) in cells.iter().enumerate() {

@@ -265,6 +265,10 @@ fn stepped_middle_frame() -> coax_msgs::coax_msgs::RawFrame {
 /// the suite ran on, for each basis and precision.
 #[test]
 fn dispatched_and_baseline_estimates_agree_exactly() {
+    #[cfg(target_arch = "x86_64")]
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        eprintln!("no AVX2 on this CPU: both runs take the baseline copies, so this checks nothing here");
+    }
     let frame = stepped_middle_frame();
     for (basis, precision) in [
         (FitBasis::Auto, Precision::F32),
@@ -289,6 +293,20 @@ fn dispatched_and_baseline_estimates_agree_exactly() {
             (baseline.valid_pixels, baseline.signal_pixels, est.last_rejects),
             "{basis:?} {precision:?}"
         );
+        // every cell is either valid or counted under one reason, those outside the field
+        // (skipped unread) included
+        let r = vector_rejects;
+        let rejected = r.low_snr
+            + r.residual
+            + r.saturated
+            + r.out_of_range
+            + r.contrast
+            + r.sigma
+            + r.singular
+            + r.outside_field;
+        let valid_cells = vector.depth_m.iter().filter(|d| d.is_finite()).count();
+        assert_eq!(rejected as usize + valid_cells, vector.depth_m.len(), "{basis:?}: cells unaccounted for");
+        assert!(r.outside_field > 0, "the bench patterns leave the sides dark");
     }
 }
 
