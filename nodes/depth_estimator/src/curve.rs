@@ -272,8 +272,8 @@ impl Curve {
 /// ends stands in where, at 17 points across the interval, it is within 1e-6 D, 0.1 % of the
 /// slope and 1e-3 of the contrast of the zone's curve; otherwise the interval is flagged and a
 /// cell that lands there evaluates the zone's own pieces. The coefficients are stored as f64,
-/// one 64-byte row (a cache line) per zone and interval: f32 rows were 3 % slower per frame
-/// (the widening of 24 values per judged cell), for half the table's 6.5 MB.
+/// one 64-byte row (a cache line) per zone and interval: f32 rows, for half the table's 6.5 MB,
+/// were no faster (3 % slower with a scalar blend, within noise with a vectorized one).
 /// Rows outside a zone's usable interval are zeros (the zone never has weight there).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZoneCurves {
@@ -379,10 +379,7 @@ impl ZoneCurves {
     /// Whether zone `z`'s usable interval holds all of `q ± margin` (never for a NaN).
     #[inline(always)]
     fn holds(&self, z: usize, q: f64, margin: f64) -> bool {
-        let [q_min, q_max] = self.bounds[z];
-        // (`&`, not `&&`: two compares and no branch, as cells near an interval's end would
-        // mispredict one)
-        (q - margin >= q_min) & (q + margin <= q_max)
+        interval_holds(self.bounds[z], q, margin)
     }
 
     /// Zone `z`'s own curve at `q`, starting the search at knot interval `first`.
@@ -409,14 +406,14 @@ impl ZoneCurves {
     /// What [`ZoneCurves::blend_coeffs_in`] needs of a cell's four zones, which it would
     /// otherwise look up per cell: where their rows start in the table, and the intersection of
     /// their usable intervals.
-    pub fn cell_zones(&self, zones: &[(usize, f64); 4]) -> CellZones {
-        let bounds = zones.map(|(z, _)| self.bounds[z]);
+    pub fn cell_zones(&self, zones: [usize; 4]) -> CellZones {
+        let bounds = zones.map(|z| self.bounds[z]);
         CellZones {
             // (a NaN bound, which `Curve::check` refuses, would make the intersection NaN: no
             // cell then takes the fast path, as no cell holds in that zone)
             q_min: bounds.iter().fold(f64::NEG_INFINITY, |m, b| nan_or(m, b[0], f64::max)),
             q_max: bounds.iter().fold(f64::INFINITY, |m, b| nan_or(m, b[1], f64::min)),
-            first_row: zones.map(|(z, _)| z * self.intervals),
+            first_row: zones.map(|z| z * self.intervals),
         }
     }
 
@@ -432,7 +429,7 @@ impl ZoneCurves {
         zones: &[(usize, f64); 4],
         out: &mut BlendCoeffs,
     ) {
-        if !((q - margin >= cell.q_min) & (q + margin <= cell.q_max)) {
+        if !interval_holds([cell.q_min, cell.q_max], q, margin) {
             self.blend_coeffs(q, margin, zones, out);
             return;
         }
@@ -505,10 +502,17 @@ impl ZoneCurves {
             direct = self.flagged_zones(b.interval, q, margin, &zones());
         }
         let [c0, c1, c2, c3, k0, k1, _, _] = b.sums;
-        // (the cubic in Estrin's form: this is the latency chain of every judged cell)
         let (v, dv, cc) = eval_power(&[c0, c1, c2, c3, k0, k1], b.t);
         ZoneBlend { vergence: v + direct.0, slope: dv + direct.1, contrast: cc + direct.2, weight: b.weight }
     }
+}
+
+/// Whether `[q_min, q_max]` holds all of `q ± margin` (never for a NaN).
+#[inline(always)]
+fn interval_holds([q_min, q_max]: [f64; 2], q: f64, margin: f64) -> bool {
+    // (`&`, not `&&`: two compares and no branch, as cells near an interval's end would
+    // mispredict one)
+    (q - margin >= q_min) & (q + margin <= q_max)
 }
 
 /// `f(a, b)`, or NaN when either is NaN (`f64::max` and `min` would drop it).
@@ -564,8 +568,7 @@ fn power_form((y0, m0, k0): (f64, f64, f64), (y1, m1, k1): (f64, f64, f64), h: f
 /// (V, dV/dq, contrast) of a [`power_form`] row at offset `t`.
 #[inline(always)]
 fn eval_power(&[c0, c1, c2, c3, k0, k1]: &[f64; 6], t: f64) -> (f64, f64, f64) {
-    let t2 = t * t;
-    ((c0 + c1 * t) + (c2 + c3 * t) * t2, (c1 + 2.0 * c2 * t) + 3.0 * c3 * t2, k0 + k1 * t)
+    (((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1, k0 + k1 * t)
 }
 
 /// Fritsch–Carlson monotone slopes.
@@ -666,7 +669,7 @@ mod zone_tests {
             // with the cell's zone constants: the same coefficients, bit for bit
             let (mut slow, mut fast) = (BlendCoeffs::default(), BlendCoeffs::default());
             zc.blend_coeffs(q, margin, &zones, &mut slow);
-            zc.blend_coeffs_in(&zc.cell_zones(&zones), q, margin, &zones, &mut fast);
+            zc.blend_coeffs_in(&zc.cell_zones(zones.map(|(z, _)| z)), q, margin, &zones, &mut fast);
             let bits = |b: &BlendCoeffs| (b.sums.map(f64::to_bits), b.weight.to_bits(), b.t.to_bits(), b.interval);
             prop_assert_eq!(bits(&slow), bits(&fast));
             let (mut v, mut dv, mut c, mut w) = (0.0, 0.0, 0.0, 0.0);
@@ -722,15 +725,20 @@ mod zone_tests {
         let curves: Vec<Option<Curve>> =
             (0..4).map(|z| Some(curve(&steps, z, -0.9 + 0.02 * z as f64))).collect();
         let zc = ZoneCurves::new(&curves);
-        let all = |c: &CellZones, q: f64, m: f64| (q - m >= c.q_min) & (q + m <= c.q_max);
         let (lo, hi) = (curves[3].as_ref().unwrap().q_min, curves[0].as_ref().unwrap().q_max);
         for zones in [[(0, 0.1), (1, 0.2), (2, 0.3), (3, 0.4)], [(0, 0.5), (0, 0.0), (3, 0.5), (3, 0.0)]] {
-            let cell = zc.cell_zones(&zones);
+            let cell = zc.cell_zones(zones.map(|(z, _)| z));
             let w = zones.map(|(_, w)| w);
             for (q, margin, fast) in
                 [(0.0, 0.01, true), (0.3, 0.0, true), (lo + 0.001, 0.01, false), (hi, 0.0, true)]
             {
-                assert_eq!(all(&cell, q, margin), fast, "q {q} margin {margin}");
+                // the four zones' own tests, not the cell's intersection, say which path is due
+                assert_eq!(zones.iter().all(|&(z, _)| zc.holds(z, q, margin)), fast, "q {q} margin {margin}");
+                assert_eq!(
+                    interval_holds([cell.q_min, cell.q_max], q, margin),
+                    fast,
+                    "q {q} margin {margin}"
+                );
                 let (mut slow, mut quick) = (BlendCoeffs::default(), BlendCoeffs::default());
                 zc.blend_coeffs(q, margin, &zones, &mut slow);
                 zc.blend_coeffs_in(&cell, q, margin, &zones, &mut quick);

@@ -262,6 +262,12 @@ enum Pretest {
     Curve,
 }
 
+/// The four field zones of a cell between zone columns `x0`, `x1` and zone rows `y0`, `y1`, in
+/// the order of [`zone_weights`].
+fn zone_ids((x0, x1): (usize, usize), (y0, y1): (usize, usize), zones_x: usize) -> [usize; 4] {
+    [y0 * zones_x + x0, y0 * zones_x + x1, y1 * zones_x + x0, y1 * zones_x + x1]
+}
+
 /// Mean of [`centred`] over the `n` pixels from `x0` of `extent`.
 fn mean_centred(x0: usize, n: usize, extent: usize) -> f64 {
     (x0 as f64 + n as f64 / 2.0) / extent as f64 - 0.5
@@ -405,14 +411,7 @@ impl Prepared {
             .iter()
             .flat_map(|&(y0, y1)| {
                 let (zx, curves) = (pc.zones_x, &curves);
-                zone_cols.iter().map(move |&(x0, x1, _)| {
-                    curves.cell_zones(&[
-                        (y0 * zx + x0, 0.0),
-                        (y0 * zx + x1, 0.0),
-                        (y1 * zx + x0, 0.0),
-                        (y1 * zx + x1, 0.0),
-                    ])
-                })
+                zone_cols.iter().map(move |&(x0, x1, _)| curves.cell_zones(zone_ids((x0, x1), (y0, y1), zx)))
             })
             .collect();
         Self {
@@ -493,13 +492,8 @@ impl Prepared {
     fn zones(&self, i: usize, j: usize) -> [(usize, f64); 4] {
         let (x0, x1, ax) = self.zone_cols[i];
         let (y0, y1, ay) = self.zone_rows[j];
-        let zx = self.zones_x;
-        [
-            (y0 * zx + x0, (1.0 - ax) * (1.0 - ay)),
-            (y0 * zx + x1, ax * (1.0 - ay)),
-            (y1 * zx + x0, (1.0 - ax) * ay),
-            (y1 * zx + x1, ax * ay),
-        ]
+        let z = zone_ids((x0, x1), (y0, y1), self.zones_x);
+        [(z[0], (1.0 - ax) * (1.0 - ay)), (z[1], ax * (1.0 - ay)), (z[2], (1.0 - ax) * ay), (z[3], ax * ay)]
     }
 
     fn kernel_basis(&self) -> KernelBasis<'_> {
@@ -1243,7 +1237,7 @@ impl Estimator {
             let curve =
                 CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i], q: q[i], sd_q: sd_q[i] };
             let blend = prep.curves.eval_blend(q[i], margin_sigmas * sd_q[i], || prep.zones(i, j), c);
-            let out = self.judge_blend(&curve, blend, &mut maps.rejects);
+            let out = after_curve(&self.cfg, &curve, blend, &mut maps.rejects);
             // (a cell on to the curve has signal: the signal test is one before it)
             maps.record(&prep.grid, (i, j), j * cols + i, true, out);
         }
@@ -1326,17 +1320,6 @@ impl Estimator {
     ) -> Option<(f64, f64)> {
         // (a negative or NaN variance gets no margin here, and fails the σ test after it)
         let blend = curves.blend(f.q, self.cfg.interval_sigma * f.sd_q, zones);
-        self.judge_blend(f, blend, rejects)
-    }
-
-    /// The rejection rules after the curve, on the cell's curve `blend`: (depth m, σ m) or None.
-    #[inline(always)]
-    fn judge_blend(
-        &self,
-        f: &CurveFields,
-        blend: ZoneBlend,
-        rejects: &mut RejectCounts,
-    ) -> Option<(f64, f64)> {
         after_curve(&self.cfg, f, blend, rejects)
     }
 }
@@ -1350,49 +1333,47 @@ fn after_curve(
     blend: ZoneBlend,
     rejects: &mut RejectCounts,
 ) -> Option<(f64, f64)> {
-    {
-        let (sum, sd_q) = (f.a_x + f.a_y, f.sd_q);
-        let (v, dv, cexp, wsum) = (blend.vergence, blend.slope, blend.contrast, blend.weight);
-        // At least half of the interpolation weight must come from zones whose calibrated
-        // interval holds this q; otherwise the answer would be an extrapolation.
-        if wsum < 0.5 {
-            rejects.out_of_range += 1;
-            return None;
-        }
-        // The weighted means are v/wsum, dv/wsum, cexp/wsum; the contrast ratio
-        // (sum/dc)/(cexp/wsum) = num/den must lie in [min, max], tested without dividing. A
-        // ratio that is not a finite number (zero or infinite den, infinite num) fails, even
-        // against `contrast_ratio_max = inf`.
-        let (num, den) = (sum * wsum, f.dc * cexp);
-        let (lo, hi) = (c.contrast_ratio_min * den, c.contrast_ratio_max * den);
-        let in_ratio = num.is_finite()
-            && den.is_finite()
-            && if den > 0.0 { num >= lo && num <= hi } else { den < 0.0 && num <= lo && num >= hi };
-        if !in_ratio {
-            rejects.contrast += 1;
-            return None;
-        }
-        if !(v > 0.0) {
-            rejects.out_of_range += 1;
-            return None;
-        }
-        // σ_z = |dv/wsum|·σ_q·z² with z = wsum/v, so σ_z ≤ max·z is |dv|·σ_q ≤ max·v (v > 0):
-        // tested before dividing, so the division is off the chain the verdict waits on.
-        // Unclamped variance: a NaN or negative one must fail, not pass with σ = 0.
-        let spread = dv.abs() * sd_q;
-        if !(f.var_q >= 0.0 && spread <= c.max_relative_sigma * v) {
-            rejects.sigma += 1;
-            return None;
-        }
-        let inv_v = 1.0 / v;
-        let z = wsum * inv_v;
-        let sigma_z = spread * z * inv_v;
-        if !(z.is_finite() && sigma_z.is_finite()) {
-            rejects.sigma += 1;
-            return None;
-        }
-        Some((z, sigma_z))
+    let (sum, sd_q) = (f.a_x + f.a_y, f.sd_q);
+    let (v, dv, cexp, wsum) = (blend.vergence, blend.slope, blend.contrast, blend.weight);
+    // At least half of the interpolation weight must come from zones whose calibrated
+    // interval holds this q; otherwise the answer would be an extrapolation.
+    if wsum < 0.5 {
+        rejects.out_of_range += 1;
+        return None;
     }
+    // The weighted means are v/wsum, dv/wsum, cexp/wsum; the contrast ratio
+    // (sum/dc)/(cexp/wsum) = num/den must lie in [min, max], tested without dividing. A
+    // ratio that is not a finite number (zero or infinite den, infinite num) fails, even
+    // against `contrast_ratio_max = inf`.
+    let (num, den) = (sum * wsum, f.dc * cexp);
+    let (lo, hi) = (c.contrast_ratio_min * den, c.contrast_ratio_max * den);
+    let in_ratio = num.is_finite()
+        && den.is_finite()
+        && if den > 0.0 { num >= lo && num <= hi } else { den < 0.0 && num <= lo && num >= hi };
+    if !in_ratio {
+        rejects.contrast += 1;
+        return None;
+    }
+    if !(v > 0.0) {
+        rejects.out_of_range += 1;
+        return None;
+    }
+    // σ_z = |dv/wsum|·σ_q·z² with z = wsum/v, so σ_z ≤ max·z is |dv|·σ_q ≤ max·v (v > 0):
+    // tested before dividing, so the division is off the chain the verdict waits on.
+    // Unclamped variance: a NaN or negative one must fail, not pass with σ = 0.
+    let spread = dv.abs() * sd_q;
+    if !(f.var_q >= 0.0 && spread <= c.max_relative_sigma * v) {
+        rejects.sigma += 1;
+        return None;
+    }
+    let inv_v = 1.0 / v;
+    let z = wsum * inv_v;
+    let sigma_z = spread * z * inv_v;
+    if !(z.is_finite() && sigma_z.is_finite()) {
+        rejects.sigma += 1;
+        return None;
+    }
+    Some((z, sigma_z))
 }
 
 #[cfg(test)]
