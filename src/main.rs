@@ -2,9 +2,10 @@
 //! and hands over to a subcommand module; the work happens in the library crates.
 
 mod cmd;
-mod frames;
 mod pipeline;
 mod plot;
+mod products;
+mod simcal;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -15,7 +16,7 @@ use std::process::ExitCode;
 #[command(name = "coax", version, about, long_about = None)]
 struct Cli {
     /// Log filter (tracing `EnvFilter` syntax), also read from `RUST_LOG`.
-    #[arg(long, global = true, default_value = "info,zenoh=warn,zenoh_transport=warn")]
+    #[arg(long, global = true, default_value = coax_wire::process::DEFAULT_LOG)]
     log: String,
     #[command(subcommand)]
     command: Command,
@@ -43,10 +44,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .or_else(|_| tracing_subscriber::EnvFilter::try_new(&cli.log))
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    coax_wire::process::init_logging(&cli.log);
     let result = match cli.command {
         Command::Bag(c) => cmd::bag::run(c),
         Command::Sim(c) => cmd::sim::run(c),
@@ -55,11 +53,11 @@ fn main() -> ExitCode {
         Command::Run(a) => cmd::run::run(a),
         Command::Bench(a) => cmd::bench::bench(a),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("coax: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    coax_wire::process::exit_code("coax", result)
+}
+
+/// The tokio runtime of the networked subcommands.
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    use anyhow::Context as _;
+    coax_wire::process::runtime(2).context("cannot start the tokio runtime")
 }

@@ -87,16 +87,24 @@ crate::ros_message! {
     pub struct LensCommand = "coax_msgs/msg/LensCommand", definition = include_str!("../ros2/coax_msgs/msg/LensCommand.msg"), {
         /// stamp
         pub header: Header,
-        /// sub-range preset index; 255 = use `power_dpt`
+        /// one of `ACTION_*`
+        pub action: u8,
+        /// sub-range preset index (`ACTION_HOLD_SUBRANGE`)
         pub subrange: u8,
-        /// explicit focal power, diopters
+        /// focal power, diopters (`ACTION_SET_POWER`)
         pub power_dpt: f64,
     }
 }
 
 impl LensCommand {
-    /// `subrange` value that selects the explicit `power_dpt`.
-    pub const EXPLICIT_POWER: u8 = 255;
+    /// Cycle through the sub-ranges (the merger's schedule, else all of them).
+    pub const ACTION_RUN_SEQUENCE: u8 = 0;
+    /// Go to the preset of `subrange` and stay there.
+    pub const ACTION_HOLD_SUBRANGE: u8 = 1;
+    /// Go to `power_dpt` and stay there.
+    pub const ACTION_SET_POWER: u8 = 2;
+    /// Stop the sequence; the lens stays where it is.
+    pub const ACTION_STOP: u8 = 3;
 }
 
 crate::ros_message! {
@@ -147,10 +155,118 @@ crate::ros_message! {
         pub valid_pixels: u32,
         /// pixels with pattern signal
         pub signal_pixels: u32,
-        /// 32FC1 depth, metres, NaN = none
+        /// raw frames combined: 1 = single-shot, K = a K-step phase-shift set
+        pub shot_count: u8,
+        /// NIR grid the cells cover, pixels
+        pub image_width: u32,
+        /// NIR grid the cells cover, pixels
+        pub image_height: u32,
+        /// side of one output cell, NIR pixels
+        pub cell_px: u16,
+        /// 32FC1 depth per cell, metres, NaN = none
         pub depth: Image,
-        /// 32FC1 one-sigma uncertainty, metres
+        /// 32FC1 one-sigma uncertainty per cell, metres
         pub sigma: Image,
+    }
+}
+
+/// A `SubrangeDepth` whose cell images do not match its declared geometry.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("SubrangeDepth of sub-range {subrange}: {reason}")]
+pub struct SubrangeDepthError {
+    /// sub-range index of the message
+    pub subrange: u8,
+    /// what is wrong
+    pub reason: String,
+}
+
+/// Cell geometry and access of the estimator → merger contract: `depth` and `sigma` hold one
+/// little-endian f32 per output cell, `cols() × rows()` of them, cell (i, j) covering NIR pixels
+/// `i·cell_px .. (i+1)·cell_px` × `j·cell_px .. (j+1)·cell_px` (clipped at the image edge).
+impl SubrangeDepth {
+    /// A message over an `image_width × image_height` NIR grid in `cell_px` cells from its cell
+    /// values (row-major, `cols() × rows()` each); the other fields are zero or empty for the
+    /// caller to fill. Both images carry `header`.
+    pub fn from_cells(
+        header: Header,
+        subrange: u8,
+        (image_width, image_height, cell_px): (u32, u32, u16),
+        depth_m: &[f32],
+        sigma_m: &[f32],
+    ) -> Self {
+        let c = u32::from(cell_px.max(1));
+        let (cols, rows) = (image_width.div_ceil(c), image_height.div_ceil(c));
+        Self {
+            depth: crate::image::float32(header.clone(), cols, rows, depth_m),
+            sigma: crate::image::float32(header.clone(), cols, rows, sigma_m),
+            header,
+            subrange,
+            image_width,
+            image_height,
+            cell_px,
+            shot_count: 1,
+            ..Self::default()
+        }
+    }
+
+    /// Output cells per row.
+    pub fn cols(&self) -> usize {
+        (self.image_width as usize).div_ceil(usize::from(self.cell_px).max(1))
+    }
+    /// Output cell rows.
+    pub fn rows(&self) -> usize {
+        (self.image_height as usize).div_ceil(usize::from(self.cell_px).max(1))
+    }
+    /// Index of the cell holding NIR pixel (u, v).
+    pub fn cell_of(&self, u: usize, v: usize) -> usize {
+        let c = usize::from(self.cell_px).max(1);
+        (v / c) * self.cols() + u / c
+    }
+    /// Stamp of the last raw frame used, ns.
+    pub fn stamp_ns(&self) -> u64 {
+        self.header.stamp.as_nanos()
+    }
+    /// The depth cells, metres (NaN = none).
+    pub fn depth_cells(&self) -> Vec<f32> {
+        crate::image::f32_le_values(&self.depth.data)
+    }
+    /// The σ cells, metres (NaN = none).
+    pub fn sigma_cells(&self) -> Vec<f32> {
+        crate::image::f32_le_values(&self.sigma.data)
+    }
+    /// Check that both images are 32FC1 `cols() × rows()` with a non-zero cell size.
+    pub fn validate(&self) -> Result<(), SubrangeDepthError> {
+        let bad = |reason: String| SubrangeDepthError { subrange: self.subrange, reason };
+        if self.cell_px == 0 || self.image_width == 0 || self.image_height == 0 {
+            return Err(bad(format!(
+                "cell_px {} over a {}x{} image: all must be > 0",
+                self.cell_px, self.image_width, self.image_height
+            )));
+        }
+        let (cols, rows) = (self.cols(), self.rows());
+        for (name, img) in [("depth", &self.depth), ("sigma", &self.sigma)] {
+            if img.encoding != "32FC1"
+                || img.width as usize != cols
+                || img.height as usize != rows
+                || img.step as usize != cols * 4
+                || img.data.len() != cols * rows * 4
+                || img.is_bigendian != 0
+            {
+                return Err(bad(format!(
+                    "{name} is {:?} {}x{} step {} with {} bytes, expected 32FC1 little-endian {cols}x{rows} \
+                     ({}x{} pixels in {} px cells)",
+                    img.encoding,
+                    img.width,
+                    img.height,
+                    img.step,
+                    img.data.len(),
+                    self.image_width,
+                    self.image_height,
+                    self.cell_px
+                )));
+            }
+        }
+        Ok(())
     }
 }
 

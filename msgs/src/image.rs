@@ -99,6 +99,11 @@ pub fn float32(header: Header, width: u32, height: u32, values: &[f32]) -> Image
     Image { header, height, width, encoding: "32FC1".into(), is_bigendian: 0, step: width * 4, data }
 }
 
+/// Little-endian f32 values of packed bytes (a trailing partial value is ignored).
+pub fn f32_le_values(bytes: &[u8]) -> Vec<f32> {
+    bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
 /// Read the values of a `32FC1` image.
 pub fn float32_values(img: &Image) -> Result<Vec<f32>, ImageLayoutError> {
     check(img, "32FC1", 4)?;
@@ -118,4 +123,30 @@ pub fn rgb8(header: Header, width: u32, height: u32, rgb: Vec<u8>) -> Image {
 pub fn rgb8_bytes(img: &Image) -> Result<Vec<u8>, ImageLayoutError> {
     check(img, "rgb8", 3)?;
     Ok(rows(img, 3).flat_map(|r| r.iter().copied()).collect())
+}
+
+/// A pinhole CameraInfo without distortion. `principal_px` is in contract v1's convention (pixel
+/// centres at u + 0.5); ROS and OpenCV put pixel centres at integers, so K holds cx − 0.5,
+/// cy − 0.5 (511.5, 271.5 for the contract's 512, 272).
+pub fn pinhole_camera_info(
+    header: Header,
+    width: u32,
+    height: u32,
+    (fx, fy): (f64, f64),
+    principal_px: (f64, f64),
+) -> crate::sensor_msgs::CameraInfo {
+    let (cx, cy) = (principal_px.0 - 0.5, principal_px.1 - 0.5);
+    crate::sensor_msgs::CameraInfo {
+        header,
+        height,
+        width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        binning_x: 0,
+        binning_y: 0,
+        roi: crate::sensor_msgs::RegionOfInterest::default(),
+    }
 }

@@ -17,6 +17,7 @@ pub mod cdr;
 pub mod coax;
 pub mod field;
 pub mod image;
+pub mod mosaic;
 pub mod ros;
 pub mod topics;
 pub mod types;

@@ -182,7 +182,7 @@ proptest! {
         prop_assert_eq!(decode::<Image>(&encode(&img)).unwrap(), img);
         let ci = CameraInfo { header: h.clone(), d, ..Default::default() };
         prop_assert_eq!(decode::<CameraInfo>(&encode(&ci)).unwrap(), ci);
-        let cmd = LensCommand { header: h, subrange: sub, power_dpt: power };
+        let cmd = LensCommand { header: h, action: sub % 4, subrange: sub, power_dpt: power };
         prop_assert_eq!(decode::<LensCommand>(&encode(&cmd)).unwrap(), cmd);
     }
 }

@@ -207,7 +207,12 @@ fn cdr_bytes_match_rosbags() {
     );
     check(
         "lens_command",
-        LensCommand { header: header(17, 18, ""), subrange: LensCommand::EXPLICIT_POWER, power_dpt: 1.25 },
+        LensCommand {
+            header: header(17, 18, ""),
+            action: LensCommand::ACTION_SET_POWER,
+            subrange: 0,
+            power_dpt: 1.25,
+        },
         &g,
     );
     check(
@@ -236,6 +241,10 @@ fn cdr_bytes_match_rosbags() {
             max_depth_m: 0.55,
             valid_pixels: 2,
             signal_pixels: 3,
+            shot_count: 5,
+            image_width: 7,
+            image_height: 3,
+            cell_px: 4,
             depth: image(1, 2, "32FC1", 8, f32le(&[0.4, f32::NAN]), "coax_optical_frame"),
             sigma: image(1, 2, "32FC1", 8, f32le(&[0.002, f32::NAN]), "coax_optical_frame"),
         },

@@ -7,16 +7,17 @@
 //! (on a shared machine the noise only ever adds time, so the minimum is the steadiest
 //! statistic); compare rows of one run, not runs on different days.
 
-use crate::cmd::run::sim_calibration;
-use crate::frames::raw_frame;
-use crate::pipeline::{Mode, depth_map};
 use crate::plot::{PALETTE, Plot, Series, Style};
+use crate::simcal::sim_calibration;
 use anyhow::{Context, Result};
 use clap::Args;
-use coax_depth::{Estimator, EstimatorConfig, FitBasis, Precision};
-use coax_merge::{DepthMap, Merger, MergerConfig};
+use coax_camera::frames::raw_frame;
+use coax_depth_estimator::{DepthEstimatorNode, Estimator, EstimatorConfig, FitBasis, Mode, Precision};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_sim::{Scene, SensorConfig, Simulator};
+use coax_subrange_merger::{
+    MergerConfig, MergerInput, MergerNodeConfig, PinholeModel, SubrangeMergerNode, Wants,
+};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -194,8 +195,16 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     let grid = knob_grid(n_sub);
     let mut ests = Vec::with_capacity(grid.len());
     for k in &grid {
-        ests.push(Estimator::new(cal.clone(), k.cfg.clone())?);
+        ests.push(DepthEstimatorNode::new(Estimator::new(cal.clone(), k.cfg.clone())?, k.mode));
     }
+    // The scenes' sub-ranges are rendered a second apart: nothing is stale in a bench.
+    let merger_cfg = MergerNodeConfig {
+        fusion: MergerConfig { max_age_ns: u64::MAX, ..MergerConfig::default() },
+        subrange_count: u8::try_from(n_sub).unwrap_or(u8::MAX),
+        ..MergerNodeConfig::default()
+    };
+    // Only the fused cells are timed (the images and cloud are the merger bench's subject).
+    let no_products = Wants { depth: false, sigma: false, points: false };
     // Repeats go round-robin over the configurations, so a burst of load on a shared machine
     // slows one repeat of every configuration rather than every repeat of one. Repeat 0 is the
     // warm-up (precomputation per pattern is cached) and gives the maps that are scored.
@@ -205,25 +214,28 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         for (ki, k) in grid.iter().enumerate() {
             for (si, sc) in scenes.iter().enumerate() {
                 let est = &mut ests[ki];
-                let mut merger = Merger::new(MergerConfig::default());
+                let mut merger = SubrangeMergerNode::new(merger_cfg.clone(), PinholeModel::CONTRACT_V1)?;
                 let t = Instant::now();
                 let mut frames_used = 0usize;
+                let mut merged = None;
                 for &sub in &k.subranges {
                     let set = &sc.frames[sub];
-                    let r = match k.mode {
-                        Mode::Multi => {
-                            frames_used += set.len();
-                            let refs: Vec<&RawFrame> = set.iter().collect();
-                            est.estimate_multishot(&refs)?
-                        }
-                        _ => {
-                            frames_used += 1;
-                            est.estimate(&set[0])?
-                        }
-                    };
-                    merger.push(DepthMap { stamp_ns: 0, ..depth_map(r) })?;
+                    let frames = if k.mode == Mode::Multi { &set[..] } else { &set[..1] };
+                    let mut estimates = Vec::new();
+                    for f in frames {
+                        estimates.extend(est.step(f.clone()).estimates);
+                    }
+                    let step = est.flush();
+                    estimates.extend(step.estimates);
+                    if let Some(e) = step.errors.first() {
+                        anyhow::bail!("{}: {}: {e}", k.name, sc.name);
+                    }
+                    for e in estimates {
+                        frames_used += usize::from(e.depth.shot_count);
+                        merged = merger.step(MergerInput::Depth(e.depth), no_products)?.or(merged);
+                    }
                 }
-                let f = merger.fuse();
+                let f = merged.or_else(|| merger.flush(no_products)).map(|m| m.fused);
                 if rep == 0 {
                     fused[ki][si] = f;
                 } else {
@@ -256,7 +268,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             }
             let sd_over_bound = match sc.plane {
                 Some((sub, z)) if !err.is_empty() && k.mode != Mode::Multi => {
-                    let window = est.effective_window(&sc.frames[sub][0]);
+                    let window = est.estimator().effective_window(&sc.frames[sub][0]);
                     let bound = coax_sim::bound::depth_sigma_bound_m(&sensor, sub, z, 0.8, window)?;
                     let m = err.iter().sum::<f64>() / err.len() as f64;
                     (err.iter().map(|e| (e - m).powi(2)).sum::<f64>() / err.len() as f64).sqrt() / bound

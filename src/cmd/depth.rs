@@ -3,20 +3,22 @@
 //! Both read MCAP bags through `coax_bag` and run the same estimator and merger code as the live
 //! nodes. A frame that fails is reported and skipped; the rest are processed.
 
-use crate::pipeline::{CycleOutput, Mode, Pipeline};
+use crate::pipeline::{CycleOutput, Pipeline};
 use crate::plot::{PALETTE, Plot, Series, Style};
+use crate::products::OutputBag;
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use coax_bag::{
-    BagReader, BagWriter, ChannelSpec, Compression, MessageFilter, OpenMode, QosProfile, ReadOptions,
-    WriterOptions,
+use coax_bag::{BagReader, MessageFilter, OpenMode, ReadOptions};
+use coax_camera::{BagSource, CameraError};
+use coax_depth_estimator::{
+    Calibration, CalibrationBuilder, CalibrationConfig, CalibrationReport, DepthEstimatorNode, Estimator,
+    EstimatorConfig, Mode,
 };
-use coax_depth::{
-    Calibration, CalibrationBuilder, CalibrationConfig, CalibrationReport, Estimator, EstimatorConfig,
-};
-use coax_merge::{MergerConfig, PinholeModel};
 use coax_msgs::coax_msgs::{CalibrationTarget, RawFrame};
-use coax_msgs::{RosMessage, decode, topics};
+use coax_msgs::mosaic::ColorScale;
+use coax_msgs::{decode, topics};
+use coax_subrange_merger::preview::{depth_rgb_preview, write_ply};
+use coax_subrange_merger::{MergerNodeConfig, PinholeModel, SubrangeMergerNode, Wants};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -62,7 +64,7 @@ pub struct DepthArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// single-shot, multi-shot, or multi-shot when a cycle holds a complete shift set.
-    #[arg(long, value_enum, default_value = "auto")]
+    #[arg(long, default_value = "auto")]
     pub mode: Mode,
     /// Read a bag whose recording was interrupted.
     #[arg(long)]
@@ -146,8 +148,8 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
                     };
                     if let Err(e) = r {
                         match e {
-                            coax_depth::DepthError::GeometryMismatch { .. }
-                            | coax_depth::DepthError::BadMosaic { .. } => {
+                            coax_depth_estimator::DepthError::GeometryMismatch { .. }
+                            | coax_depth_estimator::DepthError::BadMosaic { .. } => {
                                 return Err(e)
                                     .context("calibration captures must come from one sensor geometry");
                             }
@@ -340,183 +342,88 @@ fn write_report(dir: &Path, cal: &Calibration, report: &CalibrationReport) -> Re
     )
 }
 
-/// Run `coax depth`.
+/// Run `coax depth`: the bag source feeds the grabber's colour rule, the estimator and the
+/// merger ([`Pipeline`]), and every merged cycle is written to the output bag.
 pub fn depth(a: DepthArgs) -> Result<()> {
     let cal = Arc::new(Calibration::load(&a.calibration)?);
     let cfg: EstimatorConfig = load_toml(a.config.as_deref())?;
     let est = Estimator::new(cal.clone(), cfg)?;
-    let bag = open(&a.input, a.recover)?;
-    let filter = MessageFilter { topics: vec![topics::CAMERA_RAW.to_owned()], ..MessageFilter::default() };
-    let raw_count =
-        bag.info().topics.iter().find(|t| t.topic == topics::CAMERA_RAW).map_or(0, |t| t.message_count);
-    if raw_count == 0 {
-        bail!("{} holds no {} messages", a.input.display(), topics::CAMERA_RAW);
-    }
-    let mut out = OutputBag::create(&a.output)?;
-    if let Some(dir) = &a.preview {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
+    let mut source = BagSource::open(&a.input, a.recover)?;
     let model = PinholeModel {
         fx_px: cal.sensor.fx_px,
         fy_px: cal.sensor.fy_px,
         cx_px: cal.sensor.cx_px,
         cy_px: cal.sensor.cy_px,
     };
-    let mut pipe = Pipeline::new(est, MergerConfig::default(), a.mode);
+    let merger_cfg = MergerNodeConfig {
+        subrange_count: u8::try_from(cal.subranges.len()).unwrap_or(u8::MAX).max(1),
+        ..MergerNodeConfig::default()
+    };
+    let merger = SubrangeMergerNode::new(merger_cfg, model)?;
+    let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::ALL);
+    let mut out = OutputBag::create(&a.output)?;
+    if let Some(dir) = &a.preview {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     let (mut cycles, mut frames, mut bad) = (0usize, 0usize, 0usize);
     let mut last: Option<CycleOutput> = None;
-    let handle = |c: CycleOutput, out: &mut OutputBag, cycles: &mut usize| -> Result<()> {
+    let mut handle = |c: CycleOutput, out: &mut OutputBag| -> Result<()> {
         for s in &c.skipped {
             eprintln!("skipped: {s}");
         }
         out.write_cycle(&c, &model)?;
-        if let Some(dir) = &a.preview {
-            let p = dir.join(format!("depth_{:04}.png", *cycles));
-            write_depth_png(&p, &c)?;
+        if let (Some(dir), Some(depth)) = (&a.preview, &c.merged.depth) {
+            let p = dir.join(format!("depth_{cycles:04}.png"));
+            let values = coax_msgs::image::float32_values(depth)?;
+            let rgb = c.color.as_ref().map(|i| i.data.as_slice());
+            depth_rgb_preview(&values, rgb, c.width(), c.height(), (0.3, 2.2))
+                .save(&p)
+                .with_context(|| format!("cannot write {}", p.display()))?;
         }
-        let valid = c.fused.valid_pixels as f64 / (c.width() * c.height()) as f64;
+        let valid = c.merged.fused.valid_pixels as f64 / (c.width() * c.height()).max(1) as f64;
         println!(
-            "cycle {}: frames {}–{}, {:.1} % valid, {} conflicts, {:.2} ms per raw frame",
-            *cycles,
-            c.sequences.0,
-            c.sequences.1,
+            "cycle {cycles}: frames {}–{}, {:.1} % valid, {} conflicts, {:.2} ms per raw frame",
+            c.merged.sequences.0,
+            c.merged.sequences.1,
             valid * 100.0,
-            c.fused.conflicts,
+            c.merged.fused.conflicts,
             c.estimate_time.as_secs_f64() * 1e3 / c.frames_estimated.max(1) as f64
         );
-        *cycles += 1;
+        cycles += 1;
+        last = Some(c);
         Ok(())
     };
-    for m in bag.messages(&filter) {
-        let m = match m {
-            Ok(m) => m,
+    while let Some(item) = source.next_frame() {
+        let frame = match item {
+            Ok(f) => f,
+            Err(e @ CameraError::Decode { .. }) => {
+                eprintln!("skipping an undecodable RawFrame: {e}");
+                bad += 1;
+                continue;
+            }
             Err(e) => {
                 eprintln!("stopping at a damaged record: {e}");
                 break;
             }
         };
-        let frame: RawFrame = match decode(&m.data) {
-            Ok(f) => f,
-            Err(e) => {
-                eprintln!("skipping undecodable RawFrame at {} ns: {e}", m.log_time_ns);
-                bad += 1;
-                continue;
-            }
-        };
         frames += 1;
-        if let Some(c) = pipe.push(frame) {
-            handle(c.clone(), &mut out, &mut cycles)?;
-            last = Some(c);
+        // a bag carries no white balance: the colour spans the samples' whole range
+        let scale = ColorScale::full_range(frame.bit_depth);
+        for c in pipe.push(frame, &scale) {
+            handle(c, &mut out)?;
         }
     }
-    if let Some(c) = pipe.flush() {
-        handle(c.clone(), &mut out, &mut cycles)?;
-        last = Some(c);
+    for c in pipe.flush() {
+        handle(c, &mut out)?;
     }
     out.finish()?;
-    if let (Some(dir), Some(c)) = (&a.preview, &last) {
+    if let (Some(dir), Some(cloud)) = (&a.preview, last.as_ref().and_then(|c| c.merged.points.as_ref())) {
         let p = dir.join("last_cloud.ply");
-        crate::cmd::run::write_ply(&p, &c.points(&model))?;
+        write_ply(&p, cloud).with_context(|| format!("cannot write {}", p.display()))?;
     }
     if cycles == 0 {
         bail!("no cycle produced depth ({frames} frames read, {bad} undecodable)");
     }
-    println!(
-        "wrote {} cycles from {frames} raw frames to {} ({bad} undecodable)",
-        cycles,
-        a.output.display()
-    );
+    println!("wrote {cycles} cycles from {frames} raw frames to {} ({bad} undecodable)", a.output.display());
     Ok(())
-}
-
-/// The output bag of `coax depth` / `coax run`.
-pub struct OutputBag {
-    writer: BagWriter<std::io::BufWriter<std::fs::File>>,
-    ch: [coax_bag::ChannelId; 4],
-    seq: u32,
-}
-
-impl OutputBag {
-    /// Create with the four output channels.
-    pub fn create(path: &Path) -> Result<Self> {
-        // Depth and clouds are float data that zstd barely shrinks; level 1 keeps up.
-        let opts = WriterOptions {
-            compression: Compression::Zstd { level: 1, threads: 0 },
-            ..WriterOptions::default()
-        };
-        let mut writer =
-            BagWriter::create(path, opts).with_context(|| format!("cannot create {}", path.display()))?;
-        let spec = |topic: &str, info: &coax_msgs::TypeInfo| ChannelSpec {
-            topic: topic.to_owned(),
-            type_name: info.ros_name.to_owned(),
-            schema_text: info.schema_text.clone(),
-            type_hash: Some(info.type_hash.clone()),
-            qos: vec![QosProfile::default()],
-        };
-        let img = coax_msgs::sensor_msgs::Image::type_info();
-        let pc = coax_msgs::sensor_msgs::PointCloud2::type_info();
-        let ch = [
-            writer.add_channel(&spec(topics::DEPTH_IMAGE, img))?,
-            writer.add_channel(&spec(topics::DEPTH_SIGMA, img))?,
-            writer.add_channel(&spec(topics::POINTS, pc))?,
-            writer.add_channel(&spec(topics::CAMERA_COLOR, img))?,
-        ];
-        Ok(Self { writer, ch, seq: 0 })
-    }
-
-    /// Write one merged cycle.
-    pub fn write_cycle(&mut self, c: &CycleOutput, model: &PinholeModel) -> Result<()> {
-        self.seq += 1;
-        let t = c.stamp_ns;
-        let payloads = [
-            coax_msgs::encode(&c.depth_image()),
-            coax_msgs::encode(&c.sigma_image()),
-            coax_msgs::encode(&c.points(model)),
-            coax_msgs::encode(&c.color_image()),
-        ];
-        for (ch, p) in self.ch.iter().zip(&payloads) {
-            self.writer.write(*ch, self.seq, t, t, p)?;
-        }
-        Ok(())
-    }
-
-    /// Finish the file (summary and index).
-    pub fn finish(self) -> Result<()> {
-        let w = self.writer.finish()?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        Ok(())
-    }
-}
-
-/// Rainbow colour map of depth over `range_m` (near = blue, far = red), black = no depth.
-pub fn depth_colormap(depth: &[f32], w: usize, h: usize, range_m: (f32, f32)) -> image::RgbImage {
-    let mut img = image::RgbImage::new(w as u32, h as u32);
-    for (i, z) in depth.iter().enumerate() {
-        let c = if z.is_finite() {
-            let t = ((z - range_m.0) / (range_m.1 - range_m.0)).clamp(0.0, 1.0);
-            let r = (255.0 * (1.5 - (4.0 * t - 1.0).abs()).clamp(0.0, 1.0)) as u8;
-            let g = (255.0 * (1.5 - (4.0 * t - 2.0).abs()).clamp(0.0, 1.0)) as u8;
-            let b = (255.0 * (1.5 - (4.0 * t - 3.0).abs()).clamp(0.0, 1.0)) as u8;
-            [b, g, r]
-        } else {
-            [0, 0, 0]
-        };
-        img.put_pixel((i % w) as u32, (i / w) as u32, image::Rgb(c));
-    }
-    img
-}
-
-fn write_depth_png(path: &Path, c: &CycleOutput) -> Result<()> {
-    let (w, h) = (c.width(), c.height());
-    // depth | RGB side by side
-    let d = depth_colormap(&c.fused.depth_image(), w, h, (0.3, 2.2));
-    let mut img = image::RgbImage::new(2 * w as u32, h as u32);
-    for y in 0..h as u32 {
-        for x in 0..w as u32 {
-            img.put_pixel(x, y, *d.get_pixel(x, y));
-            let i = (y as usize * w + x as usize) * 3;
-            img.put_pixel(w as u32 + x, y, image::Rgb([c.rgb[i], c.rgb[i + 1], c.rgb[i + 2]]));
-        }
-    }
-    img.save(path).with_context(|| format!("cannot write {}", path.display()))
 }

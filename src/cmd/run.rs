@@ -7,22 +7,22 @@
 //! Everything runs in one process here; the five separate nodes of DESIGN.md §3 reuse the same
 //! estimator/merger libraries (node processes are the subject of a later issue).
 
-use crate::cmd::depth::{OutputBag, depth_colormap};
-use crate::frames::raw_frame;
-use crate::pipeline::{CycleOutput, Mode, Pipeline};
+use crate::pipeline::{CycleOutput, Pipeline};
+use crate::products::OutputBag;
+use crate::simcal::sim_calibration;
 use anyhow::{Context, Result};
 use clap::Args;
-use coax_depth::{Calibration, CalibrationBuilder, CalibrationConfig, Estimator, EstimatorConfig};
-use coax_merge::{MergerConfig, PinholeModel};
+use coax_camera::{Camera, Exposure, SimCamera};
+use coax_depth_estimator::{DepthEstimatorNode, Estimator, EstimatorConfig, Mode};
 use coax_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
-use coax_msgs::sensor_msgs::{CameraInfo, Image, PointCloud2, RegionOfInterest};
+use coax_msgs::sensor_msgs::{CameraInfo, Image, PointCloud2};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::topics;
-use coax_sim::{PlanOptions, Scene, SensorConfig, Simulator};
+use coax_sim::{PlanOptions, Scene, SensorConfig};
+use coax_subrange_merger::preview::{depth_colormap, write_ply};
+use coax_subrange_merger::{MergerNodeConfig, PinholeModel, SubrangeMergerNode, Wants};
 use coax_wire::{CommonArgs, Node, Qos};
-use sha2::{Digest, Sha256};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// `coax run`.
@@ -44,7 +44,7 @@ pub struct RunArgs {
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
     /// Estimation mode.
-    #[arg(long, value_enum, default_value = "auto")]
+    #[arg(long, default_value = "auto")]
     pub mode: Mode,
     /// Do not publish over zenoh.
     #[arg(long)]
@@ -54,69 +54,6 @@ pub struct RunArgs {
     pub seed: u64,
     #[command(flatten)]
     pub common: CommonArgs,
-}
-
-fn file_hash(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    Ok(Sha256::digest(&bytes).iter().take(8).map(|b| format!("{b:02x}")).collect())
-}
-
-/// Load the calibration file given, or the cached calibration of this sensor config in `out`,
-/// or build one from simulated flat targets (36 distances, 0.30–2.2 m) and cache it.
-pub fn sim_calibration(
-    given: Option<&Path>,
-    sensor_path: &Path,
-    sensor: &SensorConfig,
-    out: &Path,
-    seed: u64,
-) -> Result<Arc<Calibration>> {
-    if let Some(p) = given {
-        return Ok(Arc::new(Calibration::load(p)?));
-    }
-    let tag = format!(
-        "simulated flat targets, sensor config {} sha256:{}",
-        sensor_path.display(),
-        file_hash(sensor_path)?
-    );
-    let cache = out.join("calibration.json");
-    if let Ok(c) = Calibration::load(&cache)
-        && c.source == tag
-    {
-        println!("using cached calibration {}", cache.display());
-        return Ok(Arc::new(c));
-    }
-    println!(
-        "calibrating the simulated sensor from flat targets at 36 distances, 0.30–2.2 m (once; cached)…"
-    );
-    let t0 = Instant::now();
-    let plan = coax_sim::calibration_plan(sensor, 36, 0.30, 2.2, &[0.8, 0.5], 1, PlanOptions::default())?;
-    let mut builder = CalibrationBuilder::new(CalibrationConfig::default(), &tag);
-    for pass in 0..2u64 {
-        let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(1.0, 0.8), seed + 1000 + pass)?;
-        let mut seq = 0;
-        for step in &plan {
-            sim.set_scene(step.target.scene());
-            for pf in &step.frames {
-                let f =
-                    sim.render_raw_frame(pf.subrange_index, pf.pattern_id, pf.pattern_shift, pf.time_s)?;
-                let raw = raw_frame(&f, pf.subrange_index as u8, seq, 0);
-                seq += 1;
-                if pass == 0 {
-                    builder.observe_pattern(step.target.distance_m, &raw)?;
-                } else {
-                    builder.observe_curve(step.target.distance_m, &raw)?;
-                }
-            }
-        }
-        if pass == 0 {
-            builder.measure_patterns()?;
-        }
-    }
-    let cal = builder.finish()?;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    cal.save(&cache)?;
-    println!("calibrated in {:.0} s → {}", t0.elapsed().as_secs_f64(), cache.display());
-    Ok(Arc::new(cal))
 }
 
 struct Publishers {
@@ -142,25 +79,6 @@ impl Publishers {
             diag: node.publisher(topics::DIAGNOSTICS, Qos::default()).await?,
             node,
         })
-    }
-}
-
-/// ROS puts pixel centres at integer coordinates, contract v1 at u + 0.5: the principal point
-/// moves by half a pixel between the two conventions.
-fn camera_info(stamp_ns: u64, m: &PinholeModel, w: u32, h: u32) -> CameraInfo {
-    let (cx, cy) = (m.cx_px - 0.5, m.cy_px - 0.5);
-    CameraInfo {
-        header: Header::new(stamp_ns, topics::FRAME_OPTICAL),
-        height: h,
-        width: w,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [m.fx_px, 0.0, cx, 0.0, m.fy_px, cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [m.fx_px, 0.0, cx, 0.0, 0.0, m.fy_px, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        binning_x: 0,
-        binning_y: 0,
-        roi: RegionOfInterest::default(),
     }
 }
 
@@ -206,8 +124,13 @@ pub fn run(a: RunArgs) -> Result<()> {
         cy_px: cal.sensor.cy_px,
     };
     let est = Estimator::new(cal.clone(), EstimatorConfig::default())?;
-    let mut pipe = Pipeline::new(est, MergerConfig::default(), a.mode);
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    let merger_cfg = MergerNodeConfig {
+        subrange_count: u8::try_from(sensor.subranges.len()).unwrap_or(u8::MAX).max(1),
+        ..MergerNodeConfig::default()
+    };
+    let merger = SubrangeMergerNode::new(merger_cfg, model)?;
+    let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::ALL);
+    let rt = coax_wire::process::runtime(1)?;
     let pubs = if a.no_publish { None } else { Some(rt.block_on(Publishers::open(&a.common))?) };
     if pubs.is_some() {
         println!(
@@ -222,16 +145,16 @@ pub fn run(a: RunArgs) -> Result<()> {
     let bag_path = a.out.join("run.mcap");
     let mut bag = OutputBag::create(&bag_path)?;
     let name = scene.name.clone();
-    let mut sim = Simulator::new(sensor.clone(), scene, a.seed)?;
-    let plan = coax_sim::capture_plan(&sensor, a.cycles, PlanOptions::default())?;
     let epoch_ns = coax_wire::system_time_ns().max(0) as u64;
+    let mut camera = SimCamera::new(sensor.clone(), scene, a.seed, epoch_ns)?;
+    let plan = coax_sim::capture_plan(&sensor, a.cycles, PlanOptions::default())?;
     println!("scene {name}: {} cycles, {} raw frames", a.cycles, plan.len());
     let mut n_cycle = 0usize;
     let mut render_s = 0.0;
     let mut last: Option<CycleOutput> = None;
-    let mut emit = |c: CycleOutput, sim: &mut Simulator, time_s: f64| -> Result<()> {
-        let truth = sim.truth_depth_m(time_s);
-        let depth = c.fused.depth_image();
+    let mut emit = |c: CycleOutput, camera: &mut SimCamera, time_s: f64| -> Result<()> {
+        let truth = camera.truth_depth_m(time_s);
+        let depth = c.merged.fused.depth_image();
         let acc = accuracy(&depth, &truth);
         bag.write_cycle(&c, &model)?;
         let png = a.out.join(format!("depth_{n_cycle:02}.png"));
@@ -245,15 +168,20 @@ pub fn run(a: RunArgs) -> Result<()> {
             acc.valid * 100.0,
             acc.median_rel * 100.0,
             acc.wrong5 * 100.0,
-            c.fused.conflicts
+            c.merged.fused.conflicts
         );
         for s in &c.skipped {
             println!("  skipped: {s}");
         }
         if let Some(p) = &pubs {
-            let info = camera_info(c.stamp_ns, &model, c.width() as u32, c.height() as u32);
+            let stamp = c.merged.stamp_ns();
+            let info = model.camera_info(
+                Header::new(stamp, topics::FRAME_OPTICAL),
+                c.width() as u32,
+                c.height() as u32,
+            );
             let diag = DiagnosticArray {
-                header: Header::new(c.stamp_ns, ""),
+                header: Header::new(stamp, ""),
                 status: vec![DiagnosticStatus {
                     level: if acc.valid > 0.0 { DiagnosticStatus::OK } else { DiagnosticStatus::WARN },
                     name: "coax: depth pipeline".into(),
@@ -261,15 +189,23 @@ pub fn run(a: RunArgs) -> Result<()> {
                     hardware_id: "sim".into(),
                     values: vec![
                         KeyValue { key: "estimation_ms_per_frame".into(), value: format!("{ms:.2}") },
-                        KeyValue { key: "conflicts".into(), value: c.fused.conflicts.to_string() },
+                        KeyValue { key: "conflicts".into(), value: c.merged.fused.conflicts.to_string() },
                     ],
                 }],
             };
             rt.block_on(async {
-                p.depth.publish(&c.depth_image()).await?;
-                p.sigma.publish(&c.sigma_image()).await?;
-                p.points.publish(&c.points(&model)).await?;
-                p.color.publish(&c.color_image()).await?;
+                if let Some(m) = &c.merged.depth {
+                    p.depth.publish(m).await?;
+                }
+                if let Some(m) = &c.merged.sigma {
+                    p.sigma.publish(m).await?;
+                }
+                if let Some(m) = &c.merged.points {
+                    p.points.publish(m).await?;
+                }
+                if let Some(m) = &c.color {
+                    p.color.publish(m).await?;
+                }
                 p.info.publish(&info).await?;
                 p.diag.publish(&diag).await?;
                 anyhow::Ok(())
@@ -281,23 +217,32 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     let mut last_time = 0.0;
     for (seq, pf) in plan.iter().enumerate() {
+        let exposure = Exposure {
+            sequence: seq as u64,
+            stamp_ns: coax_camera::frames::stamp_ns(epoch_ns, pf.time_s),
+            time_s: pf.time_s,
+            subrange: u8::try_from(pf.subrange_index).context("sub-range index does not fit u8")?,
+            lens_power_dpt: sensor.subranges.get(pf.subrange_index).map_or(0.0, |s| s.tl_power_dpt),
+            lens_settled: true,
+            pattern_id: pf.pattern_id,
+            pattern_shift: pf.pattern_shift,
+        };
         let t = Instant::now();
-        let f = sim.render_raw_frame(pf.subrange_index, pf.pattern_id, pf.pattern_shift, pf.time_s)?;
+        let (raw, _) = camera.render(&exposure)?;
         render_s += t.elapsed().as_secs_f64();
-        let raw = raw_frame(&f, pf.subrange_index as u8, seq as u64, epoch_ns);
-        if let Some(c) = pipe.push(raw) {
-            emit(c, &mut sim, last_time)?;
+        let scale = camera.color_scale(&raw);
+        for c in pipe.push(raw, &scale) {
+            emit(c, &mut camera, last_time)?;
         }
         last_time = pf.time_s;
     }
-    if let Some(c) = pipe.flush() {
-        emit(c, &mut sim, last_time)?;
+    for c in pipe.flush() {
+        emit(c, &mut camera, last_time)?;
     }
     bag.finish()?;
-    if let Some(c) = &last {
-        let cloud = c.points(&model);
+    if let Some(cloud) = last.as_ref().and_then(|c| c.merged.points.as_ref()) {
         let ply = a.out.join("points.ply");
-        write_ply(&ply, &cloud)?;
+        write_ply(&ply, cloud).with_context(|| format!("cannot write {}", ply.display()))?;
     }
     if let Some(p) = pubs {
         rt.block_on(p.node.close())?;
@@ -308,35 +253,5 @@ pub fn run(a: RunArgs) -> Result<()> {
         a.out.display(),
         render_s * 1e3 / plan.len().max(1) as f64
     );
-    Ok(())
-}
-
-/// ASCII PLY of the points of an organized cloud that have depth (x, y, z, rgb).
-pub(crate) fn write_ply(path: &Path, c: &PointCloud2) -> Result<()> {
-    use std::io::Write as _;
-    let f32_at = |p: &[u8], o: usize| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]);
-    let pts: Vec<&[u8]> =
-        c.data.chunks_exact(c.point_step as usize).filter(|p| f32_at(p, 8).is_finite()).collect();
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
-    );
-    write!(
-        f,
-        "ply\nformat ascii 1.0\ncomment coax cloud in coax_optical_frame (z forward, x right, y down), metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
-        pts.len()
-    )?;
-    for p in pts {
-        let rgb = f32_at(p, 12).to_bits();
-        writeln!(
-            f,
-            "{:.5} {:.5} {:.5} {} {} {}",
-            f32_at(p, 0),
-            f32_at(p, 4),
-            f32_at(p, 8),
-            (rgb >> 16) & 255,
-            (rgb >> 8) & 255,
-            rgb & 255
-        )?;
-    }
     Ok(())
 }

@@ -10,7 +10,7 @@
 //! - `capture`: [`capture_plan`] frames (every sub-range × (dark +) every shift, N cycles) as
 //!   `coax_msgs/msg/RawFrame` on `/coax/camera/raw`; with `--also-images` also an rgb8
 //!   `/coax/camera/color/image_raw` and a `/coax/camera/color/camera_info` per raw frame (same
-//!   stamp). Ground truth goes to `X.truth.json` next to the bag (format in [`write_truth`]).
+//!   stamp). Ground truth goes to `X.truth.json` next to the bag (format in `coax_sim::io::TruthWriter`).
 //! - `calibration`: per [`calibration_plan`] target a `coax_msgs/msg/CalibrationTarget` on
 //!   `/coax/calibration/target`, then that target's RawFrames; the target message is stamped half
 //!   a frame interval before its first frame, so stamps (= log times) strictly increase.
@@ -22,29 +22,16 @@
 //!
 //! Bags are written uncompressed: zstd cannot keep up with 4.5 MB raw frames (see `coax bag`).
 
-use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail, ensure};
 use clap::{Args, Subcommand};
-use coax_bag::{BagWriter, ChannelId, ChannelSpec, Compression, QosProfile, WriterOptions};
-use coax_msgs::coax_msgs::RawFrame;
-use coax_msgs::image::rgb8;
-use coax_msgs::sensor_msgs::{CameraInfo, Image, RegionOfInterest};
-use coax_msgs::std_msgs::Header;
-use coax_msgs::topics::{CALIBRATION_TARGET, CAMERA_COLOR, CAMERA_INFO, CAMERA_RAW, FRAME_OPTICAL};
-use coax_msgs::{RosMessage, encode_with_capacity};
-use coax_sim::io::{self, FrameSidecar, TRUTH_DEPTH_SCALE_M};
+use coax_camera::{BagSummary, ContractBagWriter, Intrinsics, frames};
+use coax_sim::io::{self, FrameSidecar, TruthWriter};
 use coax_sim::{
-    PATTERN_DARK, PlanOptions, PlannedFrame, RenderedFrame, Scene, SensorConfig, Simulator, calibration_plan,
-    capture_plan,
+    PATTERN_DARK, PlanOptions, RenderedFrame, Scene, SensorConfig, Simulator, calibration_plan, capture_plan,
 };
-
-use crate::frames;
 
 /// Simulator subcommands.
 #[derive(Debug, Subcommand)]
@@ -341,174 +328,27 @@ fn truth_range_m(frame: &RenderedFrame) -> (f64, f64) {
 // ---------------------------------------------------------------------------------------------
 // bags
 
-/// A contract-v1 bag under construction.
-struct FrameBag {
-    writer: BagWriter<BufWriter<File>>,
-    path: PathBuf,
-    raw: ChannelId,
-    /// (color image, camera info) with `--also-images`.
-    images: Option<(ChannelId, ChannelId)>,
-    target: Option<ChannelId>,
+/// The simulated camera's pinhole model (the config's intrinsics).
+fn intrinsics(cfg: &SensorConfig) -> Intrinsics {
+    let cam = &cfg.sensor;
+    Intrinsics {
+        focal_px: (cam.fx_px, cam.fy_px),
+        principal_px: (cam.cx_px, cam.cy_px),
+        size_px: (cam.nir_width_px() as u32, cam.nir_height_px() as u32),
+    }
+}
+
+/// Write a rendered frame (planned sub-range index) as a RawFrame; returns its stamp.
+fn write_frame(
+    bag: &mut ContractBagWriter,
+    frame: &RenderedFrame,
+    cfg: &SensorConfig,
     epoch_ns: u64,
-    raw_frames: u64,
-    messages: u32,
-    first_ns: Option<u64>,
-    last_ns: u64,
-}
-
-fn channel<M: RosMessage>(w: &mut BagWriter<BufWriter<File>>, topic: &str) -> Result<ChannelId> {
-    let ti = M::type_info();
-    let spec = ChannelSpec {
-        topic: topic.into(),
-        type_name: ti.ros_name.into(),
-        schema_text: ti.schema_text.clone(),
-        type_hash: Some(ti.type_hash.clone()),
-        qos: vec![QosProfile::default()],
-    };
-    w.add_channel(&spec).with_context(|| format!("cannot add channel {topic}"))
-}
-
-impl FrameBag {
-    fn create(path: &Path, images: bool, targets: bool, epoch_ns: u64) -> Result<Self> {
-        // Uncompressed: zstd is far slower than the camera for 4.5 MB frames.
-        let opts = WriterOptions { compression: Compression::None, ..WriterOptions::default() };
-        let mut writer =
-            BagWriter::create(path, opts).with_context(|| format!("cannot create {}", path.display()))?;
-        let target = if targets {
-            Some(channel::<coax_msgs::coax_msgs::CalibrationTarget>(&mut writer, CALIBRATION_TARGET)?)
-        } else {
-            None
-        };
-        let raw = channel::<RawFrame>(&mut writer, CAMERA_RAW)?;
-        let images = if images {
-            Some((
-                channel::<Image>(&mut writer, CAMERA_COLOR)?,
-                channel::<CameraInfo>(&mut writer, CAMERA_INFO)?,
-            ))
-        } else {
-            None
-        };
-        Ok(Self {
-            writer,
-            path: path.to_path_buf(),
-            raw,
-            images,
-            target,
-            epoch_ns,
-            raw_frames: 0,
-            messages: 0,
-            first_ns: None,
-            last_ns: 0,
-        })
-    }
-
-    fn put(&mut self, ch: ChannelId, sequence: u32, stamp_ns: u64, payload: &[u8]) -> Result<()> {
-        // log time = publish time = header stamp: the bag replays in sensor time.
-        self.writer
-            .write(ch, sequence, stamp_ns, stamp_ns, payload)
-            .with_context(|| format!("cannot write to {}", self.path.display()))?;
-        self.messages += 1;
-        self.first_ns.get_or_insert(stamp_ns);
-        self.last_ns = stamp_ns;
-        Ok(())
-    }
-
-    fn write_frame(&mut self, frame: &RenderedFrame, cfg: &SensorConfig) -> Result<u64> {
-        let sub = u8::try_from(frame.state.subrange_index).context("sub-range index does not fit u8")?;
-        let seq = frame.state.sequence;
-        let msg = frames::raw_frame(frame, sub, seq, self.epoch_ns);
-        let stamp = frames::stamp_ns(self.epoch_ns, frame.state.time_s);
-        let payload = encode_with_capacity(&msg, msg.image.data.len() + 512);
-        // MCAP sequences are u32; the RawFrame carries the full u64 counter.
-        self.put(self.raw, seq as u32, stamp, &payload)?;
-        if let Some((color, info)) = self.images {
-            let img = color_image(frame, cfg, Header::new(stamp, FRAME_OPTICAL));
-            self.put(color, seq as u32, stamp, &encode_with_capacity(&img, img.data.len() + 256))?;
-            self.put(info, seq as u32, stamp, &coax_msgs::encode(&camera_info(cfg, stamp)))?;
-        }
-        self.raw_frames += 1;
-        Ok(stamp)
-    }
-
-    fn write_target(&mut self, index: u32, distance_m: f64, reflectance: f32, stamp_ns: u64) -> Result<()> {
-        let ch = self.target.context("internal: bag has no calibration-target channel")?;
-        let msg = frames::calibration_target(distance_m, reflectance, stamp_ns);
-        self.put(ch, index, stamp_ns, &coax_msgs::encode(&msg))
-    }
-
-    /// Finish the file (summary section, footer).
-    fn finish(self) -> Result<BagSummary> {
-        let duration_s = self.first_ns.map_or(0.0, |f| (self.last_ns - f) as f64 * 1e-9);
-        self.writer.finish().with_context(|| format!("cannot finish {}", self.path.display()))?;
-        let bytes = std::fs::metadata(&self.path)
-            .with_context(|| format!("cannot stat {}", self.path.display()))?
-            .len();
-        Ok(BagSummary {
-            path: self.path,
-            raw_frames: self.raw_frames,
-            messages: self.messages,
-            bytes,
-            duration_s,
-        })
-    }
-}
-
-/// What a finished bag holds, for the one-line summary.
-struct BagSummary {
-    path: PathBuf,
-    raw_frames: u64,
-    messages: u32,
-    bytes: u64,
-    /// Last minus first stamp.
-    duration_s: f64,
-}
-
-/// rgb8 image from the mosaic's R, G, B samples (one per 2×2 cell, NIR resolution): black level
-/// subtracted, linear, scaled so albedo 1 at the frame's exposure (the config's visible signal)
-/// maps to 255. A fixed scale rather than a per-frame one, so colours are comparable across
-/// frames and sub-ranges; it also acts as the white balance.
-fn color_image(frame: &RenderedFrame, cfg: &SensorConfig, header: Header) -> Image {
-    let (w, h) = (frame.width / 2, frame.height / 2);
-    let il = &cfg.illumination;
-    let cam = &cfg.sensor;
-    let k_exp = frame.exposure_us / il.nominal_exposure_us;
-    let full_dn = (cam.max_dn() - cam.black_level_dn).max(1.0);
-    let scale = il.visible_rgb_e.map(|e| {
-        let white_dn = e * cam.gain_dn_per_e * k_exp;
-        255.0 / if white_dn > 0.0 { white_dn.min(full_dn) } else { full_dn }
-    });
-    let mut rgb = Vec::with_capacity(w * h * 3);
-    let px = |dn: u16, c: usize| ((f64::from(dn) - cam.black_level_dn).max(0.0) * scale[c]).min(255.0) as u8;
-    for v in 0..h {
-        let top = &frame.raw_mosaic[2 * v * frame.width..(2 * v + 1) * frame.width];
-        let bottom = &frame.raw_mosaic[(2 * v + 1) * frame.width..(2 * v + 2) * frame.width];
-        for u in 0..w {
-            rgb.extend_from_slice(&[px(top[2 * u], 0), px(top[2 * u + 1], 1), px(bottom[2 * u], 2)]);
-        }
-    }
-    rgb8(header, w as u32, h as u32, rgb)
-}
-
-/// Pinhole model of the NIR/RGB grid as a ROS CameraInfo. The contract's principal point is in
-/// a convention with pixel centres at u + 0.5; ROS/OpenCV put pixel centres at integers, so
-/// K holds cx − 0.5, cy − 0.5 (511.5, 271.5 for the contract's 512, 272).
-fn camera_info(cfg: &SensorConfig, stamp_ns: u64) -> CameraInfo {
-    let cam = &cfg.sensor;
-    let (fx, fy, cx, cy) = (cam.fx_px, cam.fy_px, cam.cx_px - 0.5, cam.cy_px - 0.5);
-    CameraInfo {
-        header: Header::new(stamp_ns, FRAME_OPTICAL),
-        height: cam.nir_height_px() as u32,
-        width: cam.nir_width_px() as u32,
-        // The simulator has no lens distortion.
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        binning_x: 0,
-        binning_y: 0,
-        roi: RegionOfInterest::default(),
-    }
+) -> Result<u64> {
+    let sub = u8::try_from(frame.state.subrange_index).context("sub-range index does not fit u8")?;
+    let msg = frames::raw_frame(frame, sub, frame.state.sequence, epoch_ns);
+    bag.write_frame(&msg, cfg, &intrinsics(cfg))?;
+    Ok(msg.header.stamp.as_nanos())
 }
 
 fn summary(kind: &str, bag: &BagSummary, wall_s: f64, extra: &str) {
@@ -536,13 +376,13 @@ fn capture(a: &CaptureArgs) -> Result<()> {
     let mut sim = Simulator::new(cfg.clone(), scene, a.sim.seed).context("cannot build the simulator")?;
     let truth_json = a.output.with_extension("truth.json");
     let mut truth = TruthWriter::new(&a.output, &truth_json);
-    let mut bag = FrameBag::create(&a.output, a.also_images, false, epoch)?;
+    let mut bag = ContractBagWriter::create(&a.output, a.also_images, false)?;
     for (i, pf) in plan.iter().enumerate() {
         let frame = sim
             .render_raw_frame(pf.subrange_index, pf.pattern_id, pf.pattern_shift, pf.time_s)
             .with_context(|| format!("render of planned frame {i} failed"))?;
-        let stamp = bag.write_frame(&frame, &cfg)?;
-        truth.add(pf, &frame, stamp)?;
+        let stamp = write_frame(&mut bag, &frame, &cfg, epoch)?;
+        truth.add(pf, &frame, stamp).map_err(sim_error)?;
     }
     let done = bag.finish()?;
     let scene_name = sim.scene().name.clone();
@@ -559,7 +399,7 @@ fn capture(a: &CaptureArgs) -> Result<()> {
         "dark_frames": opts.dark_frame,
         "subranges": subranges_json(&cfg),
     });
-    truth.finish(header)?;
+    truth.finish(header).map_err(sim_error)?;
     summary("capture", &done, t0.elapsed().as_secs_f64(), &format!("; truth {}", truth_json.display()));
     Ok(())
 }
@@ -576,73 +416,6 @@ fn subranges_json(cfg: &SensorConfig) -> serde_json::Value {
             })
         })
         .collect()
-}
-
-/// Ground truth of a capture: `X.truth.json` next to `X.mcap`, with
-/// - the run (`version` 1, `bag`, `scene`, `scene_file`, `sensor_config`, `seed`, `epoch_ns`,
-///   `frame_rate_hz`, `cycles`, `dark_frames`, `subranges`),
-/// - `truth_depth_scale_m` (metres per count), `truth_width`, `truth_height` (NIR grid) of the
-///   truth-depth PNGs (16-bit grey, 0 = no surface, same encoding as `coax sim render`),
-/// - `frames`: per RawFrame in bag order `sequence`, `stamp_ns` (= the RawFrame's header stamp),
-///   `cycle`, `subrange`, `pattern_id`, `pattern_shift`, `truth_depth_file` (file name, relative to
-///   the JSON) and `state` (the simulator's full true state: true lens power, true foci, …).
-///
-/// A static scene has one truth map for all frames (`X.truth.png`); a moving scene gets one PNG
-/// per frame whose truth changed (`X.truth.<sequence>.png`).
-struct TruthWriter {
-    dir: PathBuf,
-    stem: String,
-    json_path: PathBuf,
-    frames: Vec<serde_json::Value>,
-    last: Option<(Arc<[f32]>, String)>,
-    size: (usize, usize),
-}
-
-impl TruthWriter {
-    fn new(bag: &Path, json_path: &Path) -> Self {
-        let dir = bag.parent().map_or_else(PathBuf::new, Path::to_path_buf);
-        let stem = bag.file_stem().map_or_else(|| "capture".into(), |s| s.to_string_lossy().into_owned());
-        Self { dir, stem, json_path: json_path.to_path_buf(), frames: Vec::new(), last: None, size: (0, 0) }
-    }
-
-    fn add(&mut self, pf: &PlannedFrame, frame: &RenderedFrame, stamp_ns: u64) -> Result<()> {
-        let file = match &self.last {
-            // The sim shares one truth buffer between the frames of a static scene.
-            Some((t, f)) if Arc::ptr_eq(t, &frame.truth_depth_m) => f.clone(),
-            _ => {
-                let name = if self.last.is_none() {
-                    format!("{}.truth.png", self.stem)
-                } else {
-                    format!("{}.truth.{:06}.png", self.stem, frame.state.sequence)
-                };
-                io::write_truth_depth_png(self.dir.join(&name), frame).map_err(sim_error)?;
-                self.last = Some((Arc::clone(&frame.truth_depth_m), name.clone()));
-                name
-            }
-        };
-        self.size = (frame.truth_width, frame.truth_height);
-        self.frames.push(serde_json::json!({
-            "sequence": frame.state.sequence,
-            "stamp_ns": stamp_ns,
-            "cycle": pf.cycle,
-            "subrange": pf.subrange_index,
-            "pattern_id": pf.pattern_id,
-            "pattern_shift": pf.pattern_shift,
-            "truth_depth_file": file,
-            "state": frame.state,
-        }));
-        Ok(())
-    }
-
-    fn finish(self, header: serde_json::Value) -> Result<()> {
-        let mut doc: BTreeMap<String, serde_json::Value> = serde_json::from_value(header)?;
-        doc.insert("truth_depth_scale_m".into(), TRUTH_DEPTH_SCALE_M.into());
-        doc.insert("truth_width".into(), self.size.0.into());
-        doc.insert("truth_height".into(), self.size.1.into());
-        doc.insert("frames".into(), self.frames.into());
-        std::fs::write(&self.json_path, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("cannot write {}", self.json_path.display()))
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -671,7 +444,7 @@ fn calibration(a: &CalibrationArgs) -> Result<()> {
     let first_scene = plan.first().map(|s| s.target.scene()).context("empty calibration plan")?;
     let mut sim =
         Simulator::new(cfg.clone(), first_scene, a.sim.seed).context("cannot build the simulator")?;
-    let mut bag = FrameBag::create(&a.output, false, true, epoch)?;
+    let mut bag = ContractBagWriter::create(&a.output, false, true)?;
     for (i, step) in plan.iter().enumerate() {
         let t = &step.target;
         if i > 0 {
@@ -684,7 +457,7 @@ fn calibration(a: &CalibrationArgs) -> Result<()> {
             let frame = sim
                 .render_raw_frame(pf.subrange_index, pf.pattern_id, pf.pattern_shift, pf.time_s)
                 .with_context(|| format!("render at target {i} ({:.4} m) failed", t.distance_m))?;
-            bag.write_frame(&frame, &cfg)?;
+            write_frame(&mut bag, &frame, &cfg, epoch)?;
         }
         tracing::info!(
             "target {}/{}: {:.4} m, reflectance {}",

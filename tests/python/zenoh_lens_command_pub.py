@@ -44,6 +44,7 @@ def main() -> int:
     ap.add_argument("--gid-hex", required=True)
     ap.add_argument("--frame-id", required=True)
     ap.add_argument("--stamp-ns", required=True, type=int, help="header stamp and base source timestamp")
+    ap.add_argument("--action", required=True, type=int)
     ap.add_argument("--subrange", required=True, type=int)
     ap.add_argument("--power-dpt", required=True, type=float)
     ap.add_argument("--count", type=int, default=3)
@@ -76,6 +77,7 @@ def main() -> int:
                     stamp=T["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000),
                     frame_id=args.frame_id,
                 ),
+                action=args.action,
                 subrange=args.subrange,
                 power_dpt=args.power_dpt * seq,
             )

@@ -1,11 +1,14 @@
 //! Files for `coax sim render`: the raw mosaic as a 16-bit PNG, a JSON sidecar with the frame
-//! state, the truth depth as a 16-bit PNG, and a preview PNG (NIR | RGB | colour-mapped depth).
+//! state, the truth depth as a 16-bit PNG, and a preview PNG (NIR | RGB | colour-mapped depth);
+//! and the ground-truth files of `coax sim capture` ([`TruthWriter`]).
 
 use crate::error::{Result, SimError};
+use crate::plan::PlannedFrame;
 use crate::render::{FrameState, RenderedFrame, mosaic_channel};
 use image::{ImageBuffer, Luma, Rgb};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Truth-depth PNG scale: one count is 0.1 mm (max 6.5535 m), 0 = no surface.
 pub const TRUTH_DEPTH_SCALE_M: f64 = 1e-4;
@@ -230,4 +233,79 @@ pub fn write_preview_png(
     preview_image(frame, black_level_dn, depth_range_m)
         .save_with_format(path, image::ImageFormat::Png)
         .map_err(|e| image_err(path, e))
+}
+
+/// Ground truth of a capture: `X.truth.json` next to `X.mcap`, with
+/// - the run (`version` 1, `bag`, `scene`, `scene_file`, `sensor_config`, `seed`, `epoch_ns`,
+///   `frame_rate_hz`, `cycles`, `dark_frames`, `subranges`),
+/// - `truth_depth_scale_m` (metres per count), `truth_width`, `truth_height` (NIR grid) of the
+///   truth-depth PNGs (16-bit grey, 0 = no surface, same encoding as `coax sim render`),
+/// - `frames`: per RawFrame in bag order `sequence`, `stamp_ns` (= the RawFrame's header stamp),
+///   `cycle`, `subrange`, `pattern_id`, `pattern_shift`, `truth_depth_file` (file name, relative to
+///   the JSON) and `state` (the simulator's full true state: true lens power, true foci, …).
+///
+/// A static scene has one truth map for all frames (`X.truth.png`); a moving scene gets one PNG
+/// per frame whose truth changed (`X.truth.<sequence>.png`).
+#[derive(Debug)]
+pub struct TruthWriter {
+    dir: PathBuf,
+    stem: String,
+    json_path: PathBuf,
+    frames: Vec<serde_json::Value>,
+    last: Option<(Arc<[f32]>, String)>,
+    size: (usize, usize),
+}
+
+impl TruthWriter {
+    /// A writer for the truth of the capture `bag`, its JSON at `json_path` (PNGs beside the bag).
+    pub fn new(bag: &Path, json_path: &Path) -> Self {
+        let dir = bag.parent().map_or_else(PathBuf::new, Path::to_path_buf);
+        let stem = bag.file_stem().map_or_else(|| "capture".into(), |s| s.to_string_lossy().into_owned());
+        Self { dir, stem, json_path: json_path.to_path_buf(), frames: Vec::new(), last: None, size: (0, 0) }
+    }
+
+    /// Record the truth of one frame (a PNG when its truth map differs from the last one).
+    pub fn add(&mut self, pf: &PlannedFrame, frame: &RenderedFrame, stamp_ns: u64) -> Result<()> {
+        let file = match &self.last {
+            // The sim shares one truth buffer between the frames of a static scene.
+            Some((t, f)) if Arc::ptr_eq(t, &frame.truth_depth_m) => f.clone(),
+            _ => {
+                let name = if self.last.is_none() {
+                    format!("{}.truth.png", self.stem)
+                } else {
+                    format!("{}.truth.{:06}.png", self.stem, frame.state.sequence)
+                };
+                write_truth_depth_png(self.dir.join(&name), frame)?;
+                self.last = Some((Arc::clone(&frame.truth_depth_m), name.clone()));
+                name
+            }
+        };
+        self.size = (frame.truth_width, frame.truth_height);
+        self.frames.push(serde_json::json!({
+            "sequence": frame.state.sequence,
+            "stamp_ns": stamp_ns,
+            "cycle": pf.cycle,
+            "subrange": pf.subrange_index,
+            "pattern_id": pf.pattern_id,
+            "pattern_shift": pf.pattern_shift,
+            "truth_depth_file": file,
+            "state": frame.state,
+        }));
+        Ok(())
+    }
+
+    /// Write the JSON: the run description `header` (an object) plus the frames.
+    pub fn finish(self, header: serde_json::Value) -> Result<()> {
+        let mut doc: std::collections::BTreeMap<String, serde_json::Value> =
+            serde_json::from_value(header)
+                .map_err(|e| SimError::Config(format!("truth header is not a JSON object: {e}")))?;
+        doc.insert("truth_depth_scale_m".into(), TRUTH_DEPTH_SCALE_M.into());
+        doc.insert("truth_width".into(), self.size.0.into());
+        doc.insert("truth_height".into(), self.size.1.into());
+        doc.insert("frames".into(), self.frames.into());
+        let text = serde_json::to_string_pretty(&doc)
+            .map_err(|e| SimError::Config(format!("cannot serialize the truth file: {e}")))?;
+        std::fs::write(&self.json_path, text)
+            .map_err(|source| SimError::Io { path: self.json_path.clone(), source })
+    }
 }

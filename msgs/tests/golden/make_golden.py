@@ -105,13 +105,14 @@ cases = [
         header=header(15, 16, "coax_link"), subrange=1, commanded_power_dpt=0.5, power_dpt=0.4999,
         settled=False, settle_time_s=0.0, temperature_c=31.5, mode=1, hardware_id="EL-16-40-TC sim")),
     ("lens_command", "coax_msgs/msg/LensCommand", T["coax_msgs/msg/LensCommand"](
-        header=header(17, 18, ""), subrange=255, power_dpt=1.25)),
+        header=header(17, 18, ""), action=2, subrange=0, power_dpt=1.25)),
     ("pattern_state", "coax_msgs/msg/PatternState", T["coax_msgs/msg/PatternState"](
         header=header(19, 20, "coax_optical_frame"), pattern_id=7, pattern_shift=1, shift_count=4,
         period_o_px=21.5, period_e_px=24.0, exposure_us=5000.0, name="crossed_sine_near")),
     ("subrange_depth", "coax_msgs/msg/SubrangeDepth", T["coax_msgs/msg/SubrangeDepth"](
         header=header(21, 22, "coax_optical_frame"), subrange=0, lens_power_dpt=0.5, first_sequence=40,
         last_sequence=43, min_depth_m=0.34, max_depth_m=0.55, valid_pixels=2, signal_pixels=3,
+        shot_count=5, image_width=7, image_height=3, cell_px=4,
         depth=image(1, 2, "32FC1", 8, f32le([0.4, float("nan")]), frame="coax_optical_frame"),
         sigma=image(1, 2, "32FC1", 8, f32le([0.002, float("nan")]), frame="coax_optical_frame"))),
     ("subrange_schedule", "coax_msgs/msg/SubrangeSchedule", T["coax_msgs/msg/SubrangeSchedule"](

@@ -10,9 +10,9 @@
 //! The calibration comes from `target/test-calibration.json` (written by the accuracy tests) or,
 //! if absent, is built from 12 simulated flat-target distances first (slow setup, fast bench).
 
-use coax_depth::kernel::{KernelBasis, QuantPlane, window_sums, window_sums_reference};
-use coax_depth::window::{Grid, box_sums, box_sums_reference};
-use coax_depth::{
+use coax_depth_estimator::kernel::{KernelBasis, QuantPlane, window_sums, window_sums_reference};
+use coax_depth_estimator::window::{Grid, box_sums, box_sums_reference};
+use coax_depth_estimator::{
     Calibration, CalibrationBuilder, CalibrationConfig, Estimator, EstimatorConfig, FitBasis, Precision,
 };
 use coax_msgs::coax_msgs::RawFrame;
@@ -158,7 +158,7 @@ fn benches(c: &mut Criterion) {
     // The fused per-frame kernel (Auto's channels: 3 basis planes + 2 moments + 3 integer
     // channels) against its scalar oracle.
     let (w, h) = (1024, 544);
-    let mosaic = coax_depth::mosaic::RawMosaic::from_raw_frame(&raw).expect("mosaic");
+    let mosaic = coax_depth_estimator::mosaic::RawMosaic::from_raw_frame(&raw).expect("mosaic");
     let qplanes: Vec<QuantPlane> = (0..3)
         .map(|k| {
             let v: Vec<f64> = (0..w * h)

@@ -84,3 +84,13 @@ pub enum DepthError {
         source: std::io::Error,
     },
 }
+
+impl From<coax_msgs::mosaic::MosaicError> for DepthError {
+    fn from(e: coax_msgs::mosaic::MosaicError) -> Self {
+        use coax_msgs::mosaic::MosaicError;
+        match e {
+            MosaicError::BadLayout { mosaic } => Self::BadMosaic { mosaic },
+            MosaicError::BadImage { sequence, reason } => Self::BadImage { sequence, reason },
+        }
+    }
+}

@@ -17,7 +17,7 @@ use crate::rowfit::{
     inverse_row_len, sd_q,
 };
 use crate::window::{Grid, Precision, box_sums};
-use coax_msgs::coax_msgs::RawFrame;
+use coax_msgs::coax_msgs::{RawFrame, SubrangeDepth};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -633,55 +633,6 @@ impl RejectCounts {
     }
 }
 
-/// Depth of one sub-range, one value per output cell: cell (i, j) covers the NIR pixels
-/// `i·stride .. (i+1)·stride` × `j·stride .. (j+1)·stride` (clipped at the image edge). Kept at
-/// cell resolution because that is the information there is; the merger expands once, after
-/// fusion, to the NIR-resolution images it publishes.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SubrangeResult {
-    /// sub-range index
-    pub subrange: u8,
-    /// lens power of the frame, diopters
-    pub lens_power_dpt: f64,
-    /// NIR width, pixels
-    pub width: usize,
-    /// NIR height, pixels
-    pub height: usize,
-    /// output cell side, NIR pixels
-    pub stride_px: usize,
-    /// metres along the optical axis, NaN = no depth (`cells` long, row-major)
-    pub depth_m: Vec<f32>,
-    /// one-sigma uncertainty, metres, NaN = no depth (`cells` long, row-major)
-    pub sigma_m: Vec<f32>,
-    /// pixels with depth
-    pub valid_pixels: u32,
-    /// pixels with pattern signal (valid or rejected later)
-    pub signal_pixels: u32,
-    /// calibrated depth interval of this sub-range, metres
-    pub depth_range_m: (f64, f64),
-    /// camera sequence of the (last) frame used
-    pub sequence: u64,
-    /// camera sequence of the first frame used
-    pub first_sequence: u64,
-    /// stamp of the frame, ns
-    pub stamp_ns: u64,
-}
-
-impl SubrangeResult {
-    /// Output cells per row.
-    pub fn cols(&self) -> usize {
-        self.width.div_ceil(self.stride_px)
-    }
-    /// Output cell rows.
-    pub fn rows(&self) -> usize {
-        self.height.div_ceil(self.stride_px)
-    }
-    /// Index of the cell holding NIR pixel (u, v).
-    pub fn cell_of(&self, u: usize, v: usize) -> usize {
-        (v / self.stride_px) * self.cols() + u / self.stride_px
-    }
-}
-
 /// Packed 3 × 3 inverse per pixel.
 type PixelInverses = Vec<[f64; 6]>;
 
@@ -866,7 +817,7 @@ impl Estimator {
     /// Depth of one raw frame: the fused window-sum kernel feeds fit, rejection rules and curve
     /// one output row at a time, so no full-resolution intermediate plane is ever stored. With
     /// `threads` > 1 the output rows are cut into that many strips, one per thread.
-    pub fn estimate(&mut self, frame: &RawFrame) -> Result<SubrangeResult, DepthError> {
+    pub fn estimate(&mut self, frame: &RawFrame) -> Result<SubrangeDepth, DepthError> {
         let raw = RawMosaic::from_raw_frame(frame)?;
         self.check_geometry(frame, &raw)?;
         let window = self.effective_window(frame);
@@ -914,7 +865,7 @@ impl Estimator {
         }
         drop(parts);
         self.last_rejects = rejects;
-        Ok(self.result(frame, pc, &grid, depth, sigma, valid, signal))
+        Ok(self.result(frame, pc, &grid, &depth, &sigma, valid, signal))
     }
 
     /// Fit, judge and record the cells of output rows `rows`.
@@ -945,7 +896,7 @@ impl Estimator {
     /// fitted per pixel across the frames (texture stays put while the pattern moves, so albedo
     /// and modulation separate), then pooled over `multishot_window_px` windows. The pooled q is
     /// an albedo-weighted mean of per-pixel contrast differences, so NIR texture cancels.
-    pub fn estimate_multishot(&mut self, frames: &[&RawFrame]) -> Result<SubrangeResult, DepthError> {
+    pub fn estimate_multishot(&mut self, frames: &[&RawFrame]) -> Result<SubrangeDepth, DepthError> {
         let Some(&first) = frames.first() else {
             return Err(DepthError::Calibration("multi-shot estimation needs at least one frame".into()));
         };
@@ -1142,8 +1093,9 @@ impl Estimator {
         }
         let (valid, signal) = (maps.valid, maps.signal);
         self.last_rejects = maps.rejects;
-        let mut result = self.result(last, pc, &grid, depth, sigma, valid, signal);
+        let mut result = self.result(last, pc, &grid, &depth, &sigma, valid, signal);
         result.first_sequence = frames.iter().map(|f| f.sequence).min().unwrap_or(last.sequence);
+        result.shot_count = u8::try_from(k).unwrap_or(u8::MAX);
         Ok(result)
     }
 
@@ -1153,25 +1105,22 @@ impl Estimator {
         frame: &RawFrame,
         pc: &PatternCalibration,
         g: &Grid,
-        depth_m: Vec<f32>,
-        sigma_m: Vec<f32>,
+        depth_m: &[f32],
+        sigma_m: &[f32],
         valid_pixels: u32,
         signal_pixels: u32,
-    ) -> SubrangeResult {
-        SubrangeResult {
-            subrange: frame.subrange,
+    ) -> SubrangeDepth {
+        let cell_px = u16::try_from(g.stride).unwrap_or(u16::MAX);
+        let geometry = (g.width as u32, g.height as u32, cell_px);
+        SubrangeDepth {
             lens_power_dpt: frame.lens_power_dpt,
-            width: g.width,
-            height: g.height,
-            stride_px: g.stride,
-            depth_m,
-            sigma_m,
+            first_sequence: frame.sequence,
+            last_sequence: frame.sequence,
+            min_depth_m: pc.depth_range_m.0 as f32,
+            max_depth_m: pc.depth_range_m.1 as f32,
             valid_pixels,
             signal_pixels,
-            depth_range_m: pc.depth_range_m,
-            sequence: frame.sequence,
-            first_sequence: frame.sequence,
-            stamp_ns: frame.header.stamp.as_nanos(),
+            ..SubrangeDepth::from_cells(frame.header.clone(), frame.subrange, geometry, depth_m, sigma_m)
         }
     }
 

@@ -1,8 +1,9 @@
 //! Coax depth estimation: calibration from flat-target captures and per-frame depth from the
 //! contrast ratio of two orthogonal gratings of an astigmatic projected pattern (DESIGN.md §1).
 //!
-//! Node logic only: no zenoh, no clock. The depth_estimator node, `coax calibrate`, `coax depth`
-//! and `coax bench` all drive this same code.
+//! Node logic only: no zenoh, no clock. [`DepthEstimatorNode`] is the depth_estimator node's
+//! logic; the node's `main`, `coax calibrate`, `coax depth`, `coax bench` and an in-process
+//! launch all drive this same code.
 // `unsafe` only to call the AVX2 copies of kernels after checking the CPU has AVX2.
 #![deny(unsafe_code)]
 // `!(x >= lo)` is deliberate throughout: a NaN must fail every range and rejection test.
@@ -80,7 +81,9 @@ pub mod error;
 pub mod estimate;
 pub mod kernel;
 pub mod linalg;
-pub mod mosaic;
+pub mod node;
+/// The contract-v1 mosaic view the estimator reads frames through (defined in `coax_msgs`).
+pub use coax_msgs::mosaic;
 pub mod phase;
 mod rowfit;
 pub mod window;
@@ -88,5 +91,6 @@ pub mod window;
 pub use calib::Calibration;
 pub use calibrate::{CalibrationBuilder, CalibrationConfig, CalibrationReport, CurveReport};
 pub use error::DepthError;
-pub use estimate::{Estimator, EstimatorConfig, FitBasis, SubrangeResult};
+pub use estimate::{Estimator, EstimatorConfig, FitBasis, RejectCounts};
+pub use node::{DepthEstimatorNode, EstimatorStats, EstimatorStep, Mode, SubrangeEstimate};
 pub use window::Precision;

@@ -7,9 +7,9 @@
 #![allow(clippy::unwrap_used, clippy::needless_range_loop, clippy::type_complexity)]
 mod support;
 
-use coax_depth::{Calibration, DepthError, Estimator, EstimatorConfig, FitBasis, Precision};
-use coax_merge::{Merger, MergerConfig};
+use coax_depth_estimator::{Calibration, DepthError, Estimator, EstimatorConfig, FitBasis, Precision};
 use coax_sim::{Scene, Simulator};
+use coax_subrange_merger::{Merger, MergerConfig};
 use support::{error_stats, settled_frame};
 
 fn estimator(cfg: EstimatorConfig) -> Estimator {
@@ -41,10 +41,9 @@ fn fronto_parallel_planes_meet_the_shot_noise_bound() {
                 Simulator::new(sensor.clone(), Scene::flat_target(z, 0.8), 11 + sub as u64).unwrap();
             let frame = settled_frame(&mut sim, sub, pid, 0, 0.0, 1);
             let window = est.effective_window(&frame);
-            let r = est.estimate(&frame).unwrap();
+            let m = support::cells(&est.estimate(&frame).unwrap());
             let truth = sim.truth_depth_m(0.05);
-            let m = support::depth_map(r);
-            let (depth, sigma) = (m.layout().expand(&m.depth_m), m.layout().expand(&m.sigma_m));
+            let (depth, sigma) = (m.expand(&m.depth_m), m.expand(&m.sigma_m));
             let s = error_stats(&depth, &sigma, &truth, central(m.width, m.height));
             let bound = support::shot_noise_bound_m(&sensor, sub, z, 0.8, window);
             table += &format!(
@@ -82,7 +81,7 @@ fn fronto_parallel_planes_meet_the_shot_noise_bound() {
 }
 
 /// Estimate every sub-range of a scene (shift 0, single shot) and merge.
-fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_merge::FusedDepth, Vec<f32>) {
+fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_subrange_merger::FusedDepth, Vec<f32>) {
     let sensor = support::sensor();
     let mut est = estimator(cfg);
     let mut sim = Simulator::new(sensor.clone(), scene, seed).unwrap();
@@ -91,7 +90,7 @@ fn merged(scene: Scene, seed: u64, cfg: EstimatorConfig) -> (coax_merge::FusedDe
         let pid = sensor.subranges[sub].pattern_id;
         let frame = settled_frame(&mut sim, sub, pid, 0, 0.1 * sub as f64, sub as u64);
         let r = est.estimate(&frame).unwrap();
-        merger.push(support::depth_map(r)).unwrap();
+        merger.push(&support::for_merger(r)).unwrap();
     }
     let fused = merger.fuse().unwrap();
     (fused, sim.truth_depth_m(0.0).to_vec())
@@ -155,7 +154,7 @@ fn paper_20cpd_pattern_is_refused() {
     for sr in &mut sensor.subranges {
         sr.pattern_id = stress;
     }
-    let cfg = coax_depth::CalibrationConfig::default();
+    let cfg = coax_depth_estimator::CalibrationConfig::default();
     let err = support::calibrate_with(&sensor, cfg, 77, 14).unwrap_err();
     let text = err.to_string();
     eprintln!("{text}");
@@ -191,7 +190,7 @@ fn textured_scene_single_shot_rejects_multishot_recovers() {
         let refs: Vec<_> = frames.iter().collect();
         let rk = est.estimate_multishot(&refs).unwrap();
         for (m, r) in [(&mut single, r1), (&mut multi, rk)] {
-            m.push(support::depth_map(r)).unwrap();
+            m.push(&support::for_merger(r)).unwrap();
         }
     }
     let s1 = single.fuse().unwrap();
@@ -246,7 +245,7 @@ fn degenerate_frames_give_no_depth() {
         let mut f = template.clone();
         let samples: Vec<u16> = (0..n).map(&mut fill).collect();
         f.image = coax_msgs::image::mono16(f.image.header.clone(), f.image.width, f.image.height, &samples);
-        let r = est.estimate(&f).unwrap();
+        let r = support::cells(&est.estimate(&f).unwrap());
         assert_eq!(r.valid_pixels, 0, "{name} frame produced depth");
         assert!(r.depth_m.iter().all(|z| z.is_nan()), "{name}");
     }
@@ -280,10 +279,10 @@ fn dispatched_and_baseline_estimates_agree_exactly() {
         let vector_rejects = est.last_rejects;
         // (process-wide: tests running meanwhile take the baseline copies too, which give
         // them the same results)
-        coax_depth::set_vector_dispatch(false);
+        coax_depth_estimator::set_vector_dispatch(false);
         let baseline = est.estimate(&frame);
-        coax_depth::set_vector_dispatch(true);
-        let baseline = baseline.unwrap();
+        coax_depth_estimator::set_vector_dispatch(true);
+        let (vector, baseline) = (support::cells(&vector), support::cells(&baseline.unwrap()));
         assert!(vector.valid_pixels > 10_000, "{basis:?}: {} valid pixels", vector.valid_pixels);
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert!(bits(&vector.depth_m) == bits(&baseline.depth_m), "{basis:?} {precision:?}: depth differs");
@@ -317,7 +316,8 @@ fn f32_and_f64_agree() {
     let (frame, basis) = (stepped_middle_frame(), FitBasis::KnownPhase);
     let mut a = estimator(EstimatorConfig { precision: Precision::F32, basis, ..Default::default() });
     let mut b = estimator(EstimatorConfig { precision: Precision::F64, basis, ..Default::default() });
-    let (ra, rb) = (a.estimate(&frame).unwrap(), b.estimate(&frame).unwrap());
+    let (ra, rb) =
+        (support::cells(&a.estimate(&frame).unwrap()), support::cells(&b.estimate(&frame).unwrap()));
     let (mut both, mut differ, mut worst) = (0usize, 0usize, 0.0f64);
     for i in 0..ra.depth_m.len() {
         match (ra.depth_m[i].is_finite(), rb.depth_m[i].is_finite()) {
@@ -344,7 +344,7 @@ fn monotone_distance_gives_monotone_depth() {
         let z = 0.72 + 0.15 * f64::from(i);
         let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(z, 0.6), 30 + u64::from(i)).unwrap();
         let frame = settled_frame(&mut sim, 2, sensor.subranges[2].pattern_id, 0, 0.0, 1);
-        let r = est.estimate(&frame).unwrap();
+        let r = support::cells(&est.estimate(&frame).unwrap());
         let mut v: Vec<f32> = r.depth_m.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(f32::total_cmp);
         let median = v[v.len() / 2];
@@ -374,7 +374,7 @@ fn random_scenes_and_knobs_never_leak_nan() {
                 let scene = Scene::from_toml_str(&text, std::path::Path::new("random.toml")).unwrap();
                 let mut sim = Simulator::new(sensor.clone(), scene, seed).unwrap();
                 let frame = settled_frame(&mut sim, sub, sensor.subranges[sub].pattern_id, 0, 0.0, seed);
-                let r = est.estimate(&frame).unwrap();
+                let r = support::cells(&est.estimate(&frame).unwrap());
                 for (z, s) in r.depth_m.iter().zip(&r.sigma_m) {
                     prop_assert_eq!(z.is_finite(), s.is_finite());
                     if z.is_finite() {
@@ -426,9 +426,11 @@ fn calibration_with_a_malformed_curve_is_refused() {
 #[test]
 fn threads_give_the_single_thread_result() {
     let (frame, basis) = (stepped_middle_frame(), FitBasis::KnownPhase);
-    let one = estimator(EstimatorConfig { basis, ..Default::default() }).estimate(&frame).unwrap();
-    let three =
-        estimator(EstimatorConfig { basis, threads: 3, ..Default::default() }).estimate(&frame).unwrap();
+    let one =
+        support::cells(&estimator(EstimatorConfig { basis, ..Default::default() }).estimate(&frame).unwrap());
+    let three = support::cells(
+        &estimator(EstimatorConfig { basis, threads: 3, ..Default::default() }).estimate(&frame).unwrap(),
+    );
     assert!(one.valid_pixels > 10_000);
     let (mut differ, mut worst) = (0usize, 0.0f32);
     for i in 0..one.depth_m.len() {

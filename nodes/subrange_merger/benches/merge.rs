@@ -3,9 +3,10 @@
 //! σ images, and building the organized XYZRGB cloud, against a plain copy of the cloud's bytes
 //! (the bandwidth floor). `merge_and_cloud_total` is everything the merger does per output.
 
-use coax_merge::{DepthMap, Merger, MergerConfig, PinholeModel, points_from_fused};
+use coax_msgs::coax_msgs::SubrangeDepth;
 use coax_msgs::image::float32;
 use coax_msgs::std_msgs::Header;
+use coax_subrange_merger::{Merger, MergerConfig, PinholeModel, points_from_fused};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
@@ -25,16 +26,10 @@ fn benches(c: &mut Criterion) {
             })
             .collect();
         let sigma = vec![0.002 * (1.0 + f32::from(s)); cols * rows];
-        let map = DepthMap {
-            subrange: s,
-            stamp_ns: 0,
-            width: w,
-            height: h,
-            stride_px: stride,
-            depth_m: depth,
-            sigma_m: sigma,
-        };
-        merger.push(map).expect("push");
+        let geometry = (w as u32, h as u32, stride as u16);
+        let map =
+            SubrangeDepth::from_cells(Header::new(0, "coax_optical_frame"), s, geometry, &depth, &sigma);
+        merger.push(&map).expect("push");
     }
     let rgb = vec![128u8; w * h * 3];
     let fused = merger.fuse().expect("fuse");

@@ -1,10 +1,10 @@
 //! Organized XYZRGB point clouds from depth (REP-103 optical frame: z forward, x right, y down,
 //! origin at the stop), coloured from the co-registered RGB channel.
 
-use coax_msgs::sensor_msgs::{PointCloud2, PointField};
+use coax_msgs::sensor_msgs::{CameraInfo, PointCloud2, PointField};
 use coax_msgs::std_msgs::Header;
 
-use crate::fuse::FusedDepth;
+use crate::fuse::{FusedDepth, MergeError};
 
 /// Pinhole model of the NIR/RGB grid (pixel centres at u + 0.5).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,6 +22,31 @@ pub struct PinholeModel {
 impl PinholeModel {
     /// Contract v1 (DESIGN.md §5): f = 19.387 mm at 11 µm → 1762.5 px, principal point (512, 272).
     pub const CONTRACT_V1: Self = Self { fx_px: 1762.5, fy_px: 1762.5, cx_px: 512.0, cy_px: 272.0 };
+
+    /// The model of a ROS CameraInfo (K; ROS puts pixel centres at integers, so the principal
+    /// point moves by half a pixel into this convention).
+    pub fn from_camera_info(info: &CameraInfo) -> Result<Self, MergeError> {
+        let k = info.k;
+        let m = Self { fx_px: k[0], fy_px: k[4], cx_px: k[2] + 0.5, cy_px: k[5] + 0.5 };
+        let ok = [m.fx_px, m.fy_px, m.cx_px, m.cy_px].iter().all(|v| v.is_finite())
+            && m.fx_px > 0.0
+            && m.fy_px > 0.0;
+        if !ok {
+            return Err(MergeError::CameraInfo { reason: format!("K = {k:?} is not a pinhole model") });
+        }
+        Ok(m)
+    }
+
+    /// This model as a ROS CameraInfo of a `width × height` image (no distortion).
+    pub fn camera_info(&self, header: Header, width: u32, height: u32) -> CameraInfo {
+        coax_msgs::image::pinhole_camera_info(
+            header,
+            width,
+            height,
+            (self.fx_px, self.fy_px),
+            (self.cx_px, self.cy_px),
+        )
+    }
 }
 
 /// Bytes per point: x, y, z, rgb as float32.

@@ -1,6 +1,6 @@
 //! Coverage feedback: which sub-ranges the scene occupies, for skipping the ones it does not need.
 
-use crate::fuse::DepthMap;
+use crate::fuse::HeldMap;
 
 /// Occupancy of each sub-range in the latest maps.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,8 +31,8 @@ impl Coverage {
     }
 }
 
-/// Coverage from per-sub-range maps and their signal-pixel counts.
-pub fn coverage_from_maps(maps: &[(&DepthMap, u32)], bins: usize, max_depth_m: f32) -> Coverage {
+/// Coverage from the held per-sub-range maps (with their signal-pixel counts).
+pub(crate) fn coverage_from_maps(maps: &[HeldMap], bins: usize, max_depth_m: f32) -> Coverage {
     let mut c = Coverage {
         subranges: Vec::new(),
         occupancy: Vec::new(),
@@ -40,9 +40,9 @@ pub fn coverage_from_maps(maps: &[(&DepthMap, u32)], bins: usize, max_depth_m: f
         histograms: Vec::new(),
         max_depth_m,
     };
-    for (m, signal_pixels) in maps {
-        let layout = m.layout();
-        let n = (m.width * m.height).max(1) as f32;
+    for m in maps {
+        let (layout, signal_pixels) = (m.layout, m.signal_pixels);
+        let n = (layout.width * layout.height).max(1) as f32;
         let mut hist = vec![0u32; bins.max(1)];
         let mut valid = 0u32;
         for (cell, &z) in m.depth_m.iter().enumerate() {
@@ -66,33 +66,28 @@ pub fn coverage_from_maps(maps: &[(&DepthMap, u32)], bins: usize, max_depth_m: f
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
-    use super::*;
+    use crate::{Merger, MergerConfig};
+    use coax_msgs::coax_msgs::SubrangeDepth;
+    use coax_msgs::std_msgs::Header;
+
+    fn msg(s: u8, z: f32, signal_pixels: u32) -> SubrangeDepth {
+        let sg = if z.is_finite() { 0.01 } else { f32::NAN };
+        SubrangeDepth {
+            signal_pixels,
+            ..SubrangeDepth::from_cells(Header::new(0, "f"), s, (4, 1, 1), &[z; 4], &[sg; 4])
+        }
+    }
 
     #[test]
     fn empty_subranges_are_not_needed() {
-        let a = DepthMap {
-            subrange: 0,
-            stamp_ns: 0,
-            width: 4,
-            height: 1,
-            stride_px: 1,
-            depth_m: vec![0.4; 4],
-            sigma_m: vec![0.01; 4],
-        };
-        let b = DepthMap {
-            subrange: 1,
-            stamp_ns: 0,
-            width: 4,
-            height: 1,
-            stride_px: 1,
-            depth_m: vec![f32::NAN; 4],
-            sigma_m: vec![f32::NAN; 4],
-        };
-        let c = coverage_from_maps(&[(&a, 4), (&b, 0)], 10, 3.0);
+        let mut m = Merger::new(MergerConfig::default());
+        m.push(&msg(0, 0.4, 4)).unwrap();
+        m.push(&msg(1, f32::NAN, 0)).unwrap();
+        let c = m.coverage(10, 3.0);
         assert_eq!(c.occupancy, vec![1.0, 0.0]);
         assert_eq!(c.needed(0.01), vec![0]);
         assert_eq!(c.histograms[0][1], 4); // 0.4 m in bin [0.3, 0.6)
-        let c = coverage_from_maps(&[(&a, 4), (&b, 2)], 10, 3.0);
-        assert_eq!(c.needed(0.01), vec![0, 1], "signal without depth keeps a sub-range");
+        m.push(&msg(1, f32::NAN, 2)).unwrap();
+        assert_eq!(m.coverage(10, 3.0).needed(0.01), vec![0, 1], "signal without depth keeps a sub-range");
     }
 }

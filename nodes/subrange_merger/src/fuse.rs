@@ -8,6 +8,7 @@
 //! standard deviations; when they disagree, the pixel is "no depth": two confident answers that
 //! contradict each other mean at least one of them is wrong, and a wrong depth is worse than none.
 
+use coax_msgs::coax_msgs::SubrangeDepth;
 use coax_msgs::sensor_msgs::Image;
 use coax_msgs::std_msgs::Header;
 use serde::{Deserialize, Serialize};
@@ -85,35 +86,21 @@ impl CellLayout {
         out.resize(row_bytes * self.height, 0);
         out
     }
-    fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         format!("{}x{} in {}-pixel cells", self.width, self.height, self.stride_px)
     }
 }
 
-/// A per-sub-range depth map (metres, NaN = none) with its σ, one value per cell.
+/// The merger's decoded copy of the latest `SubrangeDepth` of one sub-range: the message is the
+/// contract, this is only its cells as f32 so fusion reads them without decoding per cell.
 #[derive(Debug, Clone, PartialEq)]
-pub struct DepthMap {
-    /// sub-range index
-    pub subrange: u8,
-    /// stamp, ns
-    pub stamp_ns: u64,
-    /// image columns, pixels
-    pub width: usize,
-    /// image rows, pixels
-    pub height: usize,
-    /// cell side, pixels (1 = per-pixel map)
-    pub stride_px: usize,
-    /// metres along the optical axis, per cell (row-major)
-    pub depth_m: Vec<f32>,
-    /// one-sigma, metres, per cell
-    pub sigma_m: Vec<f32>,
-}
-
-impl DepthMap {
-    /// The map's cell layout.
-    pub fn layout(&self) -> CellLayout {
-        CellLayout { width: self.width, height: self.height, stride_px: self.stride_px }
-    }
+pub(crate) struct HeldMap {
+    pub(crate) subrange: u8,
+    pub(crate) stamp_ns: u64,
+    pub(crate) layout: CellLayout,
+    pub(crate) depth_m: Vec<f32>,
+    pub(crate) sigma_m: Vec<f32>,
+    pub(crate) signal_pixels: u32,
 }
 
 /// Merger knobs.
@@ -132,9 +119,35 @@ impl Default for MergerConfig {
     }
 }
 
+impl MergerConfig {
+    /// Check ranges; the error names the key and what is allowed.
+    pub fn validate(&self) -> Result<(), String> {
+        let k = self.agreement_sigma;
+        if !(k.is_finite() && k > 0.0) {
+            return Err(format!("fusion.agreement_sigma must be finite and > 0, got {k}"));
+        }
+        if self.max_age_ns == 0 {
+            return Err("fusion.max_age_ns must be > 0".into());
+        }
+        Ok(())
+    }
+}
+
 /// Why an input was refused.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum MergeError {
+    /// A parameter is out of range.
+    #[error("merger config: {reason}")]
+    Config {
+        /// what is wrong
+        reason: String,
+    },
+    /// A CameraInfo that is no pinhole model.
+    #[error("camera info: {reason}")]
+    CameraInfo {
+        /// what is wrong
+        reason: String,
+    },
     /// The map's size differs from the others.
     #[error("depth map of sub-range {subrange} is {found}, the merger holds {expected}")]
     SizeMismatch {
@@ -145,17 +158,13 @@ pub enum MergeError {
         /// size of the others
         expected: String,
     },
-    /// depth/sigma buffers do not hold one value per cell.
-    #[error("depth map of sub-range {subrange}: {len} values for {layout} ({cells} cells)")]
-    BadBuffer {
+    /// The message's cell images do not match its declared geometry.
+    #[error("SubrangeDepth of sub-range {subrange}: {reason}")]
+    BadMessage {
         /// sub-range
         subrange: u8,
-        /// buffer length
-        len: usize,
-        /// the map's layout
-        layout: String,
-        /// cells of that layout
-        cells: usize,
+        /// what is wrong
+        reason: String,
     },
 }
 
@@ -214,7 +223,7 @@ impl FusedDepth {
 #[derive(Debug, Clone, Default)]
 pub struct Merger {
     cfg: MergerConfig,
-    latest: Vec<DepthMap>,
+    latest: Vec<HeldMap>,
 }
 
 impl Merger {
@@ -223,50 +232,64 @@ impl Merger {
         Self { cfg, latest: Vec::new() }
     }
 
-    /// Replace the latest map of its sub-range.
-    pub fn push(&mut self, map: DepthMap) -> Result<(), MergeError> {
-        let layout = map.layout();
-        let n = layout.cells();
-        if map.stride_px == 0 || map.depth_m.len() != n || map.sigma_m.len() != n {
-            return Err(MergeError::BadBuffer {
-                subrange: map.subrange,
-                len: map.depth_m.len().min(map.sigma_m.len()),
-                layout: layout.describe(),
-                cells: n,
-            });
-        }
-        if let Some(o) = self.latest.iter().find(|m| m.subrange != map.subrange)
-            && o.layout() != layout
+    /// The knobs.
+    pub fn config(&self) -> &MergerConfig {
+        &self.cfg
+    }
+
+    /// Replace the latest map of the message's sub-range.
+    pub fn push(&mut self, msg: &SubrangeDepth) -> Result<(), MergeError> {
+        msg.validate().map_err(|e| MergeError::BadMessage { subrange: msg.subrange, reason: e.reason })?;
+        let layout = CellLayout {
+            width: msg.image_width as usize,
+            height: msg.image_height as usize,
+            stride_px: usize::from(msg.cell_px),
+        };
+        if let Some(o) = self.latest.iter().find(|m| m.subrange != msg.subrange)
+            && o.layout != layout
         {
             return Err(MergeError::SizeMismatch {
-                subrange: map.subrange,
+                subrange: msg.subrange,
                 found: layout.describe(),
-                expected: o.layout().describe(),
+                expected: o.layout.describe(),
             });
         }
+        let map = HeldMap {
+            subrange: msg.subrange,
+            stamp_ns: msg.stamp_ns(),
+            layout,
+            depth_m: msg.depth_cells(),
+            sigma_m: msg.sigma_cells(),
+            signal_pixels: msg.signal_pixels,
+        };
         self.latest.retain(|m| m.subrange != map.subrange);
         self.latest.push(map);
         self.latest.sort_by_key(|m| m.subrange);
         Ok(())
     }
 
-    /// The latest maps held.
-    pub fn maps(&self) -> &[DepthMap] {
-        &self.latest
+    /// Sub-ranges held, ascending.
+    pub fn subranges(&self) -> Vec<u8> {
+        self.latest.iter().map(|m| m.subrange).collect()
+    }
+
+    /// Which sub-ranges the held maps occupy (`bins` depth bins over [0, max_depth_m)).
+    pub fn coverage(&self, bins: usize, max_depth_m: f32) -> crate::Coverage {
+        crate::coverage::coverage_from_maps(&self.latest, bins, max_depth_m)
     }
 
     /// Fuse the fresh maps (None when nothing is held).
     pub fn fuse(&self) -> Option<FusedDepth> {
         let newest = self.latest.iter().map(|m| m.stamp_ns).max()?;
-        let fresh: Vec<&DepthMap> =
+        let fresh: Vec<&HeldMap> =
             self.latest.iter().filter(|m| newest.saturating_sub(m.stamp_ns) <= self.cfg.max_age_ns).collect();
-        let layout = fresh.first()?.layout();
+        let layout = fresh.first()?.layout;
         Some(fuse_maps(&fresh, layout, newest, self.cfg.agreement_sigma))
     }
 }
 
 /// Fusion of `maps` (all of `layout`), cell by cell.
-pub fn fuse_maps(maps: &[&DepthMap], layout: CellLayout, stamp_ns: u64, k: f64) -> FusedDepth {
+pub(crate) fn fuse_maps(maps: &[&HeldMap], layout: CellLayout, stamp_ns: u64, k: f64) -> FusedDepth {
     let n = layout.cells();
     let mut depth = vec![f32::NAN; n];
     let mut sigma = vec![f32::NAN; n];
@@ -330,24 +353,20 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
 
-    fn map(s: u8, t: u64, z: &[f32], sg: &[f32]) -> DepthMap {
-        DepthMap {
-            subrange: s,
-            stamp_ns: t,
-            width: z.len(),
-            height: 1,
-            stride_px: 1,
-            depth_m: z.to_vec(),
-            sigma_m: sg.to_vec(),
-        }
+    fn msg(s: u8, t: u64, (w, h, stride): (u32, u32, u16), z: &[f32], sg: &[f32]) -> SubrangeDepth {
+        SubrangeDepth::from_cells(Header::new(t, "f"), s, (w, h, stride), z, sg)
+    }
+
+    fn map(s: u8, t: u64, z: &[f32], sg: &[f32]) -> SubrangeDepth {
+        msg(s, t, (z.len() as u32, 1, 1), z, sg)
     }
 
     #[test]
     fn fuses_agreeing_and_rejects_disagreeing() {
         let mut m = Merger::new(MergerConfig::default());
         let nan = f32::NAN;
-        m.push(map(0, 100, &[1.0, 1.0, nan, 0.5], &[0.01, 0.01, nan, 0.01])).unwrap();
-        m.push(map(1, 110, &[1.01, 1.5, 2.0, nan], &[0.02, 0.02, 0.05, nan])).unwrap();
+        m.push(&map(0, 100, &[1.0, 1.0, nan, 0.5], &[0.01, 0.01, nan, 0.01])).unwrap();
+        m.push(&map(1, 110, &[1.01, 1.5, 2.0, nan], &[0.02, 0.02, 0.05, nan])).unwrap();
         let f = m.fuse().unwrap();
         // pixel 0: inverse-variance mean of 1.0 (σ .01) and 1.01 (σ .02): (1/1e-4 + 1.01/4e-4)/(1/1e-4+1/4e-4)
         let expect = (1.0 / 1e-4 + 1.01 / 4e-4) / (1.0 / 1e-4 + 1.0 / 4e-4);
@@ -362,28 +381,24 @@ mod tests {
     #[test]
     fn stale_maps_are_ignored() {
         let mut m = Merger::new(MergerConfig { max_age_ns: 50, ..Default::default() });
-        m.push(map(0, 0, &[1.0], &[0.01])).unwrap();
-        m.push(map(1, 100, &[3.0], &[0.1])).unwrap();
+        m.push(&map(0, 0, &[1.0], &[0.01])).unwrap();
+        m.push(&map(1, 100, &[3.0], &[0.1])).unwrap();
         let f = m.fuse().unwrap();
         assert_eq!(f.depth_m[0], 3.0);
         assert_eq!(f.used_subranges, vec![1]);
     }
 
     #[test]
-    fn size_mismatch_is_an_error() {
+    fn size_mismatch_and_bad_messages_are_errors() {
         let mut m = Merger::new(MergerConfig::default());
-        m.push(map(0, 0, &[1.0, 2.0], &[0.1, 0.1])).unwrap();
-        assert!(matches!(m.push(map(1, 0, &[1.0], &[0.1])), Err(MergeError::SizeMismatch { .. })));
-        let bad = DepthMap {
-            subrange: 2,
-            stamp_ns: 0,
-            width: 2,
-            height: 1,
-            stride_px: 1,
-            depth_m: vec![1.0],
-            sigma_m: vec![0.1],
-        };
-        assert!(matches!(m.push(bad), Err(MergeError::BadBuffer { .. })));
+        m.push(&map(0, 0, &[1.0, 2.0], &[0.1, 0.1])).unwrap();
+        assert!(matches!(m.push(&map(1, 0, &[1.0], &[0.1])), Err(MergeError::SizeMismatch { .. })));
+        // two pixels declared, one cell sent
+        let bad = msg(2, 0, (2, 1, 1), &[1.0], &[0.1]);
+        assert!(matches!(m.push(&bad), Err(MergeError::BadMessage { subrange: 2, .. })));
+        let zero_cell = SubrangeDepth { cell_px: 0, ..map(2, 0, &[1.0, 2.0], &[0.1, 0.1]) };
+        assert!(matches!(m.push(&zero_cell), Err(MergeError::BadMessage { .. })));
+        assert_eq!(m.subranges(), vec![0], "a refused message leaves what is held untouched");
     }
 
     #[test]
@@ -398,18 +413,9 @@ mod tests {
         let img = coax_msgs::image::float32(Header::new(0, "f"), 5, 3, &l.expand(&cells));
         assert_eq!(bytes, img.data, "byte expansion is the float32 image of the expansion");
         let mut m = Merger::new(MergerConfig::default());
-        let cell = |s| DepthMap {
-            subrange: s,
-            stamp_ns: 0,
-            width: 5,
-            height: 3,
-            stride_px: 2,
-            depth_m: vec![1.0; 6],
-            sigma_m: vec![0.01; 6],
-        };
-        m.push(cell(0)).unwrap();
+        m.push(&msg(0, 0, (5, 3, 2), &[1.0; 6], &[0.01; 6])).unwrap();
         assert_eq!(m.fuse().unwrap().valid_pixels, 15, "valid counts pixels, not cells");
-        let per_pixel = DepthMap { stride_px: 1, depth_m: vec![1.0; 15], sigma_m: vec![0.01; 15], ..cell(1) };
-        assert!(matches!(m.push(per_pixel), Err(MergeError::SizeMismatch { .. })));
+        let per_pixel = msg(1, 0, (5, 3, 1), &[1.0; 15], &[0.01; 15]);
+        assert!(matches!(m.push(&per_pixel), Err(MergeError::SizeMismatch { .. })));
     }
 }

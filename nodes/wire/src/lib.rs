@@ -7,6 +7,8 @@
 //! - [`qos`]: QoS profiles and their compact token form.
 //! - [`args`]: [`CommonArgs`], the command-line arguments every binary flattens in.
 //! - [`node`]: [`Node`], [`Publisher`], [`Subscriber`], and raw variants for bags.
+//! - [`process`]: logging, runtime and exit status of node binaries.
+//! - [`signals`]: [`StopSignals`], SIGINT/SIGTERM for a clean stop.
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), coax_wire::WireError> {
@@ -31,7 +33,9 @@ pub mod gate;
 pub mod liveliness;
 pub mod names;
 pub mod node;
+pub mod process;
 pub mod qos;
+pub mod signals;
 
 pub use args::CommonArgs;
 pub use attachment::{Attachment, AttachmentError};
@@ -42,3 +46,4 @@ pub use node::{
     Node, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber, system_time_ns,
 };
 pub use qos::{Durability, History, Liveliness, Qos, Reliability};
+pub use signals::StopSignals;

@@ -69,6 +69,7 @@ async fn wait_tokens(node: &Node, expected: &[&str]) {
 fn lens_command(i: u32) -> LensCommand {
     LensCommand {
         header: Header::new(1_700_000_000_000_000_000 + u64::from(i), "coax_link"),
+        action: LensCommand::ACTION_HOLD_SUBRANGE,
         subrange: i as u8,
         power_dpt: 0.25 * f64::from(i),
     }

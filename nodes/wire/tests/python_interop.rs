@@ -320,8 +320,10 @@ async fn coax_subscriber_receives_python_lens_command() {
             topics::FRAME_LINK.into(),
             "--stamp-ns".into(),
             STAMP_NS.to_string(),
+            "--action".into(),
+            LensCommand::ACTION_SET_POWER.to_string(),
             "--subrange".into(),
-            LensCommand::EXPLICIT_POWER.to_string(),
+            "0".into(),
             "--power-dpt".into(),
             "1.25".into(),
             "--count".into(),
@@ -335,7 +337,8 @@ async fn coax_subscriber_receives_python_lens_command() {
         let stamp_ns = STAMP_NS + seq;
         let want = LensCommand {
             header: Header::new(stamp_ns as u64, topics::FRAME_LINK),
-            subrange: LensCommand::EXPLICIT_POWER,
+            action: LensCommand::ACTION_SET_POWER,
+            subrange: 0,
             power_dpt: 1.25 * seq as f64,
         };
         assert_eq!(got.msg, want);

@@ -2,8 +2,9 @@
 //! built from simulated flat-target captures through the public calibration API.
 #![allow(dead_code, clippy::unwrap_used, clippy::needless_range_loop)]
 
-use coax_depth::{Calibration, CalibrationBuilder, CalibrationConfig};
+use coax_depth_estimator::{Calibration, CalibrationBuilder, CalibrationConfig};
 use coax_msgs::coax_msgs::RawFrame;
+use coax_msgs::coax_msgs::SubrangeDepth;
 use coax_msgs::image::mono16;
 use coax_msgs::std_msgs::Header;
 use coax_sim::{RenderedFrame, Scene, SensorConfig, Simulator};
@@ -52,7 +53,7 @@ pub fn calibrate(
     sensor: &SensorConfig,
     cfg: CalibrationConfig,
     seed: u64,
-) -> Result<Calibration, coax_depth::DepthError> {
+) -> Result<Calibration, coax_depth_estimator::DepthError> {
     calibrate_with(sensor, cfg, seed, CAL_DISTANCES)
 }
 
@@ -62,7 +63,7 @@ pub fn calibrate_with(
     cfg: CalibrationConfig,
     seed: u64,
     distances: usize,
-) -> Result<Calibration, coax_depth::DepthError> {
+) -> Result<Calibration, coax_depth_estimator::DepthError> {
     let plan = coax_sim::calibration_plan(
         sensor,
         distances,
@@ -154,16 +155,42 @@ pub struct ErrorStats {
     pub count: usize,
 }
 
-/// The merger's view of an estimator result (cell resolution).
-pub fn depth_map(r: coax_depth::SubrangeResult) -> coax_merge::DepthMap {
-    coax_merge::DepthMap {
-        subrange: r.subrange,
-        stamp_ns: 0,
-        width: r.width,
-        height: r.height,
-        stride_px: r.stride_px,
-        depth_m: r.depth_m,
-        sigma_m: r.sigma_m,
+/// An estimate as the merger takes it, stamped 0: the tests render sub-ranges seconds apart in
+/// simulation time, and a bench of still frames has nothing stale in it.
+pub fn for_merger(mut r: SubrangeDepth) -> SubrangeDepth {
+    r.header.stamp = Default::default();
+    r
+}
+
+/// The cells of an estimate, decoded once.
+#[derive(Debug, Clone)]
+pub struct Cells {
+    pub depth_m: Vec<f32>,
+    pub sigma_m: Vec<f32>,
+    pub stride_px: usize,
+    pub width: usize,
+    pub height: usize,
+    pub valid_pixels: u32,
+    pub signal_pixels: u32,
+}
+
+pub fn cells(r: &SubrangeDepth) -> Cells {
+    Cells {
+        depth_m: r.depth_cells(),
+        sigma_m: r.sigma_cells(),
+        stride_px: usize::from(r.cell_px),
+        width: r.image_width as usize,
+        height: r.image_height as usize,
+        valid_pixels: r.valid_pixels,
+        signal_pixels: r.signal_pixels,
+    }
+}
+
+impl Cells {
+    /// Cells expanded to NIR resolution.
+    pub fn expand(&self, values: &[f32]) -> Vec<f32> {
+        coax_subrange_merger::CellLayout { width: self.width, height: self.height, stride_px: self.stride_px }
+            .expand(values)
     }
 }
 

@@ -8,8 +8,8 @@
 
 use std::sync::Arc;
 
-use crate::BagError;
-use crate::reader::{BagReader, ChannelInfo, MessageFilter, Messages, Payload};
+use coax_bag::BagError;
+use coax_bag::{BagReader, ChannelInfo, MessageFilter, Messages, Payload};
 
 /// Play options, in the CLI's units.
 #[derive(Debug, Clone)]

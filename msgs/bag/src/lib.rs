@@ -1,15 +1,14 @@
 //! Coax bags: MCAP files with the `ros2` profile that rosbag2, Foxglove and the Python
-//! `mcap`/`rosbags` readers open (DESIGN.md §4, issue 2 "Bags").
+//! `mcap`/`rosbags` readers open (DESIGN.md §4).
 //!
 //! - [`BagWriter`] writes ros2-profile MCAP with `ros2msg` schemas, `cdr` channels,
 //!   `offered_qos_profiles`/`topic_type_hash` metadata and zstd (or uncompressed) chunks that
 //!   are closed by size and by age, so a killed recording keeps its complete chunks.
 //! - [`BagReader`] reads via the summary, or scans linearly and recovers complete chunks
 //!   ([`OpenMode::Recover`]); damage is a [`BagError`] naming the byte offset.
-//! - [`Recorder`] and [`player::plan`] are the transport-free engines behind
-//!   `coax bag record|play`; the CLI adds zenoh and the clock.
 //!
-//! No zenoh here: the crate works on payload bytes and channel descriptions.
+//! No zenoh here: the crate works on payload bytes and channel descriptions. The recorder and
+//! player that sit on the bus are nodes (`nodes/bag_recorder`, `nodes/bag_player`).
 //!
 //! ```
 //! use coax_bag::{BagReader, BagWriter, ChannelSpec, MessageFilter, QosProfile, WriterOptions};
@@ -31,18 +30,14 @@
 
 mod error;
 pub mod format;
-pub mod player;
 pub mod qos;
 pub mod reader;
-pub mod recorder;
 pub mod writer;
 
 pub use error::BagError;
-pub use player::{PlayEvent, PlayOptions, PlayPlan, plan};
 pub use qos::{Durability, History, Liveliness, QosProfile, Reliability, offered_qos_profiles_yaml};
 pub use reader::{
     BagInfo, BagMessage, BagReader, ChannelInfo, IndexSource, MessageFilter, Messages, OpenMode, Payload,
     ReadOptions, RecoveryReport, ScanIssue, TopicInfo,
 };
-pub use recorder::{Recorder, Sample, TopicCounters};
 pub use writer::{BagWriter, ChannelId, ChannelSpec, Compression, WriteStats, WriterOptions};

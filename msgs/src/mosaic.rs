@@ -1,11 +1,31 @@
 //! The 2×2 RGB-NIR mosaic of contract v1: checking a raw frame and splitting it into planes.
+//! The estimator reads the NIR samples through it and the camera grabber the RGB ones: the one
+//! place the layout and the RGB conversion are defined.
 //!
 //! Layout "RGBN": R at (row 0, col 0), G at (0, 1), B at (1, 0), NIR at (1, 1) of every 2×2 cell,
 //! so NIR pixel (u, v) is the cell at raw columns 2u..2u+1, rows 2v..2v+1, and the RGB of that
 //! cell is co-registered with it (no parallax, no registration step).
 
-use crate::error::DepthError;
-use coax_msgs::coax_msgs::RawFrame;
+use crate::coax::RawFrame;
+
+/// A raw frame or mosaic text that breaks capture contract v1.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MosaicError {
+    /// The mosaic layout text is not a permutation of R, G, B, N.
+    #[error("mosaic {mosaic:?} is not a 2x2 layout of R, G, B and N (e.g. \"RGBN\")")]
+    BadLayout {
+        /// the mosaic text
+        mosaic: String,
+    },
+    /// The frame's image breaks the contract.
+    #[error("raw frame {sequence}: {reason}")]
+    BadImage {
+        /// camera sequence number
+        sequence: u64,
+        /// what is wrong
+        reason: String,
+    },
+}
 
 /// Where each channel sits in the 2×2 cell, as (row, col) offsets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,8 +42,8 @@ pub struct MosaicLayout {
 
 impl MosaicLayout {
     /// Parse a row-major 4-letter layout such as "RGBN".
-    pub fn parse(text: &str) -> Result<Self, DepthError> {
-        let bad = || DepthError::BadMosaic { mosaic: text.to_owned() };
+    pub fn parse(text: &str) -> Result<Self, MosaicError> {
+        let bad = || MosaicError::BadLayout { mosaic: text.to_owned() };
         let chars: Vec<char> = text.chars().collect();
         if chars.len() != 4 {
             return Err(bad());
@@ -57,26 +77,26 @@ pub struct RawMosaic<'a> {
 
 impl<'a> RawMosaic<'a> {
     /// Validate a RawFrame's image (encoding, size, step, even dimensions, bit depth, mosaic).
-    pub fn from_raw_frame(frame: &'a RawFrame) -> Result<Self, DepthError> {
+    pub fn from_raw_frame(frame: &'a RawFrame) -> Result<Self, MosaicError> {
         let img = &frame.image;
         if img.encoding != "mono16" {
-            return Err(DepthError::BadImage {
+            return Err(MosaicError::BadImage {
                 sequence: frame.sequence,
                 reason: format!("encoding is {:?}, contract v1 requires \"mono16\"", img.encoding),
             });
         }
         let layout = MosaicLayout::parse(&frame.mosaic)?;
         if !(1..=16).contains(&frame.bit_depth) {
-            return Err(DepthError::BadImage {
+            return Err(MosaicError::BadImage {
                 sequence: frame.sequence,
                 reason: format!("bit_depth {} is outside 1..=16", frame.bit_depth),
             });
         }
-        coax_msgs::image::check_mono16(img)
-            .map_err(|e| DepthError::BadImage { sequence: frame.sequence, reason: e.to_string() })?;
+        crate::image::check_mono16(img)
+            .map_err(|e| MosaicError::BadImage { sequence: frame.sequence, reason: e.to_string() })?;
         let (width, height) = (img.width as usize, img.height as usize);
         if width % 2 != 0 || height % 2 != 0 || width == 0 || height == 0 {
-            return Err(DepthError::BadImage {
+            return Err(MosaicError::BadImage {
                 sequence: frame.sequence,
                 reason: format!("mosaic image {width}x{height} must have even, non-zero dimensions"),
             });
@@ -160,13 +180,13 @@ impl<'a> RawMosaic<'a> {
         }
     }
 
-    /// Interleaved 8-bit RGB of every cell (`nir_width × nir_height × 3`), scaled from `bit_depth`.
-    pub fn rgb8(&self) -> Vec<u8> {
+    /// Interleaved 8-bit RGB of every cell (`nir_width × nir_height × 3`) under `scale`: linear,
+    /// black level subtracted, each channel's white level mapped to 255.
+    pub fn rgb8(&self, scale: &ColorScale) -> Vec<u8> {
         let w = self.nir_width();
-        let shift = i32::from(self.bit_depth) - 8;
-        let to8 = |s: u16| -> u8 {
-            if shift >= 0 { (s >> shift).min(255) as u8 } else { (s << (-shift)).min(255) as u8 }
-        };
+        let gain = scale.white_dn.map(|white| if white > 0.0 { 255.0 / white } else { 0.0 });
+        let black = scale.black_level_dn;
+        let to8 = |s: u16, c: usize| ((f64::from(s) - black).max(0.0) * gain[c]).min(255.0) as u8;
         let mut out = vec![0u8; w * self.nir_height() * 3];
         let (mut r, mut g, mut b) = (vec![0u16; w], vec![0u16; w], vec![0u16; w]);
         for (v, out_row) in out.chunks_exact_mut(3 * w).enumerate() {
@@ -174,10 +194,39 @@ impl<'a> RawMosaic<'a> {
             self.channel_span_into(self.layout.g, v, 0, &mut g);
             self.channel_span_into(self.layout.b, v, 0, &mut b);
             for (u, px) in out_row.chunks_exact_mut(3).enumerate() {
-                px.copy_from_slice(&[to8(r[u]), to8(g[u]), to8(b[u])]);
+                px.copy_from_slice(&[to8(r[u], 0), to8(g[u], 1), to8(b[u], 2)]);
             }
         }
         out
+    }
+
+    /// The `rgb8` image of this frame under `scale` (NIR resolution, co-registered with depth).
+    pub fn color_image(
+        &self,
+        header: crate::std_msgs::Header,
+        scale: &ColorScale,
+    ) -> crate::sensor_msgs::Image {
+        let (w, h) = (self.nir_width() as u32, self.nir_height() as u32);
+        crate::image::rgb8(header, w, h, self.rgb8(scale))
+    }
+}
+
+/// How raw R, G, B samples become 8-bit colour: the black level and, per channel, the level
+/// (above black) that maps to 255. A fixed scale rather than a per-frame one keeps colours
+/// comparable across frames and sub-ranges; per-channel white levels are the white balance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColorScale {
+    /// black level, DN
+    pub black_level_dn: f64,
+    /// R, G, B level above black that maps to 255, DN
+    pub white_dn: [f64; 3],
+}
+
+impl ColorScale {
+    /// The whole sample range of `bit_depth` bits, no black level, no white balance.
+    pub fn full_range(bit_depth: u8) -> Self {
+        let max = f64::from((1u32 << bit_depth.clamp(1, 16)) - 1);
+        Self { black_level_dn: 0.0, white_dn: [max; 3] }
     }
 }
 
@@ -185,8 +234,8 @@ impl<'a> RawMosaic<'a> {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use coax_msgs::image::mono16;
-    use coax_msgs::std_msgs::Header;
+    use crate::image::mono16;
+    use crate::ros::std_msgs::Header;
 
     /// Raw sample at raw (row, col): its position in the cell in the thousands, its cell in the
     /// units, and above the 12-bit maximum for one cell of each channel.
@@ -224,15 +273,15 @@ mod tests {
                 raw.nir_span_into(v, 2, &mut span);
                 assert_eq!(span, (2..5).map(|u| expect(u, v)).collect::<Vec<_>>(), "{mosaic} span {v}");
             }
-            // (rgb8 scales 12 bits to 8 by a shift of 4)
-            let rgb = raw.rgb8();
+            // black 100 DN, white 1024/2048/3072 DN above it: 255 · (s − 100) / white, floored
+            // (whites whose 255/white is exact in binary, so the float path floors as integers do)
+            let scale = ColorScale { black_level_dn: 100.0, white_dn: [1024.0, 2048.0, 4096.0] };
+            let rgb = raw.rgb8(&scale);
             for (c, pos) in [raw.layout.r, raw.layout.g, raw.layout.b].into_iter().enumerate() {
                 let got = rgb[3 * (w / 2 + 2) + c]; // NIR cell (2, 1)
-                assert_eq!(
-                    u16::from(got),
-                    sample(2 + pos.0, 4 + pos.1).min(4095) >> 4,
-                    "{mosaic} channel {c}"
-                );
+                let s = u32::from(sample(2 + pos.0, 4 + pos.1).min(4095));
+                let want = (255 * s.saturating_sub(100) / (1024 << c)).min(255);
+                assert_eq!(u32::from(got), want, "{mosaic} channel {c}");
             }
         }
     }

@@ -11,9 +11,9 @@ use std::collections::HashMap;
 
 use std::io::{Seek, Write};
 
-use crate::BagError;
-use crate::qos::QosProfile;
-use crate::writer::{BagWriter, ChannelId, ChannelSpec, WriteStats};
+use coax_bag::BagError;
+use coax_bag::QosProfile;
+use coax_bag::{BagWriter, ChannelId, ChannelSpec, WriteStats};
 
 /// One received sample, borrowed from the transport's buffers.
 #[derive(Debug, Clone, Copy)]

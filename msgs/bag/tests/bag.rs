@@ -8,8 +8,11 @@ use std::path::Path;
 
 use coax_bag::{
     BagError, BagReader, BagWriter, ChannelSpec, Compression, IndexSource, MessageFilter, OpenMode,
-    PlayOptions, QosProfile, ReadOptions, Recorder, Sample, WriterOptions, offered_qos_profiles_yaml, plan,
+    QosProfile, ReadOptions, WriterOptions, offered_qos_profiles_yaml,
 };
+// The engines of the recorder and player nodes, tested here on the bags this file writes.
+use coax_bag_player::{PlayOptions, plan};
+use coax_bag_recorder::{Recorder, Sample};
 use coax_msgs::sensor_msgs::{Image, PointCloud2, PointField};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::{RosMessage, encode};

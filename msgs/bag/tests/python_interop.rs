@@ -12,10 +12,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use coax_bag::{
-    BagReader, BagWriter, ChannelSpec, Compression, MessageFilter, PlayOptions, QosProfile, WriterOptions,
-    plan,
-};
+use coax_bag::{BagReader, BagWriter, ChannelSpec, Compression, MessageFilter, QosProfile, WriterOptions};
+use coax_bag_player::{PlayOptions, plan};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::sensor_msgs::{Image, PointCloud2, PointField};
 use coax_msgs::std_msgs::Header;

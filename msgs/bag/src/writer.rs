@@ -160,6 +160,19 @@ impl<W: Write + Seek> BagWriter<W> {
         })
     }
 
+    /// Register the channel of a Coax message type on `topic` (its ros2msg schema, RIHS01 hash
+    /// and the default QoS).
+    pub fn add_typed<M: coax_msgs::RosMessage>(&mut self, topic: &str) -> Result<ChannelId, BagError> {
+        let ti = M::type_info();
+        self.add_channel(&ChannelSpec {
+            topic: topic.to_owned(),
+            type_name: ti.ros_name.to_owned(),
+            schema_text: ti.schema_text.clone(),
+            type_hash: Some(ti.type_hash.clone()),
+            qos: vec![crate::qos::QosProfile::default()],
+        })
+    }
+
     /// Adds a schema (deduplicated by content) and a channel for `spec`.
     pub fn add_channel(&mut self, spec: &ChannelSpec) -> Result<ChannelId, BagError> {
         let schema_id =

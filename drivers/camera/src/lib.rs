@@ -1,0 +1,84 @@
+//! Coax cameras: the [`Camera`] trait the camera_grabber node captures through, and its sources
+//! here — the simulated RGB-NIR camera ([`SimCamera`], `drivers/sim` rendered as contract-v1
+//! RawFrames) and the bag source ([`BagSource`], RawFrames from an MCAP file) — plus the
+//! contract-v1 bag writer `coax sim` records with ([`ContractBagWriter`]).
+//!
+//! A camera is asked for one exposure at a time, with the lens and projector state the grabber
+//! received for it; it answers with the RawFrame, or `None` when a finite source has ended.
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+pub mod bag_source;
+pub mod contract_bag;
+mod error;
+pub mod frames;
+pub mod sim_camera;
+
+pub use bag_source::BagSource;
+pub use contract_bag::{BagSummary, ContractBagWriter};
+pub use error::CameraError;
+pub use sim_camera::SimCamera;
+
+use coax_msgs::coax_msgs::RawFrame;
+use coax_msgs::mosaic::ColorScale;
+
+/// The state one exposure is taken under, as the grabber knows it (from the lens and projector
+/// nodes): what the RawFrame will be stamped with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Exposure {
+    /// camera frame counter
+    pub sequence: u64,
+    /// mid-exposure stamp, ns
+    pub stamp_ns: u64,
+    /// sensor time of mid-exposure, seconds since the run started (the simulator's clock)
+    pub time_s: f64,
+    /// sub-range index
+    pub subrange: u8,
+    /// tunable-lens power during the exposure as the lens reported it, diopters
+    pub lens_power_dpt: f64,
+    /// whether the lens reported itself settled
+    pub lens_settled: bool,
+    /// projected pattern (65535 = dark)
+    pub pattern_id: u16,
+    /// phase-shift step
+    pub pattern_shift: u8,
+}
+
+/// A source of RawFrames.
+pub trait Camera: Send {
+    /// Take one exposure. `Ok(None)`: a finite source (a bag) has ended.
+    fn capture(&mut self, exposure: &Exposure) -> Result<Option<RawFrame>, CameraError>;
+    /// How this camera's R, G, B samples of `frame` become viewable colour.
+    fn color_scale(&self, frame: &RawFrame) -> ColorScale {
+        ColorScale::full_range(frame.bit_depth)
+    }
+    /// Pinhole model of the NIR/RGB grid: (fx, fy, cx, cy) in pixels, contract v1 convention
+    /// (pixel centres at u + 0.5), and the NIR size; `None` when the camera does not know it.
+    fn intrinsics(&self) -> Option<Intrinsics>;
+    /// What the camera is, for diagnostics ("sim", a bag path, a serial number).
+    fn hardware_id(&self) -> String;
+}
+
+/// Pinhole intrinsics of the NIR/RGB grid (contract v1 convention: pixel centres at u + 0.5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// focal lengths, pixels
+    pub focal_px: (f64, f64),
+    /// principal point, pixels
+    pub principal_px: (f64, f64),
+    /// NIR grid size, pixels
+    pub size_px: (u32, u32),
+}
+
+impl Intrinsics {
+    /// As a ROS CameraInfo.
+    pub fn camera_info(&self, header: coax_msgs::std_msgs::Header) -> coax_msgs::sensor_msgs::CameraInfo {
+        coax_msgs::image::pinhole_camera_info(
+            header,
+            self.size_px.0,
+            self.size_px.1,
+            self.focal_px,
+            self.principal_px,
+        )
+    }
+}

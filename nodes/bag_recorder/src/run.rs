@@ -1,0 +1,359 @@
+//! The bag_recorder node's main, as a library function so the `bag_recorder` binary and
+//! `coax bag record` run the same code: it subscribes raw (`<domain>/coax/**` and
+//! `<domain>/diagnostics/**`, or the given topics with any type) and hands every sample to the
+//! [`Recorder`](crate::Recorder) engine on a writer thread of its own, so a slow disk never
+//! blocks zenoh's receive path; a full queue shows up as counted drops.
+//!
+//! - The received wire bytes are written as they are: payload with its CDR encapsulation header,
+//!   log time = receive time, publish time = the attachment's source timestamp, sequence = the
+//!   attachment's sequence. Schemas come from [`coax_msgs::types::schema_for`]; samples of types
+//!   Coax does not know (or whose hash differs from the known one) are counted and skipped, since
+//!   a bag whose schema does not describe its payloads is unreadable for every other tool.
+//! - Chunk compression: one setting for the whole bag, `none` by default, because zstd cannot
+//!   keep up with 4.5 MB raw frames at the camera rate (uncompressed ~148 fps, zstd ≤ 63 fps on
+//!   the 2-core dev box). `--compression zstd` suits recordings without `/coax/camera/raw`.
+//! - A timer calls `Recorder::tick`, so a `kill -9` loses at most `--max-chunk-age-ms` of data:
+//!   every closed chunk is complete and `coax bag info --recover` / `play --recover` read it.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use coax_bag::{Compression, WriterOptions};
+use coax_msgs::types::schema_for;
+use coax_wire::{
+    CommonArgs, CountersHandle, History, Node, Qos, RawSample, Reliability, StopSignals, SubscriberCounters,
+    system_time_ns,
+};
+use tokio::sync::{mpsc, oneshot};
+
+use crate::{Recorder, Sample};
+
+/// Chunk compression of a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CompressionArg {
+    /// Uncompressed chunks: keeps up with raw camera frames.
+    None,
+    /// zstd chunks (see --zstd-level): smaller, but too slow for 4.5 MB raw frames at full rate.
+    Zstd,
+}
+
+/// `coax bag record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Output bag file (.mcap).
+    #[arg(short = 'o', long = "output", value_name = "FILE.mcap")]
+    pub output: PathBuf,
+    /// Topics to record [default: every /coax topic and /diagnostics].
+    #[arg(value_name = "TOPIC")]
+    pub topics: Vec<String>,
+    /// Chunk compression, one for the whole bag. `none` by default: zstd cannot keep up with
+    /// /coax/camera/raw (4.5 MB frames) at the camera rate.
+    #[arg(long, value_enum, default_value_t = CompressionArg::None)]
+    pub compression: CompressionArg,
+    /// zstd level with --compression zstd (negative = fast modes).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub zstd_level: i32,
+    /// Stop after this many seconds.
+    #[arg(long = "duration", value_name = "S")]
+    pub duration_s: Option<f64>,
+    /// Stop after recording this many messages.
+    #[arg(long, value_name = "N")]
+    pub max_messages: Option<u64>,
+    /// Close a chunk once its first message is this old, so a killed recording loses at most
+    /// this much.
+    #[arg(long, value_name = "MS", default_value_t = 1000)]
+    pub max_chunk_age_ms: u64,
+    /// Samples queued per subscription (and towards the writer) before the oldest are dropped.
+    #[arg(long, value_name = "N", default_value_t = 64)]
+    pub queue_depth: u32,
+    /// Overwrite the output file if it exists.
+    #[arg(long)]
+    pub force: bool,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// A positive duration from seconds, or an error naming the flag.
+pub fn seconds(name: &str, s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| format!("--{name} {s}: expected a positive number of seconds"))
+}
+
+enum WriterMsg {
+    Sample { sample: RawSample, recv_ns: u64 },
+    Tick { now_ns: u64 },
+}
+
+/// What the writer thread skipped, per topic.
+#[derive(Debug, Default)]
+struct Skipped {
+    unknown_type: BTreeMap<String, (String, u64)>,
+    hash_mismatch: BTreeMap<String, (String, u64)>,
+}
+
+struct WriterOutcome {
+    counters: HashMap<String, crate::TopicCounters>,
+    stats: coax_bag::WriteStats,
+    skipped: Skipped,
+}
+
+fn non_negative(ns: i64) -> u64 {
+    u64::try_from(ns).unwrap_or(0)
+}
+
+fn writer_loop(
+    mut recorder: Recorder<std::io::BufWriter<std::fs::File>>,
+    mut rx: mpsc::Receiver<WriterMsg>,
+    max_messages: Option<u64>,
+    done: oneshot::Sender<()>,
+) -> Result<WriterOutcome> {
+    let mut skipped = Skipped::default();
+    let mut written = 0u64;
+    let mut done = Some(done);
+    while let Some(msg) = rx.blocking_recv() {
+        match msg {
+            WriterMsg::Tick { now_ns } => {
+                recorder.tick(now_ns)?;
+            }
+            WriterMsg::Sample { sample, recv_ns } => {
+                let ty = &sample.key.topic_type;
+                let Some(info) = schema_for(&ty.ros_name) else {
+                    let e = skipped
+                        .unknown_type
+                        .entry(sample.key.topic.clone())
+                        .or_insert_with(|| (ty.ros_name.clone(), 0));
+                    if e.1 == 0 {
+                        tracing::warn!(
+                            topic = %sample.key.topic, type_name = %ty.ros_name,
+                            "type unknown to coax_msgs (no schema): not recording this topic"
+                        );
+                    }
+                    e.1 += 1;
+                    continue;
+                };
+                if info.type_hash != ty.type_hash {
+                    let e = skipped
+                        .hash_mismatch
+                        .entry(sample.key.topic.clone())
+                        .or_insert_with(|| (ty.type_hash.clone(), 0));
+                    if e.1 == 0 {
+                        tracing::warn!(
+                            topic = %sample.key.topic, type_name = %ty.ros_name,
+                            got = %ty.type_hash, known = %info.type_hash,
+                            "type hash differs from this build's definition: not recording \
+                             this topic (its schema would not describe the payload)"
+                        );
+                    }
+                    e.1 += 1;
+                    continue;
+                }
+                if max_messages.is_some_and(|n| written >= n) {
+                    continue;
+                }
+                recorder
+                    .record(&Sample {
+                        topic: &sample.key.topic,
+                        type_name: &ty.ros_name,
+                        type_hash: Some(&ty.type_hash),
+                        schema_text: &info.schema_text,
+                        payload: &sample.payload,
+                        recv_time_ns: recv_ns,
+                        source_time_ns: non_negative(sample.attachment.source_timestamp_ns),
+                        sequence: sample.attachment.sequence_number,
+                    })
+                    .with_context(|| format!("cannot record a sample of {}", sample.key.topic))?;
+                written += 1;
+                if max_messages.is_some_and(|n| written >= n)
+                    && let Some(d) = done.take()
+                {
+                    // the receiver may already be gone if a signal arrived at the same time
+                    let _ = d.send(());
+                }
+            }
+        }
+    }
+    let stats = recorder.write_stats().clone();
+    let (_, counters) = recorder.finish().context("cannot finish the bag")?;
+    Ok(WriterOutcome { counters, stats, skipped })
+}
+
+/// Key expressions to subscribe to: the topic with any type, or the defaults.
+fn record_keys(node: &Node, topics: &[String]) -> Result<Vec<String>> {
+    let domain = node.domain_id();
+    if topics.is_empty() {
+        return Ok(vec![format!("{domain}/coax/**"), format!("{domain}/diagnostics/**")]);
+    }
+    let mut keys = BTreeSet::new();
+    for t in topics {
+        let fqn = node.resolve_topic(t)?;
+        keys.insert(format!("{domain}/{}/*/*", fqn.trim_start_matches('/')));
+    }
+    Ok(keys.into_iter().collect())
+}
+
+/// Record until SIGINT/SIGTERM or a limit, then print the summary.
+pub async fn record(a: RecordArgs) -> Result<()> {
+    let max_chunk_age_ns = a
+        .max_chunk_age_ms
+        .checked_mul(1_000_000)
+        .filter(|&ns| ns > 0)
+        .context("--max-chunk-age-ms must be between 1 and 2^64/1e6")?;
+    let duration = a.duration_s.map(|s| seconds("duration", s)).transpose()?;
+    if a.max_messages == Some(0) {
+        bail!("--max-messages must be > 0");
+    }
+    if a.queue_depth == 0 {
+        bail!("--queue-depth must be > 0");
+    }
+    if a.output.exists() && !a.force {
+        bail!("{} exists; pass --force to overwrite it", a.output.display());
+    }
+    let mut signals = StopSignals::install().context("cannot handle SIGINT/SIGTERM")?;
+    let compression = match a.compression {
+        CompressionArg::None => Compression::None,
+        CompressionArg::Zstd => Compression::Zstd { level: a.zstd_level, threads: 2 },
+    };
+    // zenoh first: a bad endpoint or topic name must not leave an empty bag behind
+    let node = Node::open("bag_recorder", &a.common).await.context("cannot open the zenoh session")?;
+    let keys = record_keys(&node, &a.topics)?;
+    let writer = coax_bag::BagWriter::create(
+        &a.output,
+        WriterOptions { max_chunk_age_ns, compression, ..WriterOptions::default() },
+    )
+    .with_context(|| format!("cannot create {}", a.output.display()))?;
+    let recorder = Recorder::new(writer);
+    let qos = Qos {
+        reliability: Reliability::Reliable,
+        history: History::KeepLast(a.queue_depth),
+        ..Qos::default()
+    };
+
+    let (tx, rx) = mpsc::channel::<WriterMsg>(a.queue_depth as usize);
+    let (done_tx, mut done_rx) = oneshot::channel();
+    let max_messages = a.max_messages;
+    let writer_thread = std::thread::Builder::new()
+        .name("bag-writer".into())
+        .spawn(move || writer_loop(recorder, rx, max_messages, done_tx))
+        .context("cannot start the writer thread")?;
+
+    let mut tasks = Vec::new();
+    let mut drop_counters: Vec<(String, CountersHandle)> = Vec::new();
+    for key in &keys {
+        let mut sub =
+            node.raw_subscriber(key, qos).await.with_context(|| format!("cannot subscribe to {key}"))?;
+        drop_counters.push((key.clone(), sub.counters_handle()));
+        let tx = tx.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(sample) = sub.recv().await {
+                let recv_ns = non_negative(system_time_ns());
+                if tx.send(WriterMsg::Sample { sample, recv_ns }).await.is_err() {
+                    break;
+                }
+            }
+            // undeclare the MS tokens and the subscriber; errors do not matter on the way out
+            let _ = sub.close().await;
+        }));
+    }
+    let tick_every = Duration::from_nanos((max_chunk_age_ns / 4).max(10_000_000));
+    let tick_tx = tx.clone();
+    tasks.push(tokio::spawn(async move {
+        let mut interval = tokio::time::interval(tick_every);
+        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            interval.tick().await;
+            let now_ns = non_negative(system_time_ns());
+            if tick_tx.send(WriterMsg::Tick { now_ns }).await.is_err() {
+                break;
+            }
+        }
+    }));
+
+    eprintln!(
+        "coax bag record: recording to {} from {} (compression {}); SIGINT/SIGTERM stops",
+        a.output.display(),
+        keys.join(", "),
+        match a.compression {
+            CompressionArg::None => "none",
+            CompressionArg::Zstd => "zstd",
+        }
+    );
+    let started = Instant::now();
+    let stop_after = async {
+        match duration {
+            Some(d) => tokio::time::sleep(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    let reason = tokio::select! {
+        s = signals.recv() => s.to_string(),
+        _ = stop_after => "--duration reached".to_string(),
+        r = &mut done_rx => match r {
+            Ok(()) => "--max-messages reached".to_string(),
+            Err(_) => "the writer stopped".to_string(),
+        },
+    };
+    let elapsed = started.elapsed();
+    for t in &tasks {
+        t.abort();
+    }
+    for t in tasks {
+        // an aborted task returns a cancellation error: expected here
+        let _ = t.await;
+    }
+    drop(tx);
+    let outcome = tokio::task::spawn_blocking(move || writer_thread.join())
+        .await
+        .context("cannot join the writer thread")?
+        .map_err(|_| anyhow::anyhow!("the bag writer thread panicked"))?;
+    let drops: Vec<(String, SubscriberCounters)> =
+        drop_counters.into_iter().map(|(k, h)| (k, h.get())).collect();
+    if let Err(e) = node.close().await {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    let outcome = outcome?;
+    print_record_summary(&a, &reason, elapsed, &outcome, &drops);
+    Ok(())
+}
+
+fn print_record_summary(
+    a: &RecordArgs,
+    reason: &str,
+    elapsed: Duration,
+    o: &WriterOutcome,
+    drops: &[(String, SubscriberCounters)],
+) {
+    println!(
+        "recorded {} messages ({} payload bytes, {} chunks) to {} in {:.3} s; stopped by {reason}",
+        o.stats.message_count,
+        o.stats.payload_bytes,
+        o.stats.chunks_closed,
+        a.output.display(),
+        elapsed.as_secs_f64()
+    );
+    let topics: BTreeMap<_, _> = o.counters.iter().collect();
+    for (topic, c) in topics {
+        println!("  {topic}: {} messages, {} bytes", c.messages, c.payload_bytes);
+    }
+    for (key, c) in drops {
+        if c.dropped() > 0 {
+            println!(
+                "  dropped on {key}: {} queue full, {} without attachment, {} bad attachment, \
+                 {} bad key",
+                c.dropped_queue_full, c.dropped_no_attachment, c.dropped_bad_attachment, c.dropped_bad_key
+            );
+        }
+    }
+    for (topic, (ty, n)) in &o.skipped.unknown_type {
+        println!("  skipped {n} messages on {topic}: type {ty} unknown to coax_msgs");
+    }
+    for (topic, (hash, n)) in &o.skipped.hash_mismatch {
+        println!("  skipped {n} messages on {topic}: type hash {hash} differs from coax_msgs");
+    }
+    let dropped: u64 = drops.iter().map(|(_, c)| c.dropped()).sum();
+    println!("dropped {dropped} samples");
+}

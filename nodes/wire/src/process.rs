@@ -1,0 +1,33 @@
+//! What every node binary does around its logic: logging to stderr with one filter syntax, a
+//! tokio runtime, and the exit status (0 after a clean stop, 1 with the error printed).
+
+use std::process::ExitCode;
+
+/// Default log filter of Coax binaries (zenoh's own chatter at warn).
+pub const DEFAULT_LOG: &str = "info,zenoh=warn,zenoh_transport=warn";
+
+/// Log to stderr: `RUST_LOG` if set, else `filter` (tracing `EnvFilter` syntax).
+pub fn init_logging(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .or_else(|_| tracing_subscriber::EnvFilter::try_new(filter))
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // a second init (in-process launches, tests) keeps the first subscriber
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// A multi-threaded tokio runtime with `workers` threads (signals, timers and I/O enabled).
+pub fn runtime(workers: usize) -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(workers.max(1)).enable_all().build()
+}
+
+/// The exit status of a node's run: the error chain printed as `NAME: error: …` and 1, else 0.
+pub fn exit_code<E: std::fmt::Debug + std::fmt::Display>(name: &str, result: Result<(), E>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // `{:#}` prints anyhow's whole chain on one line; plain errors print as Display
+            eprintln!("{name}: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
