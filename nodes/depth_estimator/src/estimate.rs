@@ -13,8 +13,8 @@ use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
 use crate::rowfit::{
-    InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, contrast_measure, fit_row, inverse_index,
-    inverse_row_len, sd_q,
+    CellFit, InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, contrast_measure, fit_row,
+    inverse_index, inverse_row_len, sd_q,
 };
 use crate::window::{Grid, Precision, box_sums};
 use coax_msgs::coax_msgs::{RawFrame, SubrangeDepth};
@@ -156,43 +156,6 @@ impl EstimatorConfig {
             return bad("max_relative_sigma", self.max_relative_sigma.to_string(), "must be > 0");
         }
         Ok(())
-    }
-}
-
-/// Raw fit of one cell (before the curve): what calibration aggregates.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CellFit {
-    /// mean level (DC term), DN
-    pub dc: f64,
-    /// amplitude of the x grating, DN (signed)
-    pub a_x: f64,
-    /// amplitude of the y grating, DN (signed)
-    pub a_y: f64,
-    /// variance of a_x + a_y from the noise model, DN²
-    pub var_sum: f64,
-    /// variance of q from the noise model
-    pub var_q: f64,
-    /// residual variance / expected noise variance
-    pub residual_ratio: f64,
-    /// fraction of saturated samples
-    pub saturated: f64,
-    /// mean sample value, DN
-    pub mean: f64,
-    /// residual sum of squares per degree of freedom, DN²
-    pub residual_var: f64,
-    /// with the gradient terms in the fit: how much the fitted level changes from the window's
-    /// centre to its edges, relative to the level (0 without them)
-    pub level_variation: f64,
-}
-
-impl CellFit {
-    /// q = (A_x − A_y)/(A_x + A_y)
-    pub fn q(&self) -> f64 {
-        (self.a_x - self.a_y) / (self.a_x + self.a_y)
-    }
-    /// signal-to-noise of A_x + A_y
-    pub fn snr(&self) -> f64 {
-        (self.a_x + self.a_y) / self.var_sum.sqrt()
     }
 }
 

@@ -93,4 +93,5 @@ pub use calibrate::{CalibrationBuilder, CalibrationConfig, CalibrationReport, Cu
 pub use error::DepthError;
 pub use estimate::{Estimator, EstimatorConfig, FitBasis, RejectCounts};
 pub use node::{DepthEstimatorNode, EstimatorStats, EstimatorStep, Mode, SubrangeEstimate};
+pub use rowfit::CellFit;
 pub use window::Precision;
