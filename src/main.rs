@@ -2,6 +2,7 @@
 //! and hands over to a subcommand module; the work happens in the library crates.
 
 mod cmd;
+mod launch;
 mod pipeline;
 mod plot;
 mod products;
@@ -37,6 +38,12 @@ enum Command {
     /// The main job: the simulated sensor end to end on a scene (calibrate once, capture,
     /// estimate, merge, publish over zenoh, record, preview, report accuracy).
     Run(cmd::run::RunArgs),
+    /// Start the sensor's nodes from a launch file (default: the simulated sensor) with a live
+    /// status line; writes depth/RGB PNGs and the cloud as PLY at the end.
+    Launch(cmd::launch::LaunchArgs),
+    /// Run one node in this process (what `coax launch` starts for each node).
+    #[command(subcommand)]
+    Node(cmd::launch::NodeCommand),
     /// Sweep the estimator's knobs on simulated scenes: error against run time (Pareto front)
     /// and against the shot-noise bound; CSV + PNG.
     Bench(cmd::bench::BenchArgs),
@@ -52,6 +59,8 @@ fn main() -> ExitCode {
         Command::Depth(a) => cmd::depth::depth(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Bench(a) => cmd::bench::bench(a),
+        Command::Launch(a) => cmd::launch::launch(a),
+        Command::Node(c) => cmd::launch::node(c),
     };
     coax_wire::process::exit_code("coax", result)
 }

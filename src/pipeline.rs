@@ -8,7 +8,6 @@ use coax_camera_grabber::ColorPicker;
 use coax_depth_estimator::{DepthEstimatorNode, EstimatorStep};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::mosaic::ColorScale;
-use coax_msgs::sensor_msgs::Image;
 use coax_subrange_merger::{MergedCycle, MergerInput, SubrangeMergerNode, Wants};
 use std::time::{Duration, Instant};
 
@@ -17,8 +16,6 @@ use std::time::{Duration, Instant};
 pub struct CycleOutput {
     /// the merger's products
     pub merged: MergedCycle,
-    /// the RGB image the cloud was coloured from (the latest the grabber rule picked)
-    pub color: Option<Image>,
     /// frames that failed and were skipped, with the reason
     pub skipped: Vec<String>,
     /// estimator time spent on this cycle's frames
@@ -46,7 +43,6 @@ pub struct Pipeline {
     /// the subrange_merger logic
     pub merger: SubrangeMergerNode,
     color: ColorPicker,
-    latest_color: Option<Image>,
     wants: Wants,
     skipped: Vec<String>,
     estimate_time: Duration,
@@ -60,7 +56,6 @@ impl Pipeline {
             estimator,
             merger,
             color: ColorPicker::default(),
-            latest_color: None,
             wants,
             skipped: Vec::new(),
             estimate_time: Duration::ZERO,
@@ -73,10 +68,7 @@ impl Pipeline {
     pub fn push(&mut self, frame: RawFrame, scale: &ColorScale) -> Vec<CycleOutput> {
         let mut out = Vec::new();
         match self.color.color_image(&frame, scale) {
-            Ok(Some(img)) => {
-                self.latest_color = Some(img.clone());
-                self.merge(MergerInput::Color(img), &mut out);
-            }
+            Ok(Some(img)) => self.merge(MergerInput::Color(img), &mut out),
             Ok(None) => {}
             Err(e) => self.skipped.push(e.to_string()),
         }
@@ -119,7 +111,6 @@ impl Pipeline {
     fn cycle(&mut self, merged: MergedCycle) -> CycleOutput {
         CycleOutput {
             merged,
-            color: self.latest_color.clone(),
             skipped: std::mem::take(&mut self.skipped),
             estimate_time: std::mem::take(&mut self.estimate_time),
             frames_estimated: std::mem::take(&mut self.frames_estimated),

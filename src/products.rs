@@ -59,7 +59,7 @@ impl OutputBag {
             (self.ch.depth, m.depth.as_ref().map(coax_msgs::encode)),
             (self.ch.sigma, m.sigma.as_ref().map(coax_msgs::encode)),
             (self.ch.points, m.points.as_ref().map(coax_msgs::encode)),
-            (self.ch.color, c.color.as_ref().map(coax_msgs::encode)),
+            (self.ch.color, c.merged.color.as_ref().map(coax_msgs::encode)),
             (self.ch.info, Some(coax_msgs::encode(&info))),
         ];
         for (ch, p) in payloads {

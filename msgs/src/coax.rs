@@ -118,9 +118,9 @@ crate::ros_message! {
         pub pattern_shift: u8,
         /// number of phase-shift steps of this pattern
         pub shift_count: u8,
-        /// grating period along the ordinary-meridian direction, DMD pixels
+        /// grating period along the ordinary-meridian direction as the sensor sees it, NIR pixels
         pub period_o_px: f32,
-        /// grating period along the extraordinary-meridian direction, DMD pixels
+        /// grating period along the extraordinary-meridian direction as the sensor sees it, NIR pixels
         pub period_e_px: f32,
         /// illumination time per frame, microseconds
         pub exposure_us: f32,

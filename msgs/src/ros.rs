@@ -52,6 +52,18 @@ pub mod sensor_msgs {
     use super::std_msgs::Header;
 
     crate::ros_message! {
+        /// A compressed image (`format`: "png", "jpeg", or image_transport's "16UC1; compressedDepth png").
+        pub struct CompressedImage = "sensor_msgs/msg/CompressedImage", definition = "std_msgs/Header header\nstring format\nuint8[] data\n", {
+            /// stamp and optical frame
+            pub header: Header,
+            /// codec and pixel format
+            pub format: String,
+            /// the compressed bytes
+            pub data: Vec<u8>,
+        }
+    }
+
+    crate::ros_message! {
         /// An uncompressed image.
         pub struct Image = "sensor_msgs/msg/Image", definition = "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data\n", {
             /// stamp and optical frame
@@ -163,6 +175,72 @@ pub mod sensor_msgs {
             pub binning_y: u32,
             /// region of interest
             pub roi: RegionOfInterest,
+        }
+    }
+}
+
+/// `geometry_msgs/msg/*` (what a transform needs)
+pub mod geometry_msgs {
+    use super::std_msgs::Header;
+
+    crate::ros_message! {
+        /// A 3-vector.
+        pub struct Vector3 = "geometry_msgs/msg/Vector3", definition = "float64 x\nfloat64 y\nfloat64 z\n", {
+            /// x
+            pub x: f64,
+            /// y
+            pub y: f64,
+            /// z
+            pub z: f64,
+        }
+    }
+
+    crate::ros_message! {
+        /// A rotation as a unit quaternion.
+        pub struct Quaternion = "geometry_msgs/msg/Quaternion", definition = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n", {
+            /// x
+            pub x: f64,
+            /// y
+            pub y: f64,
+            /// z
+            pub z: f64,
+            /// w
+            pub w: f64,
+        }
+    }
+
+    crate::ros_message! {
+        /// A rigid transform: translation, then rotation.
+        pub struct Transform = "geometry_msgs/msg/Transform", definition = "Vector3 translation\nQuaternion rotation\n", {
+            /// metres
+            pub translation: Vector3,
+            /// unit quaternion
+            pub rotation: Quaternion,
+        }
+    }
+
+    crate::ros_message! {
+        /// The transform from `header.frame_id` to `child_frame_id`.
+        pub struct TransformStamped = "geometry_msgs/msg/TransformStamped", definition = "std_msgs/Header header\nstring child_frame_id\nTransform transform\n", {
+            /// stamp and parent frame
+            pub header: Header,
+            /// child frame
+            pub child_frame_id: String,
+            /// child pose in the parent frame
+            pub transform: Transform,
+        }
+    }
+}
+
+/// `tf2_msgs/msg/*`
+pub mod tf2_msgs {
+    use super::geometry_msgs::TransformStamped;
+
+    crate::ros_message! {
+        /// Transforms on `/tf` and `/tf_static`.
+        pub struct TFMessage = "tf2_msgs/msg/TFMessage", definition = "geometry_msgs/TransformStamped[] transforms\n", {
+            /// the transforms
+            pub transforms: Vec<TransformStamped>,
         }
     }
 }

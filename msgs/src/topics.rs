@@ -26,6 +26,8 @@ pub const DEPTH_SIGMA: &str = "/coax/depth/sigma";
 pub const POINTS: &str = "/coax/points";
 /// Sub-range schedule, `coax_msgs/msg/SubrangeSchedule`.
 pub const SCHEDULE: &str = "/coax/schedule";
+/// Static transforms (`coax_link` → `coax_optical_frame`), `tf2_msgs/msg/TFMessage`.
+pub const TF_STATIC: &str = "/tf_static";
 /// Diagnostics, `diagnostic_msgs/msg/DiagnosticArray`.
 pub const DIAGNOSTICS: &str = "/diagnostics";
 
@@ -49,5 +51,6 @@ pub const ALL: &[(&str, &str)] = &[
     (DEPTH_SIGMA, "sensor_msgs/msg/Image"),
     (POINTS, "sensor_msgs/msg/PointCloud2"),
     (SCHEDULE, "coax_msgs/msg/SubrangeSchedule"),
+    (TF_STATIC, "tf2_msgs/msg/TFMessage"),
     (DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray"),
 ];

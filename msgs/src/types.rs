@@ -356,8 +356,12 @@ pub fn schema_for(ros_name: &str) -> Option<&'static TypeInfo> {
     };
     use crate::ros::builtin_interfaces::Time;
     use crate::ros::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
-    use crate::ros::sensor_msgs::{CameraInfo, Image, PointCloud2, PointField, RegionOfInterest};
+    use crate::ros::geometry_msgs::{Quaternion, Transform, TransformStamped, Vector3};
+    use crate::ros::sensor_msgs::{
+        CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
+    };
     use crate::ros::std_msgs::Header;
+    use crate::ros::tf2_msgs::TFMessage;
     fn info<M: RosMessage>(ros_name: &str) -> Option<&'static TypeInfo> {
         (ros_name == M::ROS_NAME).then(M::type_info)
     }
@@ -378,4 +382,10 @@ pub fn schema_for(ros_name: &str) -> Option<&'static TypeInfo> {
         .or_else(|| info::<PatternState>(ros_name))
         .or_else(|| info::<SubrangeDepth>(ros_name))
         .or_else(|| info::<SubrangeSchedule>(ros_name))
+        .or_else(|| info::<CompressedImage>(ros_name))
+        .or_else(|| info::<Vector3>(ros_name))
+        .or_else(|| info::<Quaternion>(ros_name))
+        .or_else(|| info::<Transform>(ros_name))
+        .or_else(|| info::<TransformStamped>(ros_name))
+        .or_else(|| info::<TFMessage>(ros_name))
 }

@@ -6,8 +6,10 @@
 
 use coax_msgs::coax_msgs::*;
 use coax_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
-use coax_msgs::sensor_msgs::{CameraInfo, Image, PointCloud2, PointField, RegionOfInterest};
+use coax_msgs::geometry_msgs::{Quaternion, Transform, TransformStamped, Vector3};
+use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest};
 use coax_msgs::std_msgs::Header;
+use coax_msgs::tf2_msgs::TFMessage;
 use coax_msgs::{Octet, RosMessage, builtin_interfaces::Time, decode, encode};
 use std::collections::BTreeMap;
 
@@ -261,7 +263,30 @@ fn cdr_bytes_match_rosbags() {
         },
         &g,
     );
-    assert_eq!(g.len(), 18, "every golden vector is checked above");
+    check(
+        "tf_static",
+        TFMessage {
+            transforms: vec![TransformStamped {
+                header: header(25, 26, "coax_link"),
+                child_frame_id: "coax_optical_frame".into(),
+                transform: Transform {
+                    translation: Vector3 { x: 0.0, y: 0.0, z: 0.0 },
+                    rotation: Quaternion { x: -0.5, y: 0.5, z: -0.5, w: 0.5 },
+                },
+            }],
+        },
+        &g,
+    );
+    check(
+        "compressed_image",
+        CompressedImage {
+            header: header(27, 28, "coax_optical_frame"),
+            format: "png".into(),
+            data: vec![137, 80, 78, 71],
+        },
+        &g,
+    );
+    assert_eq!(g.len(), 20, "every golden vector is checked above");
 }
 
 /// REP-2011 hashes of the standard types as published (interop.md §2.1), independent of rosbags.
@@ -275,6 +300,7 @@ fn standard_type_hashes_match_published_values() {
         (PointField::type_info(), "5c6a4750728c2bcfbbf7037225b20b02d4429634732146b742dee1726637ef01"),
         (CameraInfo::type_info(), "b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275"),
         (RegionOfInterest::type_info(), "ad16bcba5f9131dcdba6fbded19f726f5440e3c513b4fb586dd3027eeed8abb1"),
+        (CompressedImage::type_info(), "15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a"),
     ];
     for (info, hash) in published {
         assert_eq!(info.type_hash, format!("RIHS01_{hash}"), "{}", info.ros_name);
@@ -303,6 +329,12 @@ fn all_hashes_match_rosbags() {
         PatternState::type_info(),
         SubrangeDepth::type_info(),
         SubrangeSchedule::type_info(),
+        CompressedImage::type_info(),
+        Vector3::type_info(),
+        Quaternion::type_info(),
+        Transform::type_info(),
+        TransformStamped::type_info(),
+        TFMessage::type_info(),
     ];
     assert_eq!(ours.len(), hashes.len());
     for info in ours {

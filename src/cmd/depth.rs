@@ -375,7 +375,7 @@ pub fn depth(a: DepthArgs) -> Result<()> {
         if let (Some(dir), Some(depth)) = (&a.preview, &c.merged.depth) {
             let p = dir.join(format!("depth_{cycles:04}.png"));
             let values = coax_msgs::image::float32_values(depth)?;
-            let rgb = c.color.as_ref().map(|i| i.data.as_slice());
+            let rgb = c.merged.color.as_ref().map(|i| i.data.as_slice());
             depth_rgb_preview(&values, rgb, c.width(), c.height(), (0.3, 2.2))
                 .save(&p)
                 .with_context(|| format!("cannot write {}", p.display()))?;

@@ -3,5 +3,6 @@
 pub mod bag;
 pub mod bench;
 pub mod depth;
+pub mod launch;
 pub mod run;
 pub mod sim;

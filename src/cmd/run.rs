@@ -203,7 +203,7 @@ pub fn run(a: RunArgs) -> Result<()> {
                 if let Some(m) = &c.merged.points {
                     p.points.publish(m).await?;
                 }
-                if let Some(m) = &c.color {
+                if let Some(m) = &c.merged.color {
                     p.color.publish(m).await?;
                 }
                 p.info.publish(&info).await?;
@@ -222,7 +222,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             stamp_ns: coax_camera::frames::stamp_ns(epoch_ns, pf.time_s),
             time_s: pf.time_s,
             subrange: u8::try_from(pf.subrange_index).context("sub-range index does not fit u8")?,
-            lens_power_dpt: sensor.subranges.get(pf.subrange_index).map_or(0.0, |s| s.tl_power_dpt),
+            lens_power_dpt: None,
             lens_settled: true,
             pattern_id: pf.pattern_id,
             pattern_shift: pf.pattern_shift,

@@ -34,9 +34,10 @@ pub struct Exposure {
     pub time_s: f64,
     /// sub-range index
     pub subrange: u8,
-    /// tunable-lens power during the exposure as the lens reported it, diopters
-    pub lens_power_dpt: f64,
-    /// whether the lens reported itself settled
+    /// tunable-lens power during the exposure as the lens node reported it, diopters; `None`:
+    /// the camera knows it itself (the simulator's own lens model, a bag's recorded value)
+    pub lens_power_dpt: Option<f64>,
+    /// whether the lens reported itself settled (with `lens_power_dpt`)
     pub lens_settled: bool,
     /// projected pattern (65535 = dark)
     pub pattern_id: u16,

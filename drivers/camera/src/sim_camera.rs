@@ -6,7 +6,7 @@ use crate::frames::{raw_frame, sim_color_scale};
 use crate::{Camera, CameraError, Exposure, Intrinsics};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::mosaic::ColorScale;
-use coax_sim::{RenderedFrame, Scene, SensorConfig, Simulator};
+use coax_sim::{FrameRequest, RenderedFrame, Scene, SensorConfig, Simulator};
 use std::sync::Arc;
 
 /// A simulated camera over a scene.
@@ -34,9 +34,19 @@ impl SimCamera {
 
     /// Render one exposure, keeping the simulator's frame (truth, true state) beside the message.
     pub fn render(&mut self, e: &Exposure) -> Result<(RawFrame, RenderedFrame), CameraError> {
-        let f =
-            self.sim.render_raw_frame(usize::from(e.subrange), e.pattern_id, e.pattern_shift, e.time_s)?;
-        Ok((raw_frame(&f, e.subrange, e.sequence, self.epoch_ns), f))
+        let f = self.sim.render(&FrameRequest {
+            subrange_index: usize::from(e.subrange),
+            pattern_id: e.pattern_id,
+            pattern_shift: e.pattern_shift,
+            time_s: e.time_s,
+            exposure_us: None,
+            lens_power_dpt: e.lens_power_dpt,
+        })?;
+        let mut raw = raw_frame(&f, e.subrange, e.sequence, self.epoch_ns);
+        if e.lens_power_dpt.is_some() {
+            raw.lens_settled = e.lens_settled;
+        }
+        Ok((raw, f))
     }
 }
 

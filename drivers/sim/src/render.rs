@@ -53,6 +53,10 @@ pub struct FrameRequest {
     pub time_s: f64,
     /// Exposure override; `None` = the sub-range's `exposure_us`.
     pub exposure_us: Option<f64>,
+    /// Tunable-lens power during the exposure as an external lens model reports it (the
+    /// lens_controller node); `None` = the simulator's own first-order lens. The sensor's
+    /// non-idealities (power error, temperature drift) still apply on top of it.
+    pub lens_power_dpt: Option<f64>,
 }
 
 /// The true state a frame was taken under (ground truth, not all of it observable).
@@ -453,7 +457,14 @@ impl Simulator {
         pattern_shift: u8,
         time_s: f64,
     ) -> Result<RenderedFrame> {
-        self.render(&FrameRequest { subrange_index, pattern_id, pattern_shift, time_s, exposure_us: None })
+        self.render(&FrameRequest {
+            subrange_index,
+            pattern_id,
+            pattern_shift,
+            time_s,
+            exposure_us: None,
+            lens_power_dpt: None,
+        })
     }
 
     /// Render one raw frame.
@@ -494,8 +505,11 @@ impl Simulator {
         }
         self.lens.last_render_time_s = Some(req.time_s);
         let ni = self.cfg.nonideal;
-        let reported = self.lens_power_at(req.time_s);
-        let settled = (reported - self.lens.target_dpt).abs() <= ni.tl_settled_tolerance_dpt;
+        let reported = req.lens_power_dpt.unwrap_or_else(|| self.lens_power_at(req.time_s));
+        if !reported.is_finite() {
+            return Err(SimError::Request(format!("lens power {reported} D is not a number")));
+        }
+        let settled = (reported - sr.tl_power_dpt).abs() <= ni.tl_settled_tolerance_dpt;
         let true_power = reported
             + ni.tl_power_error_dpt
             + ni.tl_drift_dpt_per_k * (ni.temperature_c - ni.temperature_reference_c);

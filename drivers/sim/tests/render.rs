@@ -253,6 +253,7 @@ fn temporal_stats(sim: &mut Simulator, exposure_us: f64, channel: usize, frames:
                 pattern_shift: 0,
                 time_s: k as f64 * 0.01,
                 exposure_us: Some(exposure_us),
+                lens_power_dpt: None,
             })
             .unwrap();
         for (i, d) in mosaic_channel(&f.raw_mosaic, f.width, f.height, channel).into_iter().enumerate() {

@@ -115,6 +115,13 @@ cases = [
         shot_count=5, image_width=7, image_height=3, cell_px=4,
         depth=image(1, 2, "32FC1", 8, f32le([0.4, float("nan")]), frame="coax_optical_frame"),
         sigma=image(1, 2, "32FC1", 8, f32le([0.002, float("nan")]), frame="coax_optical_frame"))),
+    ("tf_static", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[
+        T["geometry_msgs/msg/TransformStamped"](header=header(25, 26, "coax_link"), child_frame_id="coax_optical_frame",
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=-0.5, y=0.5, z=-0.5, w=0.5)))])),
+    ("compressed_image", "sensor_msgs/msg/CompressedImage", T["sensor_msgs/msg/CompressedImage"](
+        header=header(27, 28, "coax_optical_frame"), format="png", data=u8([137, 80, 78, 71]))),
     ("subrange_schedule", "coax_msgs/msg/SubrangeSchedule", T["coax_msgs/msg/SubrangeSchedule"](
         header=header(23, 24, ""), subranges=u8([0, 2, 0, 1]),
         occupancy=np.array([0.5, 0.0, 0.25], dtype=np.float32),
@@ -125,7 +132,9 @@ hash_types = [
     "builtin_interfaces/msg/Time", "std_msgs/msg/Header", "sensor_msgs/msg/Image",
     "sensor_msgs/msg/PointField", "sensor_msgs/msg/PointCloud2", "sensor_msgs/msg/RegionOfInterest",
     "sensor_msgs/msg/CameraInfo", "diagnostic_msgs/msg/KeyValue", "diagnostic_msgs/msg/DiagnosticStatus",
-    "diagnostic_msgs/msg/DiagnosticArray",
+    "diagnostic_msgs/msg/DiagnosticArray", "sensor_msgs/msg/CompressedImage", "geometry_msgs/msg/Vector3",
+    "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/Transform", "geometry_msgs/msg/TransformStamped",
+    "tf2_msgs/msg/TFMessage",
 ] + sorted(coax_types)
 
 out = {

@@ -1,7 +1,17 @@
-//! The camera_grabber node's logic: which exposures give the RGB image, and the RGB, NIR and
-//! camera-info products of a RawFrame. No zenoh and no clock of its own.
+//! The camera_grabber node: owns the camera through the `Camera` trait (`drivers/camera`: the
+//! simulated camera, or a bag source), exposes on each trigger of the projector, stamps every
+//! exposure with the lens and projector state it was taken under as received from those nodes,
+//! and publishes the RawFrame, the NIR and RGB images and the camera info.
+//!
+//! [`TriggerLogic`] and [`ColorPicker`] are the logic; [`run`] is the node's main as a library
+//! function.
 #![forbid(unsafe_code)]
 
 pub mod color;
+pub mod logic;
+pub mod params;
+pub mod run;
 
 pub use color::ColorPicker;
+pub use logic::{GrabberStats, Skip, TriggerLogic};
+pub use params::GrabberParams;

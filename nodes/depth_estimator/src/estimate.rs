@@ -624,6 +624,22 @@ pub struct RejectCounts {
     pub outside_field: u32,
 }
 
+impl RejectCounts {
+    /// The counts with their reasons' names, for diagnostics.
+    pub fn by_reason(&self) -> [(&'static str, u32); 8] {
+        [
+            ("low_snr", self.low_snr),
+            ("residual", self.residual),
+            ("saturated", self.saturated),
+            ("out_of_range", self.out_of_range),
+            ("contrast", self.contrast),
+            ("sigma", self.sigma),
+            ("singular", self.singular),
+            ("outside_field", self.outside_field),
+        ]
+    }
+}
+
 fn pattern_calibration<'a>(
     cal: &'a Calibration,
     frame: &RawFrame,

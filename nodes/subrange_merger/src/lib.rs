@@ -9,6 +9,7 @@ pub mod coverage;
 pub mod fuse;
 pub mod node;
 pub mod preview;
+pub mod run;
 
 pub use cloud::{PinholeModel, points_from_depth, points_from_fused};
 pub use coverage::Coverage;

@@ -133,8 +133,8 @@ pub struct MergedCycle {
     pub schedule: SubrangeSchedule,
     /// camera sequences of the merged estimates (first, last)
     pub sequences: (u64, u64),
-    /// whether the cloud was coloured from an RGB image of the same size
-    pub colored: bool,
+    /// the RGB image the cloud was coloured from (same size), if any
+    pub color: Option<Image>,
 }
 
 impl MergedCycle {
@@ -163,7 +163,9 @@ pub struct SubrangeMergerNode {
     cfg: MergerNodeConfig,
     merger: Merger,
     model: PinholeModel,
-    rgb: Option<Image>,
+    /// the latest RGB images (oldest first): a cycle is coloured from the newest one taken
+    /// before its newest estimate, so the colour does not depend on which message came first
+    rgb: std::collections::VecDeque<Image>,
     /// sub-ranges reported since the last merge
     cycle: Vec<u8>,
     sequences: (u64, u64),
@@ -184,7 +186,7 @@ impl SubrangeMergerNode {
             schedule: all,
             cfg,
             model,
-            rgb: None,
+            rgb: std::collections::VecDeque::new(),
             cycle: Vec::new(),
             sequences: (u64::MAX, 0),
             stats: MergerStats::default(),
@@ -211,7 +213,10 @@ impl SubrangeMergerNode {
     pub fn step(&mut self, input: MergerInput, wants: Wants) -> Result<Option<MergedCycle>, MergeError> {
         match input {
             MergerInput::Color(img) => {
-                self.rgb = Some(img);
+                if self.rgb.len() >= 4 {
+                    self.rgb.pop_front();
+                }
+                self.rgb.push_back(img);
                 Ok(None)
             }
             MergerInput::CameraInfo(info) => {
@@ -255,10 +260,17 @@ impl SubrangeMergerNode {
         let depth = wants.depth.then(|| fused.depth_msg(header.clone()));
         let sigma = wants.sigma.then(|| fused.sigma_msg(header.clone()));
         let n_rgb = fused.width() * fused.height() * 3;
-        let rgb = self.rgb.as_ref().filter(|i| {
+        let usable = |i: &&Image| {
             i.encoding == "rgb8" && i.data.len() == n_rgb && i.step as usize * i.height as usize == n_rgb
-        });
-        let colored = rgb.is_some();
+        };
+        let rgb = self
+            .rgb
+            .iter()
+            .rev()
+            .filter(usable)
+            .find(|i| i.header.stamp.as_nanos() <= fused.stamp_ns)
+            .or_else(|| self.rgb.iter().rev().find(usable));
+        let color = rgb.cloned();
         let points = wants.points.then(|| match rgb {
             Some(img) => points_from_fused(header.clone(), &fused, &img.data, &self.model),
             None => points_from_fused(header.clone(), &fused, &vec![0; n_rgb], &self.model),
@@ -266,7 +278,7 @@ impl SubrangeMergerNode {
         let coverage = self.merger.coverage(self.cfg.coverage_bins, self.cfg.coverage_max_depth_m);
         let schedule = self.next_schedule(&coverage, header);
         self.stats.cycles_out += 1;
-        Some(MergedCycle { fused, depth, sigma, points, coverage, schedule, sequences, colored })
+        Some(MergedCycle { fused, depth, sigma, points, coverage, schedule, sequences, color })
     }
 
     /// The sub-ranges the scene needs, plus each unneeded one every `revisit_cycles` cycles.

@@ -100,6 +100,17 @@ pub fn resolve_domain_id(flag: Option<u32>, env: Option<&str>) -> Result<u32, Wi
     }
 }
 
+/// The session config of a launch's hub: a zenoh **router** listening on `endpoint` (multicast
+/// scouting off). Peers connecting to it are routed through it until gossip has linked them
+/// directly, so no sample depends on when two nodes happened to find each other.
+pub fn hub_config(endpoint: &str) -> Result<zenoh::Config, WireError> {
+    let mut cfg = zenoh::Config::default();
+    insert(&mut cfg, "mode", "\"router\"".into())?;
+    insert(&mut cfg, "scouting/multicast/enabled", "false".into())?;
+    insert(&mut cfg, "listen/endpoints", json_list(&[endpoint.to_owned()]))?;
+    Ok(cfg)
+}
+
 fn json_list(items: &[String]) -> String {
     // serde_json quotes and escapes; json is valid json5
     serde_json::Value::from(items.to_vec()).to_string()

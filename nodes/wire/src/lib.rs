@@ -7,6 +7,8 @@
 //! - [`qos`]: QoS profiles and their compact token form.
 //! - [`args`]: [`CommonArgs`], the command-line arguments every binary flattens in.
 //! - [`node`]: [`Node`], [`Publisher`], [`Subscriber`], and raw variants for bags.
+//! - [`diag`]: rate meters, latency statistics and the `/diagnostics` status of a node.
+//! - [`params`]: node parameters from TOML with `-p` overrides, checked at load.
 //! - [`process`]: logging, runtime and exit status of node binaries.
 //! - [`signals`]: [`StopSignals`], SIGINT/SIGTERM for a clean stop.
 //!
@@ -28,11 +30,13 @@
 
 pub mod args;
 pub mod attachment;
+pub mod diag;
 mod error;
 pub mod gate;
 pub mod liveliness;
 pub mod names;
 pub mod node;
+pub mod params;
 pub mod process;
 pub mod qos;
 pub mod signals;
@@ -45,5 +49,6 @@ pub use names::{TopicKey, TopicType};
 pub use node::{
     Node, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber, system_time_ns,
 };
+pub use params::{ParamArgs, ParamError, Params};
 pub use qos::{Durability, History, Liveliness, Qos, Reliability};
-pub use signals::StopSignals;
+pub use signals::{Shutdown, ShutdownTrigger, StopSignals};

@@ -49,6 +49,10 @@ struct NodeShared {
     identity: NodeIdentity,
     node_token: String,
     next_entity_id: AtomicU32,
+    /// the node opened the session (and closes it); nodes sharing a launch's session do not
+    owns_session: bool,
+    /// topic remaps (fully qualified from → to), as `ros2 run … --remap from:=to`
+    remaps: Vec<(String, String)>,
 }
 
 /// The graph identity of one declared publisher or subscription.
@@ -104,6 +108,29 @@ impl Node {
         names::validate_node_name(name)?;
         names::validate_namespace(namespace)?;
         let session = zenoh::open(config).await.map_err(|e| WireError::zenoh("open", name, e))?;
+        Self::announce(name, namespace, domain_id, session, true).await
+    }
+
+    /// A node on a session someone else opened (an in-process launch runs every node on one
+    /// session); `close` withdraws the node's token but leaves the session open.
+    pub async fn on_session(
+        name: &str,
+        namespace: &str,
+        domain_id: u32,
+        session: Session,
+    ) -> Result<Self, WireError> {
+        names::validate_node_name(name)?;
+        names::validate_namespace(namespace)?;
+        Self::announce(name, namespace, domain_id, session, false).await
+    }
+
+    async fn announce(
+        name: &str,
+        namespace: &str,
+        domain_id: u32,
+        session: Session,
+        owns_session: bool,
+    ) -> Result<Self, WireError> {
         let identity = NodeIdentity {
             domain_id,
             zid: session.zid().to_string(),
@@ -113,8 +140,14 @@ impl Node {
             name: name.to_owned(),
         };
         let node_token = liveliness::node_token(&identity);
-        let shared =
-            Arc::new(NodeShared { session, identity, node_token, next_entity_id: AtomicU32::new(1) });
+        let shared = Arc::new(NodeShared {
+            session,
+            identity,
+            node_token,
+            next_entity_id: AtomicU32::new(1),
+            owns_session,
+            remaps: Vec::new(),
+        });
         let token = shared.token(&shared.node_token).await?;
         Ok(Self { token: Some(token), shared })
     }
@@ -144,9 +177,43 @@ impl Node {
         &self.shared.node_token
     }
 
-    /// Fully qualified name of `topic` for this node (relative names go under the namespace).
+    /// Fully qualified name of `topic` for this node (relative names go under the namespace),
+    /// after the node's remaps.
     pub fn resolve_topic(&self, topic: &str) -> Result<String, WireError> {
-        names::fully_qualified_topic(self.namespace(), topic)
+        let fqn = names::fully_qualified_topic(self.namespace(), topic)?;
+        match self.shared.remaps.iter().find(|(from, _)| *from == fqn) {
+            Some((_, to)) => Ok(to.clone()),
+            None => Ok(fqn),
+        }
+    }
+
+    /// Remap topics (`from:=to`, names resolved against the namespace). Call before declaring
+    /// publishers and subscribers.
+    pub fn set_remaps(&mut self, remaps: &[String]) -> Result<(), WireError> {
+        let mut parsed = Vec::new();
+        for r in remaps {
+            let Some((from, to)) = r.split_once(":=") else {
+                return Err(WireError::InvalidName {
+                    what: "remap",
+                    name: r.clone(),
+                    reason: "expected FROM:=TO",
+                });
+            };
+            let from = names::fully_qualified_topic(self.namespace(), from)?;
+            let to = names::fully_qualified_topic(self.namespace(), to)?;
+            parsed.push((from, to));
+        }
+        match Arc::get_mut(&mut self.shared) {
+            Some(shared) => {
+                shared.remaps = parsed;
+                Ok(())
+            }
+            None => Err(WireError::InvalidName {
+                what: "remap",
+                name: remaps.join(" "),
+                reason: "remaps must be set before any publisher or subscriber is declared",
+            }),
+        }
     }
 
     /// The underlying session, for adapters (e.g. a graph monitor). Node logic should not need it.
@@ -266,13 +333,17 @@ impl Node {
         Ok((subscriber, inbox, Gate::new(key.to_owned(), counters)))
     }
 
-    /// Withdraw the node token and close the session. Entities still alive stop working.
+    /// Withdraw the node token and close the session if the node opened it. Entities still
+    /// alive stop working.
     pub async fn close(mut self) -> Result<(), WireError> {
         if let Some(token) = self.token.take() {
             token
                 .undeclare()
                 .await
                 .map_err(|e| WireError::zenoh("undeclare_token", &self.shared.node_token, e))?;
+        }
+        if !self.shared.owns_session {
+            return Ok(());
         }
         self.shared.session.close().await.map_err(|e| WireError::zenoh("close", self.name(), e))
     }

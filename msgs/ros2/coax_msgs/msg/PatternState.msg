@@ -5,7 +5,8 @@ std_msgs/Header header           # stamp: when the pattern became visible
 uint16 pattern_id                # index into the projector config, or PATTERN_DARK
 uint8 pattern_shift              # phase-shift step (0 = unshifted)
 uint8 shift_count                # number of phase-shift steps of this pattern (1 = single shot)
-float32 period_o_px              # grating period along the ordinary-meridian direction, DMD pixels
-float32 period_e_px              # grating period along the extraordinary-meridian direction, DMD pixels
+float32 period_o_px              # grating period along the ordinary-meridian direction, as the sensor
+                                 # sees it (co-axial: the same at every depth), NIR pixels
+float32 period_e_px              # grating period along the extraordinary-meridian direction, NIR pixels
 float32 exposure_us              # illumination time per frame, microseconds
 string name                      # pattern name from the config, e.g. "crossed_sine_near"

@@ -1,0 +1,68 @@
+//! Parameters of the camera_grabber node (`config/camera_grabber.toml`).
+
+use coax_wire::params::{ParamError, Params, check_range};
+use std::path::PathBuf;
+
+/// The camera_grabber's parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GrabberParams {
+    /// `sim` (render the scene), `bag` (replay RawFrames from `bag`), or `genicam` (not built yet)
+    pub source: String,
+    /// sensor config of the simulated camera
+    pub sensor_config: PathBuf,
+    /// scene of the simulated camera
+    pub scene: PathBuf,
+    /// noise seed of the simulated camera
+    pub seed: u64,
+    /// the bag of the bag source
+    pub bag: PathBuf,
+    /// read a bag without a summary (a killed recording)
+    pub bag_recover: bool,
+    /// bag playback speed: 1 = as recorded, 0 = as fast as the subscribers take the frames
+    pub bag_rate: f64,
+    /// publish a frame whose exposure the lens was not settled for (flagged `lens_settled =
+    /// false`); otherwise it is dropped and counted
+    pub keep_unsettled: bool,
+    /// a lens state older than this at a trigger means the lens state is unknown: no frame, ms
+    pub lens_state_timeout_ms: f64,
+    /// queue RawFrames for subscribers that block (lossless) rather than drop the oldest
+    pub lossless: bool,
+}
+
+impl Default for GrabberParams {
+    fn default() -> Self {
+        Self {
+            source: "sim".into(),
+            sensor_config: PathBuf::from("config/sensor.toml"),
+            scene: PathBuf::from("config/scenes/five_objects.toml"),
+            seed: 42,
+            bag: PathBuf::new(),
+            bag_recover: false,
+            bag_rate: 1.0,
+            keep_unsettled: false,
+            lens_state_timeout_ms: 200.0,
+            lossless: true,
+        }
+    }
+}
+
+impl Params for GrabberParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        match self.source.as_str() {
+            "sim" | "genicam" => {}
+            "bag" if self.bag.as_os_str().is_empty() => {
+                return Err(ParamError::new("bag", "source = \"bag\" needs the bag's path"));
+            }
+            "bag" => {}
+            other => {
+                return Err(ParamError::new(
+                    "source",
+                    format!("{other:?} is not one of \"sim\", \"bag\", \"genicam\""),
+                ));
+            }
+        }
+        check_range("bag_rate", self.bag_rate, 0.0..=1000.0)?;
+        check_range("lens_state_timeout_ms", self.lens_state_timeout_ms, 1.0..=60_000.0)
+    }
+}

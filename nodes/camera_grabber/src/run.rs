@@ -1,0 +1,321 @@
+//! The camera_grabber's main, as a library function: the camera on a worker thread of its own
+//! (a render or a bag read never stalls the triggers), the trigger logic on the async side, and
+//! the products — RawFrame, NIR mono16 (only while subscribed), RGB and camera info — published
+//! as they come, with `/diagnostics` once a second.
+
+use crate::{ColorPicker, GrabberParams, Skip, TriggerLogic};
+use anyhow::{Context, Result, bail};
+use coax_camera::{BagSource, Camera, Exposure, SimCamera};
+use coax_msgs::coax_msgs::{LensState, PatternState, RawFrame};
+use coax_msgs::diagnostic_msgs::DiagnosticArray;
+use coax_msgs::mosaic::RawMosaic;
+use coax_msgs::sensor_msgs::{CameraInfo, Image};
+use coax_msgs::topics;
+use coax_wire::diag::{RateMeter, Status};
+use coax_wire::{CommonArgs, History, Node, ParamArgs, Qos, Reliability, Shutdown, system_time_ns};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+
+/// Node name on the graph.
+pub const NODE: &str = "camera_grabber";
+
+/// Command-line arguments of the node.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    /// zenoh and graph arguments
+    pub common: CommonArgs,
+    #[command(flatten)]
+    /// parameters
+    pub params: ParamArgs,
+}
+
+/// What one exposure gives.
+struct Products {
+    raw: RawFrame,
+    nir: Option<Image>,
+    color: Option<(Image, CameraInfo)>,
+    capture_ms: f64,
+}
+
+/// From the worker to the async side.
+enum Event {
+    Frame(Box<Products>),
+    Failed(String),
+    /// a finite source (a bag) has ended
+    Ended,
+}
+
+/// The node as a process: open zenoh from the arguments, stop on SIGINT/SIGTERM.
+pub async fn main(args: Args) -> Result<()> {
+    let params: GrabberParams = coax_wire::params::load(&args.params)?;
+    let stop = Shutdown::on_signals(NODE)?;
+    let mut node = Node::open(NODE, &args.common).await.context("cannot open the zenoh session")?;
+    node.set_remaps(&args.params.remaps)?;
+    run(node, params, stop).await
+}
+
+fn products(
+    camera: &dyn Camera,
+    picker: &mut ColorPicker,
+    raw: RawFrame,
+    want_nir: bool,
+) -> Result<Products, String> {
+    let mosaic = RawMosaic::from_raw_frame(&raw).map_err(|e| e.to_string())?;
+    let header = raw.header.clone();
+    let nir = want_nir.then(|| {
+        let plane: Vec<u16> = {
+            let (w, h) = (mosaic.nir_width(), mosaic.nir_height());
+            let mut out = vec![0u16; w * h];
+            for (v, row) in out.chunks_exact_mut(w).enumerate() {
+                mosaic.nir_row_into(v, row);
+            }
+            out
+        };
+        coax_msgs::image::mono16(
+            header.clone(),
+            mosaic.nir_width() as u32,
+            mosaic.nir_height() as u32,
+            &plane,
+        )
+    });
+    let color = picker.color_image(&raw, &camera.color_scale(&raw)).map_err(|e| e.to_string())?;
+    let info = camera.intrinsics().map(|i| i.camera_info(header.clone()));
+    let color = match (color, info) {
+        (Some(c), Some(i)) => Some((c, i)),
+        (Some(c), None) => {
+            let (w, h) = (c.width, c.height);
+            Some((c, coax_msgs::image::pinhole_camera_info(header, w, h, (1762.5, 1762.5), (512.0, 272.0))))
+        }
+        _ => None,
+    };
+    Ok(Products { raw, nir, color, capture_ms: 0.0 })
+}
+
+/// Triggered capture (the simulated camera): one exposure per request; a request that finds the
+/// camera busy is refused by the bounded queue and counted as a missed trigger.
+fn triggered_worker(
+    mut camera: Box<dyn Camera>,
+    want_nir: Arc<AtomicBool>,
+    out: mpsc::Sender<Event>,
+) -> SyncSender<Exposure> {
+    let (tx, rx) = sync_channel::<Exposure>(1);
+    std::thread::spawn(move || {
+        let mut picker = ColorPicker::default();
+        while let Ok(e) = rx.recv() {
+            let t0 = Instant::now();
+            let ev = match camera.capture(&e) {
+                Ok(Some(raw)) => {
+                    match products(camera.as_ref(), &mut picker, raw, want_nir.load(Ordering::Relaxed)) {
+                        Ok(mut p) => {
+                            p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
+                            Event::Frame(Box::new(p))
+                        }
+                        Err(e) => Event::Failed(e),
+                    }
+                }
+                Ok(None) => Event::Ended,
+                Err(e) => Event::Failed(e.to_string()),
+            };
+            if out.blocking_send(ev).is_err() {
+                return;
+            }
+        }
+    });
+    tx
+}
+
+/// Free-running capture (the bag source): frames at their recorded spacing over `rate`, or as
+/// fast as the channel takes them (`rate` 0).
+fn free_worker(mut source: BagSource, rate: f64, want_nir: Arc<AtomicBool>, out: mpsc::Sender<Event>) {
+    std::thread::spawn(move || {
+        let mut picker = ColorPicker::default();
+        let mut first: Option<(u64, Instant)> = None;
+        loop {
+            let t0 = Instant::now();
+            let ev = match source.next_frame() {
+                None => Event::Ended,
+                Some(Err(e)) => Event::Failed(e.to_string()),
+                Some(Ok(raw)) => {
+                    let stamp = raw.header.stamp.as_nanos();
+                    if rate > 0.0 {
+                        let (s0, t) = *first.get_or_insert((stamp, Instant::now()));
+                        let due = t + Duration::from_secs_f64(stamp.saturating_sub(s0) as f64 * 1e-9 / rate);
+                        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                            std::thread::sleep(wait);
+                        }
+                    }
+                    match products(&source, &mut picker, raw, want_nir.load(Ordering::Relaxed)) {
+                        Ok(mut p) => {
+                            p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
+                            Event::Frame(Box::new(p))
+                        }
+                        Err(e) => Event::Failed(e),
+                    }
+                }
+            };
+            let end = matches!(ev, Event::Ended);
+            if out.blocking_send(ev).is_err() || end {
+                return;
+            }
+        }
+    });
+}
+
+/// Run the node on `node` until `stop` (or, for a bag source, until the bag ends).
+pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Result<()> {
+    let epoch_ns = system_time_ns();
+    let raw_qos = if params.lossless {
+        Qos { reliability: Reliability::Reliable, history: History::KeepAll, ..Qos::default() }
+    } else {
+        Qos::sensor_data()
+    };
+    let raw_pub = node.publisher::<RawFrame>(topics::CAMERA_RAW, raw_qos).await?;
+    let nir_pub = node.publisher::<Image>(topics::CAMERA_NIR, Qos::sensor_data()).await?;
+    let color_pub = node.publisher::<Image>(topics::CAMERA_COLOR, Qos::reliable(4)).await?;
+    let info_pub = node.publisher::<CameraInfo>(topics::CAMERA_INFO, Qos::reliable(4)).await?;
+    let diag_pub = node.publisher::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::default()).await?;
+    let want_nir = Arc::new(AtomicBool::new(false));
+    let (ev_tx, mut events) = mpsc::channel::<Event>(4);
+    let (mut triggers, mut lens, mut logic, request, hardware_id) = match params.source.as_str() {
+        "sim" => {
+            let sensor = coax_sim::SensorConfig::from_toml_file(&params.sensor_config)
+                .with_context(|| format!("sensor_config {}", params.sensor_config.display()))?;
+            let scene = coax_sim::Scene::from_toml_file(&params.scene)
+                .with_context(|| format!("scene {}", params.scene.display()))?;
+            let n = u8::try_from(sensor.subranges.len()).unwrap_or(u8::MAX);
+            let camera = SimCamera::new(sensor, scene, params.seed, epoch_ns.max(0) as u64)?;
+            let id = camera.hardware_id();
+            let triggers =
+                node.subscriber::<PatternState>(topics::PROJECTOR_STATE, Qos::reliable(100)).await?;
+            let lens = node.subscriber::<LensState>(topics::LENS_STATE, Qos::reliable(100)).await?;
+            let logic = TriggerLogic::new(n, params.keep_unsettled, params.lens_state_timeout_ms, epoch_ns);
+            let request = triggered_worker(Box::new(camera), want_nir.clone(), ev_tx);
+            (Some(triggers), Some(lens), Some(logic), Some(request), id)
+        }
+        "bag" => {
+            let source = BagSource::open(&params.bag, params.bag_recover)?;
+            // a replay is only useful to someone: wait for the first RawFrame subscriber, so the
+            // first frames are not published into the void (what a trigger-less source would do)
+            tracing::info!("{NODE}: waiting for a {} subscriber", topics::CAMERA_RAW);
+            while !raw_pub.is_matched() {
+                tokio::select! {
+                    _ = stop.wait() => return Ok(()),
+                    _ = tokio::time::sleep(Duration::from_millis(20)) => {}
+                }
+            }
+            let id = source.hardware_id();
+            tracing::info!("{NODE}: {} RawFrames in {}", source.raw_frame_count(), params.bag.display());
+            free_worker(source, params.bag_rate, want_nir.clone(), ev_tx);
+            (None, None, None, None, id)
+        }
+        other => bail!(
+            "camera source {other:?}: device not found — GenICam cameras are not part of this build yet"
+        ),
+    };
+    tracing::info!("{NODE}: camera {hardware_id}");
+    let mut diag_every = tokio::time::interval(Duration::from_secs(1));
+    let (mut rate, mut missed, mut failed, mut last_failure) =
+        (RateMeter::new(2.0), 0u64, 0u64, String::new());
+    let mut capture_ms = coax_wire::diag::Latency::default();
+    let mut ended = false;
+    loop {
+        tokio::select! {
+            _ = stop.wait() => break,
+            r = async { match triggers.as_mut() { Some(t) => t.recv().await, None => std::future::pending().await } } => {
+                let Ok(p) = r else { break };
+                let now = system_time_ns();
+                let (Some(logic), Some(request)) = (logic.as_mut(), request.as_ref()) else { continue };
+                match logic.trigger(now, &p.msg) {
+                    Ok(e) => {
+                        if let Err(TrySendError::Full(_)) = request.try_send(e) {
+                            missed += 1;
+                        }
+                    }
+                    Err(Skip::Unsettled | Skip::NoLensState | Skip::ManualLens) => {}
+                }
+            }
+            r = async { match lens.as_mut() { Some(l) => l.recv().await, None => std::future::pending().await } } => {
+                let Ok(l) = r else { break };
+                if let Some(logic) = logic.as_mut() {
+                    logic.lens(system_time_ns(), l.msg);
+                }
+            }
+            ev = events.recv() => match ev {
+                Some(Event::Frame(p)) => {
+                    want_nir.store(nir_pub.is_matched(), Ordering::Relaxed);
+                    capture_ms.add((p.capture_ms * 1e6) as i64);
+                    raw_pub.publish(&p.raw).await?;
+                    rate.tick(system_time_ns());
+                    if let Some(nir) = &p.nir {
+                        nir_pub.publish(nir).await?;
+                    }
+                    if let Some((c, i)) = &p.color {
+                        color_pub.publish(c).await?;
+                        info_pub.publish(i).await?;
+                    }
+                }
+                Some(Event::Failed(e)) => {
+                    failed += 1;
+                    tracing::warn!("{NODE}: capture failed: {e}");
+                    last_failure = e;
+                }
+                Some(Event::Ended) | None => {
+                    tracing::info!("{NODE}: the source has ended");
+                    ended = true;
+                    break;
+                }
+            },
+            _ = diag_every.tick() => {
+                let now = system_time_ns();
+                let hz = rate.hz(now);
+                let mut s = Status::new(NODE, &hardware_id)
+                    .kv("raw_rate_hz", format!("{hz:.1}"))
+                    .kv("frames", rate.total())
+                    .kv("capture_ms_median", format!("{:.2}", capture_ms.quantile_ms(0.5)))
+                    .kv("missed_triggers", missed)
+                    .kv("failed_captures", failed);
+                capture_ms.clear();
+                if let Some(l) = logic.as_ref() {
+                    let st = l.stats();
+                    s = s
+                        .kv("triggers", st.triggers)
+                        .kv("unsettled_frames", st.unsettled)
+                        .kv("skipped_no_lens_state", st.skipped_no_lens)
+                        .kv("skipped_manual_lens", st.skipped_manual);
+                    if st.triggers == 0 {
+                        s = s.warn("no triggers from the projector");
+                    }
+                }
+                if missed > 0 {
+                    s = s.warn(format!("{missed} triggers found the camera busy"));
+                }
+                if failed > 0 {
+                    s = s.error(format!("capture failed: {last_failure}"));
+                }
+                diag_pub.publish(&s.array(now.max(0) as u64)).await?;
+            }
+        }
+    }
+    if ended {
+        // let subscribers take the last frames before the publisher goes away
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    drop(request);
+    if let Some(t) = triggers {
+        t.close().await?;
+    }
+    if let Some(l) = lens {
+        l.close().await?;
+    }
+    raw_pub.close().await?;
+    nir_pub.close().await?;
+    color_pub.close().await?;
+    info_pub.close().await?;
+    diag_pub.close().await?;
+    node.close().await?;
+    Ok(())
+}

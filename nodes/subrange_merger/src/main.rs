@@ -1,0 +1,22 @@
+//! `subrange_merger`: the subrange_merger node as a process.
+
+use clap::Parser;
+
+#[derive(Debug, Parser)]
+#[command(name = "subrange_merger", version, about = "Coax subrange_merger node")]
+struct Cli {
+    /// Log filter (tracing `EnvFilter` syntax), also read from `RUST_LOG`.
+    #[arg(long, default_value = coax_wire::process::DEFAULT_LOG)]
+    log: String,
+    #[command(flatten)]
+    args: coax_subrange_merger::run::Args,
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    coax_wire::process::init_logging(&cli.log);
+    let result = coax_wire::process::runtime(1)
+        .map_err(anyhow::Error::from)
+        .and_then(|rt| rt.block_on(coax_subrange_merger::run::main(cli.args)));
+    coax_wire::process::exit_code("subrange_merger", result)
+}

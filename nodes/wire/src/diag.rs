@@ -1,0 +1,168 @@
+//! What every node reports on `/diagnostics`: a rate meter for its topics, latency statistics,
+//! and the builder of one `DiagnosticStatus` per node (level, message, key/values), in the
+//! layout `ros2 topic echo /diagnostics` and rqt_robot_monitor show.
+
+use std::collections::VecDeque;
+
+use coax_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use coax_msgs::std_msgs::Header;
+
+/// Events per second over a sliding window.
+#[derive(Debug, Clone)]
+pub struct RateMeter {
+    window_ns: i64,
+    stamps: VecDeque<i64>,
+    total: u64,
+}
+
+impl RateMeter {
+    /// A meter averaging over `window_s` seconds.
+    pub fn new(window_s: f64) -> Self {
+        Self { window_ns: (window_s.max(1e-3) * 1e9) as i64, stamps: VecDeque::new(), total: 0 }
+    }
+
+    /// Count one event at `now_ns`.
+    pub fn tick(&mut self, now_ns: i64) {
+        self.total += 1;
+        self.stamps.push_back(now_ns);
+        self.expire(now_ns);
+    }
+
+    fn expire(&mut self, now_ns: i64) {
+        while self.stamps.front().is_some_and(|&t| now_ns - t > self.window_ns) {
+            self.stamps.pop_front();
+        }
+    }
+
+    /// Events per second at `now_ns`: the events in the window over the window (bursts, such as
+    /// several estimates published at once, do not read as a huge rate).
+    pub fn hz(&mut self, now_ns: i64) -> f64 {
+        self.expire(now_ns);
+        self.stamps.len() as f64 * 1e9 / self.window_ns as f64
+    }
+
+    /// Events since the start.
+    pub fn total(&self) -> u64 {
+        self.total
+    }
+}
+
+/// Latency samples (ns) with median and p99.
+#[derive(Debug, Clone, Default)]
+pub struct Latency {
+    samples_ns: Vec<i64>,
+}
+
+impl Latency {
+    /// Add one sample.
+    pub fn add(&mut self, ns: i64) {
+        self.samples_ns.push(ns);
+    }
+    /// Samples held.
+    pub fn len(&self) -> usize {
+        self.samples_ns.len()
+    }
+    /// No samples.
+    pub fn is_empty(&self) -> bool {
+        self.samples_ns.is_empty()
+    }
+    /// The `q` quantile (0..=1) in milliseconds, NaN without samples.
+    pub fn quantile_ms(&self, q: f64) -> f64 {
+        if self.samples_ns.is_empty() {
+            return f64::NAN;
+        }
+        let mut v = self.samples_ns.clone();
+        v.sort_unstable();
+        let i = ((v.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+        v[i] as f64 * 1e-6
+    }
+    /// Forget the samples (start a new reporting period).
+    pub fn clear(&mut self) {
+        self.samples_ns.clear();
+    }
+}
+
+/// One node's status under construction.
+#[derive(Debug, Clone)]
+pub struct Status {
+    status: DiagnosticStatus,
+}
+
+impl Status {
+    /// `coax: NODE` with `hardware_id`, level OK and message "ok".
+    pub fn new(node: &str, hardware_id: &str) -> Self {
+        Self {
+            status: DiagnosticStatus {
+                level: DiagnosticStatus::OK,
+                name: format!("coax: {node}"),
+                message: "ok".into(),
+                hardware_id: hardware_id.to_owned(),
+                values: Vec::new(),
+            },
+        }
+    }
+
+    /// Add a key/value.
+    pub fn kv(mut self, key: &str, value: impl std::fmt::Display) -> Self {
+        self.status.values.push(KeyValue { key: key.to_owned(), value: value.to_string() });
+        self
+    }
+
+    /// Raise the level to WARN (or keep ERROR) with `message` (messages accumulate with "; ").
+    pub fn warn(self, message: impl Into<String>) -> Self {
+        self.raise(DiagnosticStatus::WARN, message.into())
+    }
+
+    /// Raise the level to ERROR with `message`.
+    pub fn error(self, message: impl Into<String>) -> Self {
+        self.raise(DiagnosticStatus::ERROR, message.into())
+    }
+
+    fn raise(mut self, level: coax_msgs::Octet, message: String) -> Self {
+        if self.status.level == DiagnosticStatus::OK {
+            self.status.message = message;
+        } else {
+            self.status.message = format!("{}; {message}", self.status.message);
+        }
+        self.status.level = coax_msgs::Octet(self.status.level.0.max(level.0));
+        self
+    }
+
+    /// The status.
+    pub fn build(self) -> DiagnosticStatus {
+        self.status
+    }
+
+    /// A `/diagnostics` message of this status alone.
+    pub fn array(self, stamp_ns: u64) -> DiagnosticArray {
+        DiagnosticArray { header: Header::new(stamp_ns, ""), status: vec![self.status] }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rate_latency_and_levels() {
+        let mut r = RateMeter::new(1.0);
+        for i in 0..11 {
+            r.tick(i * 100_000_000);
+        }
+        // 11 events in the 1 s window ending at 1 s (the first at 0 is 1 s old: still in)
+        assert!((r.hz(1_000_000_000) - 11.0).abs() < 1e-9);
+        let mut burst = RateMeter::new(2.0);
+        (0..3).for_each(|_| burst.tick(0));
+        assert_eq!(burst.hz(1), 1.5, "a burst of 3 in a 2 s window");
+        assert_eq!(r.hz(5_000_000_000), 0.0, "old events expire");
+        assert_eq!(r.total(), 11);
+        let mut l = Latency::default();
+        (1..=100).for_each(|ms| l.add(ms * 1_000_000));
+        assert_eq!((l.quantile_ms(0.5), l.quantile_ms(0.99)), (51.0, 99.0));
+        let s =
+            Status::new("lens_controller", "sim").kv("rate_hz", 10).warn("not settled").error("gone").build();
+        assert_eq!(s.level, DiagnosticStatus::ERROR);
+        assert_eq!(s.message, "not settled; gone");
+        assert_eq!(s.values[0].value, "10");
+    }
+}

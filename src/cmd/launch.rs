@@ -1,0 +1,170 @@
+//! `coax launch FILE` and `coax node NAME`: the command-line side of `crate::launch`.
+
+use crate::launch::monitor::{watch, write_outputs};
+use crate::launch::supervisor::{NodeRun, run_in_process, run_processes};
+use crate::launch::{LaunchFile, file::NODES};
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use coax_wire::{Node, Shutdown};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+/// `coax launch`.
+#[derive(Debug, Args)]
+pub struct LaunchArgs {
+    /// Launch file (TOML), e.g. launch/sim.toml.
+    #[arg(value_name = "FILE.toml", default_value = "launch/sim.toml")]
+    pub file: PathBuf,
+    /// All nodes in this process on one zenoh session (for embedded use) instead of one
+    /// process each.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Stop after this many seconds [default: run until SIGINT/SIGTERM].
+    #[arg(long = "duration", value_name = "S")]
+    pub duration_s: Option<f64>,
+    /// Where the depth PNG, RGB PNG and cloud PLY go at the end.
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    /// No status line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Listen on this zenoh endpoint instead of the launch file's.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub endpoint: Option<String>,
+}
+
+/// Run a launch.
+pub fn launch(a: LaunchArgs) -> Result<()> {
+    let mut f = LaunchFile::load(&a.file)?;
+    if let Some(e) = &a.endpoint {
+        f.launch.endpoint = e.clone();
+    }
+    if let Some(d) = a.duration_s
+        && !(d.is_finite() && d > 0.0)
+    {
+        anyhow::bail!("--duration {d}: expected a positive number of seconds");
+    }
+    if let Some(c) = &f.prepare.sim_calibration {
+        let sensor = coax_sim::SensorConfig::from_toml_file(&c.sensor)?;
+        crate::simcal::sim_calibration(None, &c.sensor, &sensor, &c.out, c.seed)?;
+    }
+    let truth = match (&f.status.truth_sensor, &f.status.truth_scene) {
+        (Some(sensor), Some(scene)) => {
+            let sensor = coax_sim::SensorConfig::from_toml_file(sensor)?;
+            let scene = coax_sim::Scene::from_toml_file(scene)?;
+            if scene.is_static() {
+                let mut sim = coax_sim::Simulator::new(sensor, scene, 0)?;
+                Some(sim.truth_depth_m(0.0))
+            } else {
+                None
+            }
+        }
+        _ => None,
+    };
+    crate::runtime()?.block_on(async move {
+        let (trigger, stop) = Shutdown::pair();
+        let mut signals = coax_wire::StopSignals::install().context("cannot handle SIGINT/SIGTERM")?;
+        let hub = coax_wire::args::hub_config(&f.launch.endpoint)?;
+        let session_node = Node::open_with_config(&format!("{}_launch", f.launch.name), "/", f.launch.domain_id, hub)
+            .await
+            .with_context(|| format!("cannot listen on {} (another launch running?)", f.launch.endpoint))?;
+        let table = Arc::new(Mutex::new(
+            f.nodes
+                .iter()
+                .map(|n| NodeRun { name: n.name.clone(), pid: None, state: "starting", respawns: 0, last_exit: None })
+                .collect::<Vec<_>>(),
+        ));
+        println!(
+            "[launch] {}: {} nodes ({}) on zenoh {} (domain {}); SIGINT/SIGTERM stops",
+            a.file.display(),
+            f.nodes.len(),
+            if a.in_process { "in this process" } else { "one process each" },
+            f.launch.endpoint,
+            f.launch.domain_id
+        );
+        let monitor_node = Node::on_session("launch_monitor", "/", f.launch.domain_id, session_node.session().clone()).await?;
+        let monitor = tokio::spawn(watch(monitor_node, table.clone(), truth, a.quiet, stop.clone()));
+        let nodes = {
+            let f = f.clone();
+            let table = table.clone();
+            let stop = stop.clone();
+            let session = session_node.session().clone();
+            let in_process = a.in_process;
+            tokio::spawn(async move {
+                if in_process { run_in_process(&f, session, table, stop).await } else { run_processes(&f, table, stop).await }
+            })
+        };
+        let why = tokio::select! {
+            s = signals.recv() => s.to_string(),
+            _ = async { match a.duration_s { Some(d) => tokio::time::sleep(std::time::Duration::from_secs_f64(d)).await, None => std::future::pending().await } } => "--duration reached".to_string(),
+        };
+        println!("[launch] {why}: stopping the nodes");
+        trigger.trigger();
+        let exits = nodes.await.context("launcher task")??;
+        let seen = monitor.await.context("monitor task")??;
+        session_node.close().await?;
+        for (name, how) in &exits {
+            println!("[launch] {name}: {how}");
+        }
+        let written = write_outputs(&seen, &a.out)?;
+        let acc = seen.accuracy.last().map_or_else(String::new, |x| {
+            format!("; last depth image {:.1} % valid, median error {:.2} %, wrong > 5 %: {:.2} %", x.valid * 100.0, x.median_rel * 100.0, x.wrong5 * 100.0)
+        });
+        println!(
+            "[launch] {} clouds, {} depth images received; exposure → cloud p50 {:.1} ms, p99 {:.1} ms{acc}",
+            seen.clouds,
+            seen.depths,
+            seen.latency.quantile_ms(0.5),
+            seen.latency.quantile_ms(0.99)
+        );
+        for p in written {
+            println!("[launch] wrote {}", p.display());
+        }
+        let failed: Vec<&String> = exits.iter().filter(|(_, how)| how != "exit 0").map(|(n, _)| n).collect();
+        if !failed.is_empty() {
+            anyhow::bail!("nodes that did not stop cleanly: {failed:?}");
+        }
+        Ok(())
+    })
+}
+
+/// `coax node NAME …`: one node as this process (what `coax launch` starts).
+#[derive(Debug, Subcommand)]
+pub enum NodeCommand {
+    /// The lens controller.
+    #[command(name = "lens_controller")]
+    LensController(coax_lens_controller::run::Args),
+    /// The pattern projector (the timing master).
+    #[command(name = "pattern_projector")]
+    PatternProjector(coax_pattern_projector::run::Args),
+    /// The camera grabber.
+    #[command(name = "camera_grabber")]
+    CameraGrabber(coax_camera_grabber::run::Args),
+    /// The depth estimator.
+    #[command(name = "depth_estimator")]
+    DepthEstimator(coax_depth_estimator::run::Args),
+    /// The sub-range merger.
+    #[command(name = "subrange_merger")]
+    SubrangeMerger(coax_subrange_merger::run::Args),
+    /// The bag recorder (as `coax bag record`).
+    #[command(name = "bag_recorder")]
+    BagRecorder(coax_bag_recorder::run::RecordArgs),
+    /// The bag player (as `coax bag play`).
+    #[command(name = "bag_player")]
+    BagPlayer(coax_bag_player::run::PlayArgs),
+}
+
+/// Run one node.
+pub fn node(c: NodeCommand) -> Result<()> {
+    debug_assert_eq!(NODES.len(), 7);
+    let rt = crate::runtime()?;
+    match c {
+        NodeCommand::LensController(a) => rt.block_on(coax_lens_controller::run::main(a)),
+        NodeCommand::PatternProjector(a) => rt.block_on(coax_pattern_projector::run::main(a)),
+        NodeCommand::CameraGrabber(a) => rt.block_on(coax_camera_grabber::run::main(a)),
+        NodeCommand::DepthEstimator(a) => rt.block_on(coax_depth_estimator::run::main(a)),
+        NodeCommand::SubrangeMerger(a) => rt.block_on(coax_subrange_merger::run::main(a)),
+        NodeCommand::BagRecorder(a) => rt.block_on(coax_bag_recorder::run::record(a)),
+        NodeCommand::BagPlayer(a) => rt.block_on(coax_bag_player::run::play(a)),
+    }
+}

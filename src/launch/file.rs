@@ -1,0 +1,209 @@
+//! The launch file format (TOML), checked at load: unknown keys, unknown node names, missing
+//! params files and bad values are errors that name the file and the key.
+//!
+//! ```toml
+//! [launch]
+//! name = "sim"
+//! endpoint = "tcp/127.0.0.1:7447"   # the launch's zenoh endpoint: nodes and consumers connect here
+//! respawn = true
+//!
+//! [prepare]
+//! sim_calibration = { sensor = "config/sensor.toml", out = "out" }
+//!
+//! [[node]]
+//! name = "lens_controller"
+//! params_file = "config/lens_controller.toml"
+//! params = ["sim.time_constant_ms=5"]
+//! remap = []
+//! ```
+
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+
+/// Nodes a launch file may name (what `coax node` runs).
+pub const NODES: &[&str] = &[
+    "lens_controller",
+    "pattern_projector",
+    "camera_grabber",
+    "depth_estimator",
+    "subrange_merger",
+    "bag_recorder",
+    "bag_player",
+];
+
+/// `[launch]`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LaunchSection {
+    /// the launch's name (log prefix of the launcher)
+    pub name: String,
+    /// the launcher's zenoh listen endpoint; every node connects to it
+    pub endpoint: String,
+    /// ROS domain id of every node
+    pub domain_id: u32,
+    /// restart a node that exits while the launch runs
+    pub respawn: bool,
+    /// wait before a restart, ms
+    pub respawn_delay_ms: u64,
+    /// give up on a node after this many restarts
+    pub max_respawns: u32,
+    /// time a node gets to exit after SIGTERM before it is killed, ms
+    pub stop_timeout_ms: u64,
+}
+
+impl Default for LaunchSection {
+    fn default() -> Self {
+        Self {
+            name: "coax".into(),
+            endpoint: "tcp/127.0.0.1:7447".into(),
+            domain_id: 0,
+            respawn: true,
+            respawn_delay_ms: 500,
+            max_respawns: 10,
+            stop_timeout_ms: 5000,
+        }
+    }
+}
+
+/// `[prepare.sim_calibration]`: build (or reuse) the simulated sensor's calibration first.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimCalibration {
+    /// sensor config
+    pub sensor: PathBuf,
+    /// directory of the cached `calibration.json`
+    pub out: PathBuf,
+    /// noise seed
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_seed() -> u64 {
+    42
+}
+
+/// `[prepare]`.
+#[derive(Debug, Clone, PartialEq, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Prepare {
+    /// the simulated sensor's calibration
+    pub sim_calibration: Option<SimCalibration>,
+}
+
+/// `[status]`: what the launcher's status line compares with.
+#[derive(Debug, Clone, PartialEq, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatusSection {
+    /// sensor config of the simulated truth
+    pub truth_sensor: Option<PathBuf>,
+    /// scene of the simulated truth (static scenes)
+    pub truth_scene: Option<PathBuf>,
+}
+
+/// One `[[node]]`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeSpec {
+    /// one of [`NODES`]
+    pub name: String,
+    /// its params file
+    pub params_file: Option<PathBuf>,
+    /// `key=value` overrides
+    #[serde(default)]
+    pub params: Vec<String>,
+    /// `from:=to` topic remaps
+    #[serde(default)]
+    pub remap: Vec<String>,
+    /// extra arguments (bag_recorder and bag_player take their command-line arguments here)
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// overrides `[launch] respawn` for this node
+    pub respawn: Option<bool>,
+}
+
+/// A launch file.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchFile {
+    /// `[launch]`
+    #[serde(default)]
+    pub launch: LaunchSection,
+    /// `[prepare]`
+    #[serde(default)]
+    pub prepare: Prepare,
+    /// `[status]`
+    #[serde(default)]
+    pub status: StatusSection,
+    /// the nodes, in start order (stopped in reverse)
+    #[serde(rename = "node")]
+    pub nodes: Vec<NodeSpec>,
+}
+
+impl LaunchFile {
+    /// Load and check `path`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read launch file {}", path.display()))?;
+        let f: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let at = |key: &str| {
+            format!("{}:{}", path.display(), coax_wire::params::line_of_key(&text, key).unwrap_or(0))
+        };
+        if f.nodes.is_empty() {
+            bail!("{}: no [[node]] entries", path.display());
+        }
+        for (i, n) in f.nodes.iter().enumerate() {
+            if !NODES.contains(&n.name.as_str()) {
+                bail!("{}: node[{i}].name = {:?} is not one of {}", at("name"), n.name, NODES.join(", "));
+            }
+            if f.nodes.iter().filter(|m| m.name == n.name).count() > 1 {
+                bail!("{}: node {:?} is listed twice", path.display(), n.name);
+            }
+            if let Some(p) = &n.params_file
+                && !p.exists()
+            {
+                bail!("{}: node {:?}: params_file {} does not exist", at("params_file"), n.name, p.display());
+            }
+        }
+        if f.launch.endpoint.is_empty() {
+            bail!(
+                "{}: launch.endpoint must be a zenoh endpoint such as tcp/127.0.0.1:7447",
+                at("launch.endpoint")
+            );
+        }
+        Ok(f)
+    }
+
+    /// Whether `node` respawns.
+    pub fn respawns(&self, node: &NodeSpec) -> bool {
+        node.respawn.unwrap_or(self.launch.respawn)
+    }
+}
+
+/// The command-line arguments `coax node NAME` gets for `spec` in this launch.
+pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String> {
+    let mut a = vec![
+        "node".to_owned(),
+        spec.name.clone(),
+        "--connect".to_owned(),
+        endpoint.to_owned(),
+        "--domain-id".to_owned(),
+        f.launch.domain_id.to_string(),
+    ];
+    let params_node = !matches!(spec.name.as_str(), "bag_recorder" | "bag_player");
+    if params_node {
+        if let Some(p) = &spec.params_file {
+            a.push("--params-file".into());
+            a.push(p.display().to_string());
+        }
+        for p in &spec.params {
+            a.push("-p".into());
+            a.push(p.clone());
+        }
+        for r in &spec.remap {
+            a.push("--remap".into());
+            a.push(r.clone());
+        }
+    }
+    a.extend(spec.args.iter().cloned());
+    a
+}

@@ -1,0 +1,200 @@
+//! The launcher's own view of the running sensor: a consumer on the bus like any other. It
+//! prints a status line once a second (rate per topic, exposure → cloud latency, the nodes'
+//! states, and for a static simulated scene the depth error against the simulator's truth),
+//! publishes the launch's node table on `/diagnostics`, and at the end writes what people look
+//! at: the colour-mapped depth PNG, the RGB PNG and the cloud as PLY.
+
+use super::supervisor::NodeTable;
+use anyhow::{Context, Result};
+use coax_msgs::diagnostic_msgs::DiagnosticArray;
+use coax_msgs::sensor_msgs::{Image, PointCloud2};
+use coax_msgs::topics;
+use coax_wire::diag::{Latency, RateMeter, Status};
+use coax_wire::{Node, Qos, Shutdown, system_time_ns};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Accuracy of a depth image against the truth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Accuracy {
+    /// fraction of surface pixels with depth
+    pub valid: f64,
+    /// median |relative error| of those
+    pub median_rel: f64,
+    /// fraction of surface pixels wrong by more than 5 %
+    pub wrong5: f64,
+}
+
+/// Accuracy of `depth` (NIR resolution) against `truth`.
+pub fn accuracy(depth: &[f32], truth: &[f32]) -> Accuracy {
+    let mut rel = Vec::new();
+    let mut considered = 0usize;
+    for (z, t) in depth.iter().zip(truth) {
+        if !t.is_finite() {
+            continue;
+        }
+        considered += 1;
+        if z.is_finite() {
+            rel.push(((z - t) / t).abs());
+        }
+    }
+    let wrong = rel.iter().filter(|r| **r > 0.05).count();
+    rel.sort_by(f32::total_cmp);
+    Accuracy {
+        valid: rel.len() as f64 / considered.max(1) as f64,
+        median_rel: rel.get(rel.len() / 2).copied().map_or(f64::NAN, f64::from),
+        wrong5: wrong as f64 / considered.max(1) as f64,
+    }
+}
+
+/// What the monitor saw, for the summary and the files.
+#[derive(Debug, Default)]
+pub struct Seen {
+    /// the last depth image
+    pub depth: Option<Image>,
+    /// the last RGB image
+    pub color: Option<Image>,
+    /// the last cloud
+    pub points: Option<PointCloud2>,
+    /// clouds received
+    pub clouds: u64,
+    /// depth images received
+    pub depths: u64,
+    /// exposure → cloud latency over the whole run
+    pub latency: Latency,
+    /// accuracy of each depth image against the truth
+    pub accuracy: Vec<Accuracy>,
+}
+
+/// Watch the bus on `node` until `stop`; prints the status line unless `quiet`.
+pub async fn watch(
+    node: Node,
+    table: NodeTable,
+    truth: Option<Arc<[f32]>>,
+    quiet: bool,
+    mut stop: Shutdown,
+) -> Result<Seen> {
+    let mut diags = node.subscriber::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::reliable(64)).await?;
+    let mut points = node.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(2)).await?;
+    let mut depth = node.subscriber::<Image>(topics::DEPTH_IMAGE, Qos::reliable(2)).await?;
+    let mut color = node.subscriber::<Image>(topics::CAMERA_COLOR, Qos::reliable(2)).await?;
+    let diag_pub = node.publisher::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::default()).await?;
+    let mut every = tokio::time::interval(Duration::from_secs(1));
+    let (mut r_points, mut r_depth) = (RateMeter::new(3.0), RateMeter::new(3.0));
+    let mut recent = Latency::default();
+    let mut node_diag: BTreeMap<String, (u8, BTreeMap<String, String>)> = BTreeMap::new();
+    let mut seen = Seen::default();
+    loop {
+        tokio::select! {
+            _ = stop.wait() => break,
+            r = diags.recv() => {
+                let Ok(d) = r else { break };
+                for s in d.msg.status {
+                    let kv = s.values.into_iter().map(|k| (k.key, k.value)).collect();
+                    node_diag.insert(s.name, (s.level.0, kv));
+                }
+            }
+            r = points.recv() => {
+                let Ok(p) = r else { break };
+                let now = system_time_ns();
+                let lat = now - p.msg.header.stamp.as_nanos() as i64;
+                recent.add(lat);
+                seen.latency.add(lat);
+                r_points.tick(now);
+                seen.clouds += 1;
+                seen.points = Some(p.msg);
+            }
+            r = depth.recv() => {
+                let Ok(d) = r else { break };
+                r_depth.tick(system_time_ns());
+                seen.depths += 1;
+                if let (Some(t), Ok(v)) = (&truth, coax_msgs::image::float32_values(&d.msg)) {
+                    seen.accuracy.push(accuracy(&v, t));
+                }
+                seen.depth = Some(d.msg);
+            }
+            r = color.recv() => {
+                let Ok(c) = r else { break };
+                seen.color = Some(c.msg);
+            }
+            _ = every.tick() => {
+                let now = system_time_ns();
+                let nodes = table.lock().map(|t| t.clone()).unwrap_or_default();
+                let mut s = Status::new("launch", "");
+                for n in &nodes {
+                    s = s.kv(&format!("{}_state", n.name), n.state).kv(&format!("{}_respawns", n.name), n.respawns);
+                    if let Some(e) = &n.last_exit {
+                        s = s.kv(&format!("{}_last_exit", n.name), e);
+                    }
+                    if n.state != "running" {
+                        s = s.warn(format!("{} is {}", n.name, n.state));
+                    } else if n.respawns > 0 {
+                        s = s.warn(format!("{} was respawned {} times (last: {})", n.name, n.respawns, n.last_exit.clone().unwrap_or_default()));
+                    }
+                }
+                diag_pub.publish(&s.array(now.max(0) as u64)).await?;
+                if !quiet {
+                    let kv = |node: &str, key: &str| {
+                        node_diag.get(&format!("coax: {node}")).and_then(|(_, m)| m.get(key).cloned()).unwrap_or_else(|| "–".into())
+                    };
+                    let up = nodes.iter().filter(|n| n.state == "running").count();
+                    let acc = seen.accuracy.last().map_or_else(String::new, |a| {
+                        format!(" | valid {:.1} % median err {:.2} % wrong>5 % {:.2} %", a.valid * 100.0, a.median_rel * 100.0, a.wrong5 * 100.0)
+                    });
+                    println!(
+                        "[status] raw {} Hz | estimator in {} out {} ({} ms/step) | depth {:.1} Hz | points {:.1} Hz | exposure→cloud p50 {:.0} ms p99 {:.0} ms{acc} | nodes {up}/{}",
+                        kv("camera_grabber", "raw_rate_hz"),
+                        kv("depth_estimator", "frames_in"),
+                        kv("depth_estimator", "estimates_out"),
+                        kv("depth_estimator", "step_ms_median"),
+                        r_depth.hz(now),
+                        r_points.hz(now),
+                        recent.quantile_ms(0.5),
+                        recent.quantile_ms(0.99),
+                        nodes.len()
+                    );
+                    recent.clear();
+                }
+            }
+        }
+    }
+    diags.close().await?;
+    points.close().await?;
+    depth.close().await?;
+    color.close().await?;
+    diag_pub.close().await?;
+    node.close().await?;
+    Ok(seen)
+}
+
+/// Write `depth.png` (colour-mapped, 0.3–2.2 m), `rgb.png` and `points.ply` into `out`.
+pub fn write_outputs(seen: &Seen, out: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut written = Vec::new();
+    if let Some(d) = &seen.depth {
+        let v = coax_msgs::image::float32_values(d)?;
+        let p = out.join("depth.png");
+        coax_subrange_merger::preview::depth_colormap(&v, d.width as usize, d.height as usize, (0.3, 2.2))
+            .save(&p)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        written.push(p);
+    }
+    if let Some(c) = &seen.color {
+        let rgb = coax_msgs::image::rgb8_bytes(c)?;
+        let p = out.join("rgb.png");
+        image::RgbImage::from_raw(c.width, c.height, rgb)
+            .context("RGB image size")?
+            .save(&p)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        written.push(p);
+    }
+    if let Some(pc) = &seen.points {
+        let p = out.join("points.ply");
+        coax_subrange_merger::preview::write_ply(&p, pc)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        written.push(p);
+    }
+    Ok(written)
+}
