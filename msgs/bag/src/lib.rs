@@ -4,8 +4,11 @@
 //! - [`BagWriter`] writes ros2-profile MCAP with `ros2msg` schemas, `cdr` channels,
 //!   `offered_qos_profiles`/`topic_type_hash` metadata and zstd (or uncompressed) chunks that
 //!   are closed by size and by age, so a killed recording keeps its complete chunks.
-//! - [`BagReader`] reads via the summary, or scans linearly and recovers complete chunks
-//!   ([`OpenMode::Recover`]); damage is a [`BagError`] naming the byte offset.
+//! - [`BagReader`] reads via the summary, or scans linearly and recovers every intact chunk
+//!   ([`OpenMode::Recover`]: past damage, resynchronising on the next valid chunk); damage is a
+//!   [`BagError`] naming the byte offset and saying what is wrong.
+//! - [`verify`] reads the whole file and checks every chunk's CRC and every record's framing,
+//!   reporting each chunk's state ([`VerifyReport`]).
 //!
 //! No zenoh here: the crate works on payload bytes and channel descriptions. The recorder and
 //! player that sit on the bus are nodes (`nodes/bag_recorder`, `nodes/bag_player`).
@@ -32,12 +35,14 @@ mod error;
 pub mod format;
 pub mod qos;
 pub mod reader;
+mod scan;
 pub mod writer;
 
-pub use error::BagError;
+pub use error::{BagError, DamageKind};
 pub use qos::{Durability, History, Liveliness, QosProfile, Reliability, offered_qos_profiles_yaml};
 pub use reader::{
     BagInfo, BagMessage, BagReader, ChannelInfo, IndexSource, MessageFilter, Messages, OpenMode, Payload,
     ReadOptions, RecoveryReport, ScanIssue, TopicInfo,
 };
+pub use scan::{ChunkCheck, CrcCheck, SummaryState, VerifyReport, verify};
 pub use writer::{BagWriter, ChannelId, ChannelSpec, Compression, WriteStats, WriterOptions};

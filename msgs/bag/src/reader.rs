@@ -5,12 +5,15 @@
 //! - **Summary** (normal case): the footer points at the summary section; its Schema, Channel,
 //!   Statistics and Chunk Index records give everything without touching the data section, so
 //!   `info` on a 50 GB bag reads a few kilobytes.
-//! - **Linear scan**: used when a file has no summary, and always in recovery mode. Records
-//!   are walked from the header; every chunk is decompressed and CRC-checked, so a chunk
-//!   counts only if it is complete. The scan stops at the first record whose framing is
-//!   broken (a killed writer leaves an unfinished chunk whose length field is still the
-//!   placeholder `u64::MAX`) and reports where and why; chunks that are framed correctly but
-//!   damaged inside are skipped and listed.
+//! - **Linear scan** (`crate::scan`): used when a file has no summary, and always in recovery
+//!   mode. Records are walked from the header; every chunk is decompressed and CRC-checked, so
+//!   a chunk counts only if it is intact. In recovery mode the walk does not stop at damage:
+//!   it names what is wrong (truncated, corrupt length, CRC mismatch, bad opcode) and where,
+//!   then resynchronises on the next valid chunk — located by an intact summary's chunk index,
+//!   or by scanning forward for a chunk header whose length fields add up and whose CRC
+//!   matches. A killed writer's unfinished last chunk (length still the placeholder
+//!   `u64::MAX`) is where such a scan ends. [`crate::verify`] runs the same walk and reports
+//!   every chunk's state.
 //!
 //! All reads are positioned reads of bounded size: a length field is checked against the file
 //! size (and `max_chunk_bytes`) before anything is allocated, so hostile input cannot panic
@@ -24,11 +27,12 @@ use std::ops::{Deref, Range};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::BagError;
 use crate::format::{
     self, ChannelRec, FOOTER_RECORD_LEN, HeaderRec, MAGIC, RECORD_PREFIX_LEN, RecordIter, SchemaRec, op,
 };
+use crate::scan::{self, ScanMode, ScanOutput};
 use crate::writer::META_TYPE_HASH;
+use crate::{BagError, DamageKind};
 
 /// How to build the index.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -36,8 +40,10 @@ pub enum OpenMode {
     /// The file must be complete and consistent; any damage is an error naming the offset.
     #[default]
     Strict,
-    /// Ignore the summary, scan linearly, keep every complete chunk and report where the scan
-    /// stopped. For killed recordings.
+    /// Scan linearly, keep every intact chunk, step over damage (resynchronising on the next
+    /// valid chunk, located through the summary's chunk index where the file still has one, or
+    /// by scanning for the next chunk header) and report what was damaged and where. For
+    /// killed recordings and damaged files.
     Recover,
     /// Strict first; if that fails on file content, recover.
     Auto,
@@ -72,24 +78,63 @@ pub struct ChannelInfo {
     pub type_hash: Option<String>,
 }
 
-/// Where and why a scan stopped or skipped something.
+/// Where and why a scan stopped or stepped over something.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct ScanIssue {
+    /// File offset of the damaged record or field.
     pub offset: u64,
+    /// What is wrong, for programs.
+    pub kind: DamageKind,
+    /// What is wrong, for people.
     pub reason: String,
+    /// Where the scan carried on after this damage (the next valid record), if it did.
+    pub resumed_at: Option<u64>,
+}
+
+impl ScanIssue {
+    pub(crate) fn new(offset: u64, kind: DamageKind, reason: impl Into<String>) -> Self {
+        Self { offset, kind, reason: reason.into(), resumed_at: None }
+    }
+
+    /// The issue an error about file content describes (`None` for I/O and option errors).
+    pub(crate) fn from_error(e: &BagError, fallback_offset: u64) -> Option<Self> {
+        let kind = e.damage_kind()?;
+        Some(Self::new(e.offset().unwrap_or(fallback_offset), kind, e.detail()))
+    }
+}
+
+impl fmt::Display for ScanIssue {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "byte {}: {}", self.offset, self.reason)?;
+        if let Some(r) = self.resumed_at {
+            write!(f, " (resumed at byte {r})")?;
+        }
+        Ok(())
+    }
 }
 
 /// Outcome of a recovery scan.
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize)]
 pub struct RecoveryReport {
-    /// `None` when the scan reached the footer: the file was complete after all.
+    /// `None` when the scan reached the Footer: the file ends as a complete bag. Otherwise the
+    /// damage (or the end of the file) after which no valid record follows.
     pub stopped_at: Option<ScanIssue>,
-    /// Chunks that were framed correctly but could not be decoded.
-    pub skipped_chunks: Vec<ScanIssue>,
+    /// Damage the scan stepped over, in file order: each with its kind and offset and where
+    /// the scan resumed.
+    pub damage: Vec<ScanIssue>,
     pub chunks_recovered: u64,
     pub messages_recovered: u64,
+    /// Messages in intact chunks on channels whose Channel record was lost with the damage
+    /// (neither an intact chunk nor an intact summary holds it): they have no topic or type,
+    /// so they are counted here and not returned.
+    pub messages_orphaned: u64,
+    /// Bytes the scan could not use: damaged records and what it stepped over to resynchronise.
+    pub bytes_skipped: u64,
     /// Bytes from the start of the file up to the end of the last good record.
     pub valid_bytes: u64,
+    /// The summary section at the end was intact (its CRC matched, or it carries none) and lent
+    /// its channels and chunk index to the scan.
+    pub summary_used: bool,
 }
 
 /// Which index the reader built.
@@ -156,10 +201,30 @@ impl fmt::Display for BagInfo {
                     "Recovered:   {} chunks, {} messages; scan stopped at byte {}: {}",
                     r.chunks_recovered, r.messages_recovered, s.offset, s.reason
                 )?,
-                None => writeln!(f, "Recovered:   file is complete")?,
+                None if r.damage.is_empty() => writeln!(f, "Recovered:   file is complete")?,
+                None => writeln!(
+                    f,
+                    "Recovered:   {} chunks, {} messages; the file ends with a valid Footer",
+                    r.chunks_recovered, r.messages_recovered
+                )?,
             }
-            for s in &r.skipped_chunks {
-                writeln!(f, "Skipped:     chunk at byte {}: {}", s.offset, s.reason)?;
+            for s in &r.damage {
+                writeln!(f, "Damaged:     {s}")?;
+            }
+            if r.messages_orphaned > 0 {
+                writeln!(
+                    f,
+                    "Orphaned:    {} messages in intact chunks whose Channel record was lost",
+                    r.messages_orphaned
+                )?;
+            }
+            if r.damage.iter().any(|d| d.kind != DamageKind::Truncated) || r.bytes_skipped > 0 {
+                writeln!(
+                    f,
+                    "Skipped:     {} bytes{}",
+                    r.bytes_skipped,
+                    if r.summary_used { " (intact summary used to locate chunks)" } else { "" }
+                )?;
             }
         }
         writeln!(f, "Topics:")?;
@@ -234,42 +299,42 @@ pub struct MessageFilter {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum LocKind {
+pub(crate) enum LocKind {
     Chunk,
     /// A Message record outside any chunk.
     Loose,
 }
 
 #[derive(Debug, Clone)]
-struct ChunkLoc {
+pub(crate) struct ChunkLoc {
     /// File offset of the record (opcode byte).
-    offset: u64,
+    pub(crate) offset: u64,
     /// Whole record length including the 9-byte prefix.
-    length: u64,
-    start_ns: u64,
-    end_ns: u64,
-    kind: LocKind,
+    pub(crate) length: u64,
+    pub(crate) start_ns: u64,
+    pub(crate) end_ns: u64,
+    pub(crate) kind: LocKind,
     /// Channels present, if known.
-    channels: Option<BTreeSet<u16>>,
+    pub(crate) channels: Option<BTreeSet<u16>>,
     /// Message Index record offsets per channel (summary only).
-    message_index_offsets: BTreeMap<u16, u64>,
-    compression: String,
+    pub(crate) message_index_offsets: BTreeMap<u16, u64>,
+    pub(crate) compression: String,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
-struct ChannelStats {
-    count: u64,
-    first_ns: Option<u64>,
-    last_ns: Option<u64>,
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct ChannelStats {
+    pub(crate) count: u64,
+    pub(crate) first_ns: Option<u64>,
+    pub(crate) last_ns: Option<u64>,
 }
 
 impl ChannelStats {
-    fn add(&mut self, t: u64) {
+    pub(crate) fn add(&mut self, t: u64) {
         self.count += 1;
         self.first_ns = Some(self.first_ns.map_or(t, |f| f.min(t)));
         self.last_ns = Some(self.last_ns.map_or(t, |l| l.max(t)));
     }
-    fn merge(&mut self, o: &ChannelStats) {
+    pub(crate) fn merge(&mut self, o: &ChannelStats) {
         self.count += o.count;
         for t in [o.first_ns, o.last_ns].into_iter().flatten() {
             self.first_ns = Some(self.first_ns.map_or(t, |f| f.min(t)));
@@ -278,23 +343,157 @@ impl ChannelStats {
     }
 }
 
+/// The opened file: positioned reads of bounded size, and the facts that decide how a length
+/// that runs past the end is reported.
+#[derive(Debug)]
+pub(crate) struct BagFile {
+    pub(crate) path: PathBuf,
+    file: File,
+    pub(crate) size: u64,
+    /// The file's last 8 bytes are the MCAP magic: its writer finished it, so a length that
+    /// runs past the end is a corrupt length, not a truncation.
+    pub(crate) ends_with_magic: bool,
+    pub(crate) max_chunk_bytes: u64,
+}
+
+/// Largest non-chunk record (schema, channel, summary section) the reader loads.
+pub(crate) const MAX_SMALL_RECORD_BYTES: u64 = 64 << 20;
+
+impl BagFile {
+    /// Opens a `.mcap` file, or the one `.mcap` file of a rosbag2 directory. An empty file is
+    /// [`BagError::Empty`] in every mode: there is nothing to read or recover.
+    pub(crate) fn open(path: &Path, max_chunk_bytes: u64) -> Result<Self, BagError> {
+        let path = resolve_bag_path(path)?;
+        let io = |source| BagError::Io { path: path.clone(), source };
+        let file = File::open(&path).map_err(io)?;
+        let size = file.metadata().map_err(io)?.len();
+        if size == 0 {
+            return Err(BagError::Empty { path });
+        }
+        let mut f = BagFile { path, file, size, ends_with_magic: false, max_chunk_bytes };
+        if size >= 2 * MAGIC.len() as u64 {
+            f.ends_with_magic = f.read_at(size - MAGIC.len() as u64, MAGIC.len() as u64)? == MAGIC;
+        }
+        Ok(f)
+    }
+
+    pub(crate) fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, BagError> {
+        if offset.checked_add(len).is_none_or(|end| end > self.size) {
+            return Err(BagError::Truncated {
+                offset,
+                reason: format!("{len} bytes expected here, {} remain", self.size.saturating_sub(offset)),
+                file_size_bytes: self.size,
+            });
+        }
+        let len_usize = usize::try_from(len)
+            .map_err(|_| BagError::corrupt(offset, format!("length {len} does not fit memory")))?;
+        let mut buf = vec![0u8; len_usize];
+        read_exact_at(&self.file, &mut buf, offset).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::UnexpectedEof {
+                BagError::Truncated {
+                    offset,
+                    reason: "file shrank while reading".into(),
+                    file_size_bytes: self.size,
+                }
+            } else {
+                BagError::Io { path: self.path.clone(), source }
+            }
+        })?;
+        Ok(buf)
+    }
+
+    /// The 9-byte record prefix at `offset`, unchecked.
+    pub(crate) fn read_prefix_raw(&self, offset: u64) -> Result<(u8, u64), BagError> {
+        if self.size.saturating_sub(offset) < RECORD_PREFIX_LEN {
+            return Err(BagError::Truncated {
+                offset,
+                reason: format!(
+                    "only {} bytes remain where a record should start",
+                    self.size.saturating_sub(offset)
+                ),
+                file_size_bytes: self.size,
+            });
+        }
+        let p = self.read_at(offset, RECORD_PREFIX_LEN)?;
+        let mut l = [0u8; 8];
+        l.copy_from_slice(&p[1..9]);
+        Ok((p[0], u64::from_le_bytes(l)))
+    }
+
+    /// Reads the 9-byte record prefix at `offset`; checks the content fits the file.
+    pub(crate) fn read_prefix(&self, offset: u64) -> Result<(u8, u64), BagError> {
+        let (opcode, len) = self.read_prefix_raw(offset)?;
+        self.check_fits(offset, opcode, len)?;
+        Ok((opcode, len))
+    }
+
+    /// `Ok` if a record of `len` content bytes at `offset` fits in the file; otherwise says
+    /// whether the file is truncated or the length field corrupt: in a file that ends with the
+    /// magic, or with a length above anything the reader accepts, it is the length; a chunk
+    /// length of `u64::MAX` is a killed writer's unfinished chunk; else the file is cut short.
+    pub(crate) fn check_fits(&self, offset: u64, opcode: u8, len: u64) -> Result<(), BagError> {
+        let avail = self.size.saturating_sub(offset.saturating_add(RECORD_PREFIX_LEN));
+        if len <= avail {
+            return Ok(());
+        }
+        let limit = self.record_limit(opcode);
+        Err(if self.ends_with_magic {
+            BagError::corrupt_length(
+                offset,
+                opcode,
+                len,
+                format!("but only {avail} bytes follow in a file that ends with the MCAP magic"),
+            )
+        } else if opcode == op::CHUNK && len == u64::MAX {
+            BagError::Truncated {
+                offset,
+                reason: "an unfinished chunk: its length field is still the writer's placeholder \
+                         (the writer stopped while writing it)"
+                    .into(),
+                file_size_bytes: self.size,
+            }
+        } else if len > limit {
+            BagError::corrupt_length(
+                offset,
+                opcode,
+                len,
+                format!(
+                    "above the reader limit of {limit} bytes for this record (and only {avail} bytes follow)"
+                ),
+            )
+        } else {
+            BagError::Truncated {
+                offset,
+                reason: format!(
+                    "record opcode 0x{opcode:02x} claims {len} content bytes but only {avail} remain"
+                ),
+                file_size_bytes: self.size,
+            }
+        })
+    }
+
+    /// Largest content length the reader accepts for a record with this opcode.
+    pub(crate) fn record_limit(&self, opcode: u8) -> u64 {
+        match opcode {
+            op::CHUNK | op::MESSAGE => self.max_chunk_bytes,
+            // Attachments, metadata and user records are skipped, never loaded whole.
+            op::ATTACHMENT | op::METADATA | 0x80..=0xff => u64::MAX,
+            _ => MAX_SMALL_RECORD_BYTES,
+        }
+    }
+}
+
 /// An opened bag. Cheap to query; messages are read on demand.
 #[derive(Debug)]
 pub struct BagReader {
-    path: PathBuf,
-    file: File,
-    file_size: u64,
+    f: BagFile,
     header: HeaderRec,
     channels: BTreeMap<u16, Arc<ChannelInfo>>,
     chunks: Vec<ChunkLoc>,
     stats: BTreeMap<u16, ChannelStats>,
     source: IndexSource,
     recovery: Option<RecoveryReport>,
-    max_chunk_bytes: u64,
 }
-
-/// Largest non-chunk record (schema, channel, summary section) the reader loads.
-const MAX_SMALL_RECORD_BYTES: u64 = 64 << 20;
 
 impl BagReader {
     /// Opens in [`OpenMode::Strict`].
@@ -305,33 +504,26 @@ impl BagReader {
     /// Opens a `.mcap` file, or a rosbag2 directory holding exactly one `.mcap` file (what
     /// rosbags and `ros2 bag record -s mcap` produce).
     pub fn open_with(path: impl AsRef<Path>, opts: &ReadOptions) -> Result<Self, BagError> {
-        let path = resolve_bag_path(path.as_ref())?;
-        let io = |source| BagError::Io { path: path.clone(), source };
-        let file = File::open(&path).map_err(io)?;
-        let file_size = file.metadata().map_err(io)?.len();
+        let f = BagFile::open(path.as_ref(), opts.max_chunk_bytes)?;
         let mut r = BagReader {
-            path,
-            file,
-            file_size,
+            f,
             header: HeaderRec { profile: String::new(), library: String::new() },
             channels: BTreeMap::new(),
             chunks: Vec::new(),
             stats: BTreeMap::new(),
             source: IndexSource::LinearScan,
             recovery: None,
-            max_chunk_bytes: opts.max_chunk_bytes,
         };
-        let data_start = r.read_start()?;
         match opts.mode {
-            OpenMode::Strict => r.index_strict(data_start)?,
-            OpenMode::Recover => r.scan(data_start, false)?,
+            OpenMode::Strict => r.index_strict()?,
+            OpenMode::Recover => r.index_recover()?,
             OpenMode::Auto => {
-                if let Err(e) = r.index_strict(data_start) {
+                if let Err(e) = r.index_strict() {
                     match e {
                         BagError::Io { .. } | BagError::InvalidOption { .. } => return Err(e),
                         _ => {
                             r.reset_index();
-                            r.scan(data_start, false)?;
+                            r.index_recover()?;
                         }
                     }
                 }
@@ -347,16 +539,66 @@ impl BagReader {
         self.recovery = None;
     }
 
-    fn index_strict(&mut self, data_start: u64) -> Result<(), BagError> {
+    fn index_strict(&mut self) -> Result<(), BagError> {
+        self.read_start()?;
         if !self.read_summary()? {
             self.reset_index();
-            self.scan(data_start, true)?;
+            let out = scan::scan(&self.f, ScanMode::Strict)?;
+            self.index_from_scan(out, true)?;
+        }
+        Ok(())
+    }
+
+    fn index_recover(&mut self) -> Result<(), BagError> {
+        let out = scan::scan(&self.f, ScanMode::Recover)?;
+        self.index_from_scan(out, false)
+    }
+
+    /// Builds the index from a linear scan. Channels are resolved only now, so a Channel record
+    /// that the scan met late (the summary's copy) still names the messages of earlier chunks.
+    /// `strict`: messages on unknown channels are an error; otherwise they are counted.
+    fn index_from_scan(&mut self, out: ScanOutput, strict: bool) -> Result<(), BagError> {
+        if let Some(h) = &out.header {
+            self.header = h.clone();
+        }
+        let resolved = out.resolve();
+        if strict && let Some(o) = resolved.orphans.first() {
+            return Err(BagError::corrupt(o.offset, o.reason.clone()));
+        }
+        for c in resolved.channels {
+            self.channels.insert(c.id, Arc::new(c));
+        }
+        let mut report = RecoveryReport {
+            stopped_at: out.stop.clone(),
+            damage: out.damage.clone(),
+            valid_bytes: out.valid_bytes,
+            bytes_skipped: out.bytes_skipped,
+            summary_used: out.summary_used(),
+            ..RecoveryReport::default()
+        };
+        for (loc, stats) in resolved.chunks {
+            for (id, s) in &stats {
+                self.stats.entry(*id).or_default().merge(s);
+                report.messages_recovered += s.count;
+            }
+            if loc.kind == LocKind::Chunk {
+                report.chunks_recovered += 1;
+            }
+            self.chunks.push(loc);
+        }
+        report.messages_orphaned = resolved.orphaned_messages;
+        report.damage.extend(resolved.orphans);
+        report.damage.sort_by_key(|d| d.offset);
+        self.chunks.sort_by_key(|c| (c.start_ns, c.offset));
+        self.source = IndexSource::LinearScan;
+        if !strict {
+            self.recovery = Some(report);
         }
         Ok(())
     }
 
     pub fn path(&self) -> &Path {
-        &self.path
+        &self.f.path
     }
 
     pub fn profile(&self) -> &str {
@@ -416,8 +658,8 @@ impl BagReader {
         let compression: BTreeSet<String> =
             self.chunks.iter().filter(|c| c.kind == LocKind::Chunk).map(|c| c.compression.clone()).collect();
         BagInfo {
-            path: self.path.clone(),
-            file_size_bytes: self.file_size,
+            path: self.f.path.clone(),
+            file_size_bytes: self.f.size,
             profile: self.header.profile.clone(),
             library: self.header.library.clone(),
             message_count: self.stats.values().map(|s| s.count).sum(),
@@ -477,110 +719,59 @@ impl BagReader {
         }
     }
 
-    // ---- low-level I/O ---------------------------------------------------------------
+    // ---- summary path ------------------------------------------------------------------
 
-    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>, BagError> {
-        if offset.checked_add(len).is_none_or(|end| end > self.file_size) {
-            return Err(BagError::Truncated {
-                offset,
-                reason: format!("{len} bytes expected here"),
-                file_size_bytes: self.file_size,
-            });
-        }
-        let len_usize = usize::try_from(len)
-            .map_err(|_| BagError::corrupt(offset, format!("length {len} does not fit memory")))?;
-        let mut buf = vec![0u8; len_usize];
-        read_exact_at(&self.file, &mut buf, offset).map_err(|source| {
-            if source.kind() == std::io::ErrorKind::UnexpectedEof {
-                BagError::Truncated {
-                    offset,
-                    reason: "file shrank while reading".into(),
-                    file_size_bytes: self.file_size,
-                }
-            } else {
-                BagError::Io { path: self.path.clone(), source }
-            }
-        })?;
-        Ok(buf)
-    }
-
-    /// Reads the 9-byte record prefix at `offset`; checks the content fits the file.
-    fn read_prefix(&self, offset: u64) -> Result<(u8, u64), BagError> {
-        let p = self.read_at(offset, RECORD_PREFIX_LEN)?;
-        let opcode = p[0];
-        let mut l = [0u8; 8];
-        l.copy_from_slice(&p[1..9]);
-        let len = u64::from_le_bytes(l);
-        let avail = self.file_size - offset - RECORD_PREFIX_LEN;
-        if len > avail {
-            let hint = if opcode == op::CHUNK && len == u64::MAX {
-                " (an unfinished chunk: the writer stopped while writing it)"
-            } else {
-                ""
-            };
-            return Err(BagError::Truncated {
-                offset,
-                reason: format!(
-                    "record opcode 0x{opcode:02x} claims {len} content bytes but only {avail} \
-                     remain{hint}"
-                ),
-                file_size_bytes: self.file_size,
-            });
-        }
-        Ok((opcode, len))
-    }
-
-    /// Checks both magics' start and the Header record; returns the data section's first offset.
-    fn read_start(&mut self) -> Result<u64, BagError> {
-        if self.file_size < MAGIC.len() as u64 {
+    /// Checks the start magic and the Header record (strict reads).
+    fn read_start(&mut self) -> Result<(), BagError> {
+        if self.f.size < MAGIC.len() as u64 {
             return Err(BagError::Truncated {
                 offset: 0,
                 reason: "file is shorter than the MCAP magic".into(),
-                file_size_bytes: self.file_size,
+                file_size_bytes: self.f.size,
             });
         }
-        let magic = self.read_at(0, MAGIC.len() as u64)?;
+        let magic = self.f.read_at(0, MAGIC.len() as u64)?;
         if magic != MAGIC {
             return Err(BagError::corrupt(0, format!("not an MCAP file: starts with {magic:02x?}")));
         }
         let at = MAGIC.len() as u64;
-        let (opcode, len) = self.read_prefix(at)?;
+        let (opcode, len) = self.f.read_prefix_raw(at)?;
         if opcode != op::HEADER {
-            return Err(BagError::corrupt(
-                at,
-                format!("expected Header record (0x01), found opcode 0x{opcode:02x}"),
-            ));
+            return Err(BagError::BadOpcode {
+                offset: at,
+                opcode,
+                reason: "expected the Header record (0x01) after the magic".into(),
+            });
         }
+        self.f.check_fits(at, opcode, len)?;
         if len > MAX_SMALL_RECORD_BYTES {
-            return Err(BagError::corrupt(at, format!("Header record of {len} bytes")));
+            return Err(BagError::corrupt_length(at, opcode, len, "too large for a Header record"));
         }
-        let body = self.read_at(at + RECORD_PREFIX_LEN, len)?;
+        let body = self.f.read_at(at + RECORD_PREFIX_LEN, len)?;
         self.header = format::parse_header(&body, at + RECORD_PREFIX_LEN)?;
-        Ok(at + RECORD_PREFIX_LEN + len)
+        Ok(())
     }
-
-    // ---- summary path ------------------------------------------------------------------
 
     /// Builds the index from the summary. `Ok(false)` when the file has no usable summary
     /// (summary_start = 0, or one without statistics/chunk indexes) and must be scanned.
     fn read_summary(&mut self) -> Result<bool, BagError> {
         let tail_len = FOOTER_RECORD_LEN + MAGIC.len() as u64;
-        let footer_at = match self.file_size.checked_sub(tail_len) {
+        let footer_at = match self.f.size.checked_sub(tail_len) {
             Some(f) if f >= MAGIC.len() as u64 => f,
             _ => {
                 return Err(BagError::Truncated {
-                    offset: self.file_size,
+                    offset: self.f.size,
                     reason: "file is too short to hold a Footer and end magic".into(),
-                    file_size_bytes: self.file_size,
+                    file_size_bytes: self.f.size,
                 });
             }
         };
-        let tail = self.read_at(footer_at, tail_len)?;
+        let tail = self.f.read_at(footer_at, tail_len)?;
         if tail[FOOTER_RECORD_LEN as usize..] != MAGIC {
             return Err(BagError::Truncated {
-                offset: self.file_size - MAGIC.len() as u64,
+                offset: self.f.size - MAGIC.len() as u64,
                 reason: "no end magic: the file is truncated or its writer did not finish".into(),
-                file_size_bytes: self.file_size,
+                file_size_bytes: self.f.size,
             });
         }
         let mut l = [0u8; 8];
@@ -602,13 +793,13 @@ impl BagReader {
             ));
         }
         let summary_len = footer_at - footer.summary_start;
-        if summary_len > MAX_SMALL_RECORD_BYTES.max(self.max_chunk_bytes) {
+        if summary_len > MAX_SMALL_RECORD_BYTES.max(self.f.max_chunk_bytes) {
             return Err(BagError::corrupt(
                 footer.summary_start,
                 format!("summary section of {summary_len} bytes is implausibly large"),
             ));
         }
-        let summary = self.read_at(footer.summary_start, summary_len)?;
+        let summary = self.f.read_at(footer.summary_start, summary_len)?;
         if footer.summary_crc != 0 {
             // Spec: CRC over the summary section and the footer up to summary_crc.
             let mut h = crc32fast::Hasher::new();
@@ -616,13 +807,12 @@ impl BagReader {
             h.update(&tail[..FOOTER_RECORD_LEN as usize - 4]);
             let crc = h.finalize();
             if crc != footer.summary_crc {
-                return Err(BagError::corrupt(
-                    footer.summary_start,
-                    format!(
-                        "summary CRC mismatch: footer says 0x{:08x}, computed 0x{crc:08x}",
-                        footer.summary_crc
-                    ),
-                ));
+                return Err(BagError::CrcMismatch {
+                    offset: footer.summary_start,
+                    what: "summary",
+                    stored: footer.summary_crc,
+                    computed: crc,
+                });
             }
         }
         let mut schemas = BTreeMap::new();
@@ -741,14 +931,14 @@ impl BagReader {
         let Some(&at) = c.message_index_offsets.get(&id) else {
             return Ok(None);
         };
-        let (opcode, len) = self.read_prefix(at)?;
+        let (opcode, len) = self.f.read_prefix(at)?;
         if opcode != op::MESSAGE_INDEX || len > MAX_SMALL_RECORD_BYTES {
             return Err(BagError::corrupt(
                 at,
                 format!("expected Message Index record, found opcode 0x{opcode:02x} len {len}"),
             ));
         }
-        let body = self.read_at(at + RECORD_PREFIX_LEN, len)?;
+        let body = self.f.read_at(at + RECORD_PREFIX_LEN, len)?;
         let (ch, bounds) = format::parse_message_index_bounds(&body, at + RECORD_PREFIX_LEN)?;
         if ch != id {
             return Err(BagError::corrupt(
@@ -759,234 +949,40 @@ impl BagReader {
         Ok(bounds)
     }
 
-    // ---- linear scan -------------------------------------------------------------------
-
-    /// Walks the data section. `strict`: any problem is an error. Otherwise stop at the first
-    /// broken framing, skip damaged chunks, and record a [`RecoveryReport`].
-    fn scan(&mut self, data_start: u64, strict: bool) -> Result<(), BagError> {
-        let mut schemas: BTreeMap<u16, SchemaRec> = BTreeMap::new();
-        let mut report = RecoveryReport { valid_bytes: data_start, ..RecoveryReport::default() };
-        let mut pos = data_start;
-        let stop: Option<BagError> = loop {
-            if pos == self.file_size {
-                break Some(BagError::Truncated {
-                    offset: pos,
-                    reason: "file ends without a Footer record".into(),
-                    file_size_bytes: self.file_size,
-                });
-            }
-            let (opcode, len) = match self.read_prefix(pos) {
-                Ok(p) => p,
-                Err(e) => break Some(e),
-            };
-            if opcode == 0 || (0x10..0x80).contains(&opcode) {
-                break Some(BagError::corrupt(pos, format!("invalid record opcode 0x{opcode:02x}")));
-            }
-            let content_at = pos + RECORD_PREFIX_LEN;
-            let record_end = content_at + len;
-            match opcode {
-                op::CHUNK => match self.scan_chunk(pos, len, &mut schemas) {
-                    Ok((loc, chunk_stats)) => {
-                        for (id, s) in chunk_stats {
-                            self.stats.entry(id).or_default().merge(&s);
-                            report.messages_recovered += s.count;
-                        }
-                        self.chunks.push(loc);
-                        report.chunks_recovered += 1;
-                    }
-                    Err(BagError::Io { path, source }) => {
-                        return Err(BagError::Io { path, source });
-                    }
-                    Err(e) => {
-                        if strict {
-                            return Err(e);
-                        }
-                        report.skipped_chunks.push(ScanIssue { offset: pos, reason: e.to_string() });
-                    }
-                },
-                op::SCHEMA | op::CHANNEL | op::MESSAGE | op::FOOTER => {
-                    if len > MAX_SMALL_RECORD_BYTES.max(self.max_chunk_bytes) {
-                        break Some(BagError::corrupt(
-                            pos,
-                            format!("record opcode 0x{opcode:02x} of {len} bytes is too large"),
-                        ));
-                    }
-                    let body = match self.read_at(content_at, len) {
-                        Ok(b) => b,
-                        Err(e) => break Some(e),
-                    };
-                    let r = match opcode {
-                        op::SCHEMA => format::parse_schema(&body, content_at).map(|s| {
-                            schemas.insert(s.id, s);
-                        }),
-                        op::CHANNEL => format::parse_channel(&body, content_at).map(|c| {
-                            self.add_scanned_channel(c, &schemas);
-                        }),
-                        op::MESSAGE => self.scan_loose_message(pos, len, &body, content_at),
-                        _ => format::parse_footer(&body, content_at).map(|_| ()),
-                    };
-                    if let Err(e) = r {
-                        break Some(e);
-                    }
-                    if opcode == op::FOOTER {
-                        let end_ok = self.read_at(record_end, MAGIC.len() as u64).is_ok_and(|m| m == MAGIC);
-                        if end_ok {
-                            report.valid_bytes = record_end + MAGIC.len() as u64;
-                            break None;
-                        }
-                        break Some(BagError::corrupt(record_end, "Footer is not followed by the end magic"));
-                    }
-                }
-                _ => {}
-            }
-            report.valid_bytes = record_end;
-            pos = record_end;
-        };
-        for loc in &mut self.chunks {
-            loc.channels.get_or_insert_with(BTreeSet::new);
-        }
-        self.chunks.sort_by_key(|c| (c.start_ns, c.offset));
-        self.source = IndexSource::LinearScan;
-        if strict {
-            if let Some(e) = stop {
-                return Err(e);
-            }
-            return Ok(());
-        }
-        report.stopped_at = stop
-            .map(|e| ScanIssue { offset: e.offset().unwrap_or(report.valid_bytes), reason: e.to_string() });
-        self.recovery = Some(report);
-        Ok(())
-    }
-
-    fn add_scanned_channel(&mut self, c: ChannelRec, schemas: &BTreeMap<u16, SchemaRec>) {
-        let info = channel_info(c, schemas);
-        self.channels.entry(info.id).or_insert_with(|| Arc::new(info));
-    }
-
-    fn scan_loose_message(
-        &mut self,
-        pos: u64,
-        len: u64,
-        body: &[u8],
-        content_at: u64,
-    ) -> Result<(), BagError> {
-        let m = format::parse_message(body, 0..body.len(), content_at)?;
-        if !self.channels.contains_key(&m.channel_id) {
-            return Err(BagError::corrupt(pos, format!("Message for unknown channel {}", m.channel_id)));
-        }
-        self.stats.entry(m.channel_id).or_default().add(m.log_time);
-        self.chunks.push(ChunkLoc {
-            offset: pos,
-            length: RECORD_PREFIX_LEN + len,
-            start_ns: m.log_time,
-            end_ns: m.log_time,
-            kind: LocKind::Loose,
-            channels: Some(BTreeSet::from([m.channel_id])),
-            message_index_offsets: BTreeMap::new(),
-            compression: String::new(),
-        });
-        Ok(())
-    }
-
-    /// Decodes a whole chunk; nothing is committed unless every record in it is valid.
-    fn scan_chunk(
-        &mut self,
-        pos: u64,
-        len: u64,
-        schemas: &mut BTreeMap<u16, SchemaRec>,
-    ) -> Result<(ChunkLoc, BTreeMap<u16, ChannelStats>), BagError> {
-        if len > self.max_chunk_bytes {
-            return Err(BagError::corrupt(
-                pos,
-                format!("chunk of {len} bytes exceeds the reader limit {}", self.max_chunk_bytes),
-            ));
-        }
-        let content_at = pos + RECORD_PREFIX_LEN;
-        let body = self.read_at(content_at, len)?;
-        let chunk = format::parse_chunk(&body, content_at)?;
-        let records =
-            format::decompress_chunk(&chunk, &body[chunk.records.clone()], pos, self.max_chunk_bytes)?;
-        let mut new_schemas = Vec::new();
-        let mut new_channels = Vec::new();
-        let mut stats: BTreeMap<u16, ChannelStats> = BTreeMap::new();
-        let in_chunk = |e: BagError| chunk_inner_error(pos, e);
-        for rec in RecordIter::new(&records, 0, "chunk records") {
-            let rec = rec.map_err(in_chunk)?;
-            let b = &records[rec.content.clone()];
-            match rec.opcode {
-                op::SCHEMA => new_schemas.push(format::parse_schema(b, 0).map_err(in_chunk)?),
-                op::CHANNEL => new_channels.push(format::parse_channel(b, 0).map_err(in_chunk)?),
-                op::MESSAGE => {
-                    let m = format::parse_message(&records, rec.content.clone(), 0).map_err(in_chunk)?;
-                    let known = self.channels.contains_key(&m.channel_id)
-                        || new_channels.iter().any(|c| c.id == m.channel_id);
-                    if !known {
-                        return Err(BagError::corrupt(
-                            pos,
-                            format!("chunk holds a message for unknown channel {}", m.channel_id),
-                        ));
-                    }
-                    stats.entry(m.channel_id).or_default().add(m.log_time);
-                }
-                _ => {}
-            }
-        }
-        for s in new_schemas {
-            schemas.insert(s.id, s);
-        }
-        for c in new_channels {
-            self.add_scanned_channel(c, schemas);
-        }
-        let (start_ns, end_ns) = stats.values().fold((u64::MAX, 0), |(a, b), s| {
-            (a.min(s.first_ns.unwrap_or(u64::MAX)), b.max(s.last_ns.unwrap_or(0)))
-        });
-        let (start_ns, end_ns) = if stats.is_empty() {
-            (chunk.message_start_time, chunk.message_end_time)
-        } else {
-            (start_ns, end_ns)
-        };
-        Ok((
-            ChunkLoc {
-                offset: pos,
-                length: RECORD_PREFIX_LEN + len,
-                start_ns,
-                end_ns,
-                kind: LocKind::Chunk,
-                channels: Some(stats.keys().copied().collect()),
-                message_index_offsets: BTreeMap::new(),
-                compression: chunk.compression,
-            },
-            stats,
-        ))
-    }
-
     /// Loads one indexed location and returns its records buffer plus message headers.
     fn load(&self, loc: &ChunkLoc) -> Result<(Arc<Vec<u8>>, Vec<format::MessageRec>), BagError> {
-        if loc.length > self.max_chunk_bytes.saturating_add(RECORD_PREFIX_LEN) {
+        if loc.length > self.f.max_chunk_bytes.saturating_add(RECORD_PREFIX_LEN) {
             return Err(BagError::corrupt(
                 loc.offset,
                 format!("record of {} bytes exceeds the reader limit", loc.length),
             ));
         }
-        let (opcode, len) = self.read_prefix(loc.offset)?;
         let expected = match loc.kind {
             LocKind::Chunk => op::CHUNK,
             LocKind::Loose => op::MESSAGE,
         };
-        if opcode != expected || RECORD_PREFIX_LEN + len != loc.length {
-            return Err(BagError::corrupt(
+        let (opcode, len) = self.f.read_prefix_raw(loc.offset)?;
+        if opcode != expected {
+            return Err(BagError::BadOpcode {
+                offset: loc.offset,
+                opcode,
+                reason: format!("the index expects a record with opcode 0x{expected:02x} here"),
+            });
+        }
+        if RECORD_PREFIX_LEN.checked_add(len) != Some(loc.length) {
+            return Err(BagError::corrupt_length(
                 loc.offset,
+                opcode,
+                len,
                 format!(
-                    "index expects opcode 0x{expected:02x} of {} bytes here, found opcode \
-                     0x{opcode:02x} of {} bytes",
-                    loc.length,
-                    RECORD_PREFIX_LEN + len
+                    "where the index says the record has {} content bytes",
+                    loc.length.saturating_sub(RECORD_PREFIX_LEN)
                 ),
             ));
         }
+        self.f.check_fits(loc.offset, opcode, len)?;
         let content_at = loc.offset + RECORD_PREFIX_LEN;
-        let body = self.read_at(content_at, len)?;
+        let body = self.f.read_at(content_at, len)?;
         match loc.kind {
             LocKind::Loose => {
                 let m = format::parse_message(&body, 0..body.len(), content_at)?;
@@ -1005,7 +1001,7 @@ impl BagReader {
                         &chunk,
                         &body[chunk.records.clone()],
                         loc.offset,
-                        self.max_chunk_bytes,
+                        self.f.max_chunk_bytes,
                     )?;
                     let r = 0..out.len();
                     (out, r)
@@ -1013,11 +1009,11 @@ impl BagReader {
                 let off = records.start;
                 let mut msgs = Vec::new();
                 for rec in RecordIter::new(&buf[records.clone()], 0, "chunk records") {
-                    let rec = rec.map_err(|e| chunk_inner_error(loc.offset, e))?;
+                    let rec = rec.map_err(|e| format::chunk_inner_error(loc.offset, e))?;
                     if rec.opcode == op::MESSAGE {
                         let content = off + rec.content.start..off + rec.content.end;
                         let m = format::parse_message(&buf, content, 0)
-                            .map_err(|e| chunk_inner_error(loc.offset, e))?;
+                            .map_err(|e| format::chunk_inner_error(loc.offset, e))?;
                         msgs.push(m);
                     }
                 }
@@ -1061,27 +1057,18 @@ fn check_plain_chunk(chunk: &format::ChunkRec, r: &[u8], offset: u64) -> Result<
     if chunk.uncompressed_crc != 0 {
         let crc = crc32fast::hash(r);
         if crc != chunk.uncompressed_crc {
-            return Err(BagError::corrupt(
+            return Err(BagError::CrcMismatch {
                 offset,
-                format!("chunk CRC mismatch: stored 0x{:08x}, computed 0x{crc:08x}", chunk.uncompressed_crc),
-            ));
+                what: "chunk",
+                stored: chunk.uncompressed_crc,
+                computed: crc,
+            });
         }
     }
     Ok(())
 }
 
-/// Offsets inside decompressed chunk records are not file offsets: report the chunk's offset
-/// and keep the inner position in the text.
-fn chunk_inner_error(chunk_offset: u64, e: BagError) -> BagError {
-    match e {
-        BagError::Corrupt { offset, reason } => {
-            BagError::corrupt(chunk_offset, format!("inside chunk (byte {offset} of its records): {reason}"))
-        }
-        other => other,
-    }
-}
-
-fn channel_info(c: ChannelRec, schemas: &BTreeMap<u16, SchemaRec>) -> ChannelInfo {
+pub(crate) fn channel_info(c: ChannelRec, schemas: &BTreeMap<u16, SchemaRec>) -> ChannelInfo {
     let (type_name, schema_encoding, schema_text) = match schemas.get(&c.schema_id) {
         Some(s) => (s.name.clone(), s.encoding.clone(), String::from_utf8_lossy(&s.data).into_owned()),
         None => (String::new(), String::new(), String::new()),
@@ -1177,6 +1164,10 @@ impl Messages<'_> {
                 continue;
             }
             if !self.reader.channels.contains_key(&m.channel_id) {
+                if self.reader.recovery.is_some() {
+                    // counted as orphaned in the recovery report
+                    continue;
+                }
                 return Err(BagError::corrupt(
                     loc.offset,
                     format!("message for unknown channel {}", m.channel_id),

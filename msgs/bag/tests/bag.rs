@@ -7,8 +7,8 @@ use std::io::Cursor;
 use std::path::Path;
 
 use coax_bag::{
-    BagError, BagReader, BagWriter, ChannelSpec, Compression, IndexSource, MessageFilter, OpenMode,
-    QosProfile, ReadOptions, WriterOptions, offered_qos_profiles_yaml,
+    BagError, BagReader, BagWriter, ChannelSpec, Compression, DamageKind, IndexSource, MessageFilter,
+    OpenMode, QosProfile, ReadOptions, WriterOptions, offered_qos_profiles_yaml,
 };
 // The engines of the recorder and player nodes, tested here on the bags this file writes.
 use coax_bag_player::{PlayOptions, plan};
@@ -414,7 +414,7 @@ fn real_kill9_leaves_recoverable_file() {
     assert!(info.chunk_count >= 2, "{info}");
     let rep = info.recovery.clone().unwrap();
     assert!(rep.stopped_at.is_some());
-    assert!(rep.skipped_chunks.is_empty(), "{rep:?}");
+    assert!(rep.damage.is_empty(), "{rep:?}");
     let seqs: Vec<u32> = r.messages(&MessageFilter::default()).map(|m| m.unwrap().sequence).collect();
     assert_eq!(seqs.len() as u64, info.message_count);
     assert_eq!(seqs, (1..=seqs.len() as u32).collect::<Vec<_>>());
@@ -440,6 +440,7 @@ fn corrupted_bytes_name_the_offset() {
 
     // A byte inside a zstd chunk: the summary opens, reading that chunk fails at its offset.
     let ci = &s.chunk_indexes[3];
+    let chunk3_msgs = s.stream_chunk(&bytes, ci).unwrap().count();
     let mut b = bytes.clone();
     let mid = (ci.chunk_start_offset + ci.chunk_length / 2) as usize;
     b[mid] ^= 0x5a;
@@ -450,11 +451,19 @@ fn corrupted_bytes_name_the_offset() {
     // Recovery skips just that chunk and keeps the rest.
     let r = recover(&bad);
     let rep = r.recovery().unwrap().clone();
-    assert_eq!(rep.skipped_chunks.len(), 1, "{rep:?}");
-    assert_eq!(rep.skipped_chunks[0].offset, ci.chunk_start_offset);
+    assert_eq!(rep.damage.len(), 1, "{rep:?}");
+    assert_eq!(rep.damage[0].offset, ci.chunk_start_offset);
+    assert!(
+        matches!(rep.damage[0].kind, DamageKind::CrcMismatch | DamageKind::Malformed),
+        "{:?}",
+        rep.damage[0]
+    );
+    // resumed at the next chunk (the damaged chunk's Message Index records are no use)
+    assert_eq!(rep.damage[0].resumed_at, Some(s.chunk_indexes[4].chunk_start_offset));
     assert_eq!(rep.stopped_at, None);
     let got = read_all(&r, &MessageFilter::default()).unwrap();
-    assert!(got.len() < written.len() && got.len() > written.len() / 2);
+    assert_eq!(got.len(), written.len() - chunk3_msgs);
+    assert!(got.iter().all(|m| written.contains(m)));
 
     // A byte in the summary: CRC mismatch reported at the summary start.
     let footer = mcap::read::footer(&bytes).unwrap();
@@ -462,23 +471,27 @@ fn corrupted_bytes_name_the_offset() {
     b[footer.summary_start as usize + 20] ^= 0xff;
     std::fs::write(&bad, &b).unwrap();
     match BagReader::open(&bad).unwrap_err() {
-        BagError::Corrupt { offset, reason } => {
+        BagError::CrcMismatch { offset, what, .. } => {
             assert_eq!(offset, footer.summary_start);
-            assert!(reason.contains("CRC"), "{reason}");
+            assert_eq!(what, "summary");
         }
         e => panic!("{e}"),
     }
 
-    // A chunk length field overwritten: strict scan of an unfinished-looking file stops there.
+    // A chunk length field overwritten with the unfinished-chunk placeholder in a file cut at
+    // the summary: recovery names it and resumes at the next chunk.
     let mut b = bytes[..footer.summary_start as usize].to_vec();
     let at = s.chunk_indexes[2].chunk_start_offset as usize;
     b[at + 1..at + 9].copy_from_slice(&u64::MAX.to_le_bytes());
     std::fs::write(&bad, &b).unwrap();
     let r = recover(&bad);
-    let stop = r.recovery().unwrap().stopped_at.clone().unwrap();
-    assert_eq!(stop.offset, at as u64);
-    assert!(stop.reason.contains("unfinished chunk"), "{}", stop.reason);
-    assert_eq!(r.info().chunk_count, 2);
+    let rep = r.recovery().unwrap().clone();
+    assert_eq!(rep.damage.len(), 1, "{rep:?}");
+    assert_eq!(rep.damage[0].offset, at as u64);
+    assert_eq!(rep.damage[0].kind, DamageKind::CorruptLength, "{:?}", rep.damage[0]);
+    assert_eq!(rep.damage[0].resumed_at, Some(s.chunk_indexes[3].chunk_start_offset));
+    assert_eq!(rep.stopped_at.unwrap().kind, DamageKind::Truncated);
+    assert_eq!(r.info().chunk_count as usize, s.chunk_indexes.len() - 1);
 }
 
 fn open_all_modes_and_read(path: &Path) {
@@ -542,6 +555,530 @@ mod proptests {
             open_all_modes_and_read(&p);
         }
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// issue 14 (finding 3, "Bags"): recovery past damage, errors that say what is wrong, verify
+
+/// Where the chunks of a finished bag are and what they hold, from the independent `mcap`
+/// crate reader (not ours).
+struct Layout {
+    /// Per chunk in file order: record byte range and its messages.
+    chunks: Vec<(std::ops::Range<usize>, Vec<Expect>)>,
+    /// Channel id → index of the chunk holding its Channel record.
+    defined_in: std::collections::BTreeMap<u16, usize>,
+    /// Topic → channel id.
+    channel_of: std::collections::BTreeMap<String, u16>,
+    summary_start: usize,
+}
+
+fn layout(bytes: &[u8]) -> Layout {
+    let s = mcap::Summary::read(bytes).unwrap().unwrap();
+    let mut cis = s.chunk_indexes.clone();
+    cis.sort_by_key(|c| c.chunk_start_offset);
+    let chunks = cis
+        .iter()
+        .map(|ci| {
+            let msgs = s
+                .stream_chunk(bytes, ci)
+                .unwrap()
+                .map(|m| {
+                    let m = m.unwrap();
+                    Expect {
+                        topic: m.channel.topic.clone(),
+                        log_ns: m.log_time,
+                        seq: m.sequence,
+                        payload: m.data.to_vec(),
+                    }
+                })
+                .collect();
+            let start = ci.chunk_start_offset as usize;
+            (start..start + ci.chunk_length as usize, msgs)
+        })
+        .collect();
+    let mut defined_in = std::collections::BTreeMap::new();
+    let mut i = 0;
+    for rec in mcap::read::LinearReader::new(bytes).unwrap() {
+        if let mcap::records::Record::Chunk { header, data } = rec.unwrap() {
+            for r in mcap::read::ChunkReader::new(header, &data).unwrap() {
+                if let mcap::records::Record::Channel(c) = r.unwrap() {
+                    defined_in.entry(c.id).or_insert(i);
+                }
+            }
+            i += 1;
+        }
+    }
+    assert_eq!(i, cis.len());
+    let channel_of = s.channels.values().map(|c| (c.topic.clone(), c.id)).collect();
+    let summary_start = mcap::read::footer(bytes).unwrap().summary_start as usize;
+    Layout { chunks, defined_in, channel_of, summary_start }
+}
+
+fn recover_all(path: &Path) -> (BagReader, Vec<Expect>) {
+    let r = recover(path);
+    let got = read_all(&r, &MessageFilter::default()).unwrap();
+    (r, got)
+}
+
+/// Finding 3a: one zeroed chunk in the middle no longer stops `--recover`; the chunks after
+/// it are found again (the summary's chunk index locates them).
+#[test]
+fn r14_zeroed_chunk_in_the_middle_loses_only_that_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("z.mcap");
+    let written = write_bag(&path, 60, 2500, small_chunks());
+    let orig = std::fs::read(&path).unwrap();
+    let l = layout(&orig);
+    let mid = l.chunks.len() / 2;
+    let (range, lost) = l.chunks[mid].clone();
+    let mut b = orig.clone();
+    b[range.clone()].fill(0);
+    std::fs::write(&path, &b).unwrap();
+    let (r, got) = recover_all(&path);
+    let want: Vec<Expect> = written.iter().filter(|m| !lost.contains(m)).cloned().collect();
+    assert!(want.len() >= 41, "{} messages after the damage", want.len());
+    assert_eq!(got, want);
+    let rep = r.recovery().unwrap();
+    assert_eq!(rep.stopped_at, None, "{rep:?}");
+    assert_eq!(rep.damage.len(), 1, "{rep:?}");
+    assert_eq!(rep.damage[0].offset, range.start as u64);
+    assert_eq!(rep.damage[0].kind, DamageKind::BadOpcode);
+    assert_eq!(rep.damage[0].resumed_at, Some(l.chunks[mid + 1].0.start as u64));
+    assert!(rep.summary_used);
+    assert_eq!(rep.chunks_recovered as usize, l.chunks.len() - 1);
+    // The same without the summary (file cut before it): the byte scan finds the next chunk.
+    std::fs::write(&path, &b[..l.summary_start]).unwrap();
+    let (r, got) = recover_all(&path);
+    assert_eq!(got, want);
+    let rep = r.recovery().unwrap();
+    assert!(!rep.summary_used);
+    assert_eq!(rep.damage[0].resumed_at, Some(l.chunks[mid + 1].0.start as u64));
+    assert_eq!(rep.stopped_at.as_ref().unwrap().kind, DamageKind::Truncated);
+}
+
+/// Finding 3b: a zeroed magic does not stop recovery; with the first chunk (which holds the
+/// Channel records) zeroed too, the summary's copies name the channels.
+#[test]
+fn r14_zeroed_magic_and_first_chunk_still_recover_every_intact_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.mcap");
+    let written = write_bag(&path, 40, 2500, small_chunks());
+    let orig = std::fs::read(&path).unwrap();
+    let l = layout(&orig);
+    assert!(l.defined_in.values().all(|&i| i == 0), "{:?}", l.defined_in);
+    let mut b = orig.clone();
+    b[..8].fill(0);
+    std::fs::write(&path, &b).unwrap();
+    match BagReader::open(&path).unwrap_err() {
+        BagError::Corrupt { offset: 0, reason } => assert!(reason.contains("not an MCAP"), "{reason}"),
+        e => panic!("{e}"),
+    }
+    let (r, got) = recover_all(&path);
+    assert_eq!(got, written, "all {} messages", written.len());
+    let rep = r.recovery().unwrap();
+    assert_eq!(rep.damage.len(), 1);
+    assert_eq!((rep.damage[0].offset, rep.damage[0].kind), (0, DamageKind::BadMagic));
+    assert_eq!(r.profile(), "ros2");
+
+    // first chunk gone as well
+    b[l.chunks[0].0.clone()].fill(0);
+    std::fs::write(&path, &b).unwrap();
+    let (r, got) = recover_all(&path);
+    let want: Vec<Expect> = written.iter().filter(|m| !l.chunks[0].1.contains(m)).cloned().collect();
+    assert_eq!(got, want);
+    assert_eq!(r.recovery().unwrap().messages_orphaned, 0);
+    // and the summary gone too: the later chunks are intact but nothing names their channels;
+    // their messages are counted, not returned and not silently lost
+    let mut c = b.clone();
+    c[l.summary_start..].fill(0);
+    std::fs::write(&path, &c).unwrap();
+    let (r, got) = recover_all(&path);
+    assert!(got.is_empty());
+    let rep = r.recovery().unwrap();
+    assert_eq!(rep.messages_orphaned as usize, want.len(), "{rep:?}");
+    assert!(rep.damage.iter().any(|d| d.kind == DamageKind::UnknownChannel));
+}
+
+/// Finding 3c: a damaged length field is reported as a corrupt length at the record's offset,
+/// not as "bag truncated … claims 11936128518288058223 bytes".
+#[test]
+fn r14_corrupt_length_is_named_with_its_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("l.mcap");
+    let written = write_bag(&path, 30, 2000, small_chunks());
+    let orig = std::fs::read(&path).unwrap();
+    let l = layout(&orig);
+    let at = l.chunks[2].0.start;
+    let mut b = orig.clone();
+    b[at + 1..at + 9].copy_from_slice(&11936128518288058223u64.to_le_bytes());
+    std::fs::write(&path, &b).unwrap();
+    // The summary opens; reading the chunk names the length.
+    let r = BagReader::open(&path).unwrap();
+    let e = read_all(&r, &MessageFilter::default()).unwrap_err();
+    let text = e.to_string();
+    assert!(matches!(e, BagError::CorruptLength { offset, .. } if offset == at as u64), "{e}");
+    assert!(text.contains(&format!("byte offset {at}")) && text.contains("corrupt length"), "{text}");
+    assert!(!text.contains("truncated"), "{text}");
+    // In a file cut right after that chunk (no end magic, nothing valid after it): still a
+    // corrupt length, as the value is above any record size the reader accepts.
+    std::fs::write(&path, &b[..l.chunks[3].0.start]).unwrap();
+    let r = recover(&path);
+    let stop = r.recovery().unwrap().stopped_at.clone().unwrap();
+    assert_eq!((stop.offset, stop.kind), (at as u64, DamageKind::CorruptLength), "{stop:?}");
+    assert!(stop.reason.contains("reader limit"), "{}", stop.reason);
+    // Recovery names it and goes on.
+    std::fs::write(&path, &b).unwrap();
+    let (r, got) = recover_all(&path);
+    let want: Vec<Expect> = written.iter().filter(|m| !l.chunks[2].1.contains(m)).cloned().collect();
+    assert_eq!(got, want);
+    let d = &r.recovery().unwrap().damage;
+    assert_eq!(d.len(), 1, "{d:?}");
+    assert_eq!((d[0].offset, d[0].kind), (at as u64, DamageKind::CorruptLength));
+    // A length that still fits the file but disagrees with the chunk's own fields.
+    let mut c = orig.clone();
+    let len = u64::from_le_bytes(c[at + 1..at + 9].try_into().unwrap());
+    c[at + 1..at + 9].copy_from_slice(&(len + 3).to_le_bytes());
+    std::fs::write(&path, &c).unwrap();
+    let (r, got) = recover_all(&path);
+    assert_eq!(got, want);
+    let d = &r.recovery().unwrap().damage;
+    assert_eq!((d[0].offset, d[0].kind), (at as u64, DamageKind::CorruptLength), "{d:?}");
+    assert!(d[0].reason.contains("fields need"), "{}", d[0].reason);
+}
+
+/// Finding 3d: an empty file is an error in every mode that does not suggest recovery.
+#[test]
+fn r14_empty_file_does_not_suggest_recovery() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("empty.mcap");
+    std::fs::write(&path, b"").unwrap();
+    for mode in [OpenMode::Strict, OpenMode::Recover, OpenMode::Auto] {
+        let e = BagReader::open_with(&path, &ReadOptions { mode, ..ReadOptions::default() }).unwrap_err();
+        assert!(matches!(e, BagError::Empty { .. }), "{mode:?}: {e}");
+        let text = e.to_string();
+        assert!(text.contains("empty (0 bytes)") && !text.contains("recovery"), "{text}");
+    }
+    assert!(matches!(coax_bag::verify(&path, &ReadOptions::default()), Err(BagError::Empty { .. })));
+    // A file that is not MCAP at all: recovery finds nothing and says so.
+    std::fs::write(&path, b"definitely not a bag, just some text of reasonable length").unwrap();
+    let e = BagReader::open_with(&path, &ReadOptions { mode: OpenMode::Recover, ..ReadOptions::default() })
+        .unwrap_err();
+    assert!(e.to_string().contains("not an MCAP file"), "{e}");
+}
+
+/// Truncated and CRC errors keep their kinds apart (the third kind the issue names).
+#[test]
+fn r14_truncation_and_crc_mismatch_are_told_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("k.mcap");
+    write_bag(&path, 30, 2000, WriterOptions { compression: Compression::None, ..small_chunks() });
+    let orig = std::fs::read(&path).unwrap();
+    let l = layout(&orig);
+    let (range, _) = l.chunks[1].clone();
+    // a payload byte of an uncompressed chunk: decodes, but the CRC differs
+    let mut b = orig.clone();
+    b[range.end - 5] ^= 0x01;
+    std::fs::write(&path, &b).unwrap();
+    let r = BagReader::open(&path).unwrap();
+    let e = read_all(&r, &MessageFilter::default()).unwrap_err();
+    assert!(
+        matches!(e, BagError::CrcMismatch { offset, what: "chunk", .. } if offset == range.start as u64),
+        "{e}"
+    );
+    // cut inside that chunk: truncated at its offset
+    std::fs::write(&path, &orig[..range.end - 5]).unwrap();
+    let r = recover(&path);
+    let stop = r.recovery().unwrap().stopped_at.clone().unwrap();
+    assert_eq!((stop.offset, stop.kind), (range.start as u64, DamageKind::Truncated), "{stop:?}");
+    assert!(stop.reason.contains("claims") && stop.reason.contains("remain"), "{}", stop.reason);
+}
+
+#[test]
+fn verify_passes_a_clean_bag_and_names_every_damaged_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("v.mcap");
+    let written = write_bag(&path, 40, 2500, small_chunks());
+    let orig = std::fs::read(&path).unwrap();
+    let l = layout(&orig);
+    let rep = coax_bag::verify(&path, &ReadOptions::default()).unwrap();
+    assert!(rep.is_ok(), "{rep}");
+    assert_eq!(rep.chunks.len(), l.chunks.len());
+    assert!(rep.chunks.iter().all(|c| c.crc_checked && c.problem.is_none()));
+    assert_eq!(rep.messages_intact as usize, written.len());
+    assert_eq!(rep.data_section_crc, coax_bag::CrcCheck::Matched);
+    assert_eq!(rep.summary, coax_bag::SummaryState::Intact);
+    assert!(rep.complete);
+    assert!(rep.to_string().contains("Result:      OK"), "{rep}");
+
+    // Two damaged chunks: `info` reads the summary and does not see them, verify does.
+    let mut b = orig.clone();
+    for k in [1, 4] {
+        let r = &l.chunks[k].0;
+        b[r.start + r.len() / 2] ^= 0x40;
+    }
+    std::fs::write(&path, &b).unwrap();
+    let info = BagReader::open(&path).unwrap().info();
+    assert_eq!(info.message_count as usize, written.len());
+    let rep = coax_bag::verify(&path, &ReadOptions::default()).unwrap();
+    assert!(!rep.is_ok());
+    let bad: Vec<u64> = rep.chunks.iter().filter(|c| c.problem.is_some()).map(|c| c.offset).collect();
+    assert_eq!(bad, vec![l.chunks[1].0.start as u64, l.chunks[4].0.start as u64], "{rep}");
+    assert_eq!(rep.chunks_intact as usize, l.chunks.len() - 2);
+    let lost = l.chunks[1].1.len() + l.chunks[4].1.len();
+    assert_eq!(rep.messages_intact as usize, written.len() - lost);
+    assert_eq!(rep.data_section_crc, coax_bag::CrcCheck::NotChecked);
+    assert!(rep.to_string().contains(&format!("Problem:     byte {}", l.chunks[1].0.start)), "{rep}");
+
+    // A Message Index entry pointing nowhere: chunks are fine, the index and data CRC are not.
+    let mut c = orig.clone();
+    let mi = l.chunks[2].0.end; // the chunk's first Message Index record
+    assert_eq!(c[mi], 0x07);
+    let entry_offset = mi + 9 + 2 + 4 + 8;
+    c[entry_offset] ^= 0x01;
+    std::fs::write(&path, &c).unwrap();
+    let rep = coax_bag::verify(&path, &ReadOptions::default()).unwrap();
+    assert!(rep.chunks.iter().all(|c| c.problem.is_none()), "{rep}");
+    let kinds: Vec<DamageKind> = rep.problems.iter().map(|p| p.kind).collect();
+    assert!(kinds.contains(&DamageKind::IndexMismatch), "{rep}");
+    assert!(kinds.contains(&DamageKind::CrcMismatch), "{rep}");
+    assert_eq!(rep.data_section_crc, coax_bag::CrcCheck::Mismatch);
+
+    // A flipped summary byte.
+    let mut c = orig.clone();
+    c[l.summary_start + 30] ^= 0x08;
+    std::fs::write(&path, &c).unwrap();
+    let rep = coax_bag::verify(&path, &ReadOptions::default()).unwrap();
+    assert_eq!(rep.summary, coax_bag::SummaryState::Damaged);
+    assert_eq!(rep.problems[0].offset, l.summary_start as u64, "{rep}");
+    assert_eq!(rep.problems[0].kind, DamageKind::CrcMismatch);
+}
+
+/// One way of damaging a file.
+#[derive(Debug, Clone)]
+enum Mutation {
+    Zero {
+        at: usize,
+        len: usize,
+    },
+    Flip {
+        at: usize,
+        xor: u8,
+    },
+    Truncate {
+        len: usize,
+    },
+    /// A chunk's length field overwritten with a random value.
+    ChunkLength {
+        chunk: usize,
+        value: u64,
+    },
+    /// One whole chunk record zeroed.
+    ZeroChunk {
+        chunk: usize,
+    },
+}
+
+fn random_mutation(rng: &mut Pcg64, len: usize, l: &Layout) -> Mutation {
+    let n = l.chunks.len();
+    match rng.random_range(0..100) {
+        0..30 => {
+            let z = match rng.random_range(0..3) {
+                0 => rng.random_range(1..16),
+                1 => rng.random_range(16..512),
+                _ => rng.random_range(512..8192),
+            };
+            Mutation::Zero { at: rng.random_range(0..len), len: z }
+        }
+        30..60 => Mutation::Flip { at: rng.random_range(0..len), xor: rng.random_range(1..=255) },
+        60..70 => Mutation::Truncate { len: rng.random_range(0..len) },
+        70..80 => Mutation::ChunkLength {
+            chunk: rng.random_range(0..n),
+            value: match rng.random_range(0..3) {
+                0 => rng.random(),
+                1 => u64::MAX,
+                _ => rng.random_range(0..1 << 20),
+            },
+        },
+        80..88 => Mutation::Zero { at: 0, len: 8 },
+        _ => Mutation::ZeroChunk { chunk: rng.random_range(0..n) },
+    }
+}
+
+fn apply(b: &mut Vec<u8>, m: &Mutation, l: &Layout) {
+    match *m {
+        Mutation::Zero { at, len } => {
+            let end = (at + len).min(b.len());
+            if at < end {
+                b[at..end].fill(0);
+            }
+        }
+        Mutation::Flip { at, xor } => {
+            if at < b.len() {
+                b[at] ^= xor;
+            }
+        }
+        Mutation::Truncate { len } => b.truncate(len.min(b.len())),
+        Mutation::ChunkLength { chunk, value } => {
+            let at = l.chunks[chunk].0.start + 1;
+            if at + 8 <= b.len() {
+                b[at..at + 8].copy_from_slice(&value.to_le_bytes());
+            }
+        }
+        Mutation::ZeroChunk { chunk } => {
+            let r = l.chunks[chunk].0.clone();
+            let end = r.end.min(b.len());
+            if r.start < end {
+                b[r.start..end].fill(0);
+            }
+        }
+    }
+}
+
+/// The issue's mutation test: real bags, corrupted at random places (seeded), opened in every
+/// mode. Every chunk whose bytes are untouched must come back whole in recovery — all of its
+/// messages — unless nothing intact names its channels, in which case its messages are
+/// counted as orphaned; nothing that was not written may come back; `verify` must flag every
+/// changed file and pass every intact chunk; nothing may panic. Soak runs:
+/// `COAX_BAG_MUTATION_SEED=N COAX_BAG_MUTATION_TRIALS=M` (default seed 14, 200 trials per bag).
+#[test]
+fn r14_mutation_every_intact_chunk_is_recovered() {
+    let env = |k: &str, d: u64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
+    let seed = env("COAX_BAG_MUTATION_SEED", 14);
+    let trials_per_bag = env("COAX_BAG_MUTATION_TRIALS", 200) as usize;
+    let dir = tempfile::tempdir().unwrap();
+    let configs = [
+        ("zstd, 8 KiB chunks", 60, 2500, small_chunks()),
+        (
+            "uncompressed, 8 KiB chunks",
+            60,
+            2500,
+            WriterOptions { compression: Compression::None, ..small_chunks() },
+        ),
+        ("zstd, 2 KiB chunks", 80, 700, WriterOptions { chunk_size_bytes: 2048, ..WriterOptions::default() }),
+    ];
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let (mut files, mut intact_chunks, mut expected_msgs, mut recovered_msgs, mut orphaned) = (0, 0, 0, 0, 0);
+    let (mut damaged_chunks, mut changed_files) = (0, 0);
+    for (name, n, img, opts) in configs {
+        let src = dir.path().join("src.mcap");
+        let written = write_bag(&src, n, img, opts);
+        let orig = std::fs::read(&src).unwrap();
+        let l = layout(&orig);
+        assert!(l.chunks.len() >= 10, "{name}: {} chunks", l.chunks.len());
+        let mut all: Vec<&Expect> = written.iter().collect();
+        all.sort_by_key(|m| (m.log_ns, m.topic.clone()));
+        for trial in 0..trials_per_bag {
+            let mut b = orig.clone();
+            let muts: Vec<Mutation> =
+                (0..rng.random_range(1..=3)).map(|_| random_mutation(&mut rng, orig.len(), &l)).collect();
+            for m in &muts {
+                apply(&mut b, m, &l);
+            }
+            let what = format!("{name}, seed {seed}, trial {trial}: {muts:?}");
+            let path = dir.path().join(format!("t{trial}.mcap"));
+            std::fs::write(&path, &b).unwrap();
+            let untouched = |r: &std::ops::Range<usize>| r.end <= b.len() && b[r.clone()] == orig[r.clone()];
+            let summary_intact = b.len() == orig.len() && untouched(&(l.summary_start..orig.len() - 8));
+            let named = |topic: &str| {
+                let id = l.channel_of[topic];
+                summary_intact || untouched(&l.chunks[l.defined_in[&id]].0)
+            };
+            let outcome = std::panic::catch_unwind(|| {
+                // strict and auto: an error naming an offset, or a reader
+                open_all_modes_and_read(&path);
+                let r = BagReader::open_with(
+                    &path,
+                    &ReadOptions { mode: OpenMode::Recover, ..ReadOptions::default() },
+                );
+                let verify = coax_bag::verify(&path, &ReadOptions::default());
+                (
+                    r.map(|r| {
+                        let got = read_all(&r, &MessageFilter::default());
+                        (r.recovery().cloned(), got)
+                    }),
+                    verify,
+                )
+            });
+            let (r, verify) = match outcome {
+                Ok(o) => o,
+                Err(_) => {
+                    let keep = std::env::temp_dir().join("coax_mutation_panic.mcap");
+                    std::fs::write(&keep, &b).unwrap();
+                    panic!("{what}: panicked; file kept at {}", keep.display());
+                }
+            };
+            files += 1;
+            let must: Vec<&Expect> = l
+                .chunks
+                .iter()
+                .filter(|(r, _)| untouched(r))
+                .flat_map(|(_, m)| m.iter())
+                .filter(|m| named(&m.topic))
+                .collect();
+            let intact_total: usize =
+                l.chunks.iter().filter(|(r, _)| untouched(r)).map(|(_, m)| m.len()).sum();
+            intact_chunks += l.chunks.iter().filter(|(r, _)| untouched(r)).count();
+            damaged_chunks += l.chunks.iter().filter(|(r, _)| !untouched(r)).count();
+            expected_msgs += must.len();
+            match r {
+                Ok((rep, got)) => {
+                    let got = got.unwrap_or_else(|e| panic!("{what}: reading recovered messages: {e}"));
+                    let rep = rep.unwrap();
+                    for m in &must {
+                        assert!(
+                            got.contains(m),
+                            "{what}: lost {} seq {} of an intact chunk; {rep:?}",
+                            m.topic,
+                            m.seq
+                        );
+                    }
+                    for g in &got {
+                        assert!(
+                            written.contains(g),
+                            "{what}: recovered a message that was never written: {g:?}"
+                        );
+                    }
+                    let mut uniq = got.clone();
+                    uniq.dedup();
+                    assert_eq!(uniq.len(), got.len(), "{what}: duplicates");
+                    assert!(got.windows(2).all(|w| w[0].log_ns <= w[1].log_ns), "{what}: out of order");
+                    assert!(
+                        got.len() as u64 + rep.messages_orphaned >= intact_total as u64,
+                        "{what}: {} returned + {} orphaned < {intact_total} in intact chunks",
+                        got.len(),
+                        rep.messages_orphaned
+                    );
+                    assert_eq!(rep.messages_recovered as usize, got.len(), "{what}");
+                    recovered_msgs += got.len();
+                    orphaned += rep.messages_orphaned as usize;
+                }
+                // Recovery may refuse only a file in which nothing of MCAP is left.
+                Err(e) => assert!(must.is_empty() && intact_total == 0, "{what}: recovery failed: {e}"),
+            }
+            let rep = verify.unwrap_or_else(|e| panic!("{what}: verify failed: {e}"));
+            if b != orig {
+                changed_files += 1;
+                assert!(!rep.is_ok(), "{what}: verify passed a changed file");
+            } else {
+                assert!(rep.is_ok(), "{what}: verify failed an unchanged file: {rep}");
+            }
+            for (r, _) in l.chunks.iter().filter(|(r, _)| untouched(r)) {
+                let c = rep.chunks.iter().find(|c| c.offset == r.start as u64);
+                assert!(
+                    c.is_some_and(|c| c.problem.is_none() && c.crc_checked),
+                    "{what}: verify does not pass the intact chunk at {}: {c:?}",
+                    r.start
+                );
+            }
+            std::fs::remove_file(&path).unwrap();
+        }
+    }
+    eprintln!(
+        "mutation test (seed {seed}): {files} corrupted files ({changed_files} changed), {intact_chunks} intact and \
+         {damaged_chunks} damaged chunks; {expected_msgs} messages of intact chunks on named channels, \
+         {recovered_msgs} messages recovered in all, {orphaned} counted as orphaned"
+    );
+    assert!(expected_msgs > 50 * trials_per_bag && damaged_chunks > 2 * trials_per_bag, "too little covered");
 }
 
 fn sample<'a>(topic: &'a str, payload: &'a [u8], t: u64, seq: i64) -> Sample<'a> {
