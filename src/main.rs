@@ -2,6 +2,7 @@
 //! and hands over to a subcommand module; the work happens in the library crates.
 
 mod cmd;
+mod out;
 mod pipeline;
 mod plot;
 mod products;
@@ -53,6 +54,9 @@ fn main() -> ExitCode {
         Command::Run(a) => cmd::run::run(a),
         Command::Bench(a) => cmd::bench::bench(a),
     };
+    if let Some(code) = out::quiet_exit(&result) {
+        return code; // stdout's reader went away (`| head`): quiet, status 141
+    }
     coax_wire::process::exit_code("coax", result)
 }
 

@@ -918,3 +918,226 @@ fn damaged_bags_fail_with_offsets() -> Result<()> {
     check("info of junk", run_coax(&["bag", "info", junk.to_str().context("path")?])?, 0)?;
     Ok(())
 }
+
+// ---------------------------------------------------------------------------------------------
+// 5. issue 14: output to a closed pipe or a full device; `info --verify`; recovery past damage
+
+/// A bag of `n` messages, one per chunk (uncompressed), so `info --verify --json` prints a
+/// line per chunk field: several hundred kilobytes, more than a pipe holds.
+fn write_many_chunk_bag(path: &Path, n: u32) -> Result<()> {
+    let mut w = BagWriter::create(
+        path,
+        WriterOptions { compression: Compression::None, chunk_size_bytes: 1, ..WriterOptions::default() },
+    )?;
+    let info = LensState::type_info();
+    let ch = w.add_channel(&ChannelSpec {
+        topic: topics::LENS_STATE.into(),
+        type_name: info.ros_name.into(),
+        schema_text: info.schema_text.clone(),
+        type_hash: Some(info.type_hash.clone()),
+        qos: vec![QosProfile::default()],
+    })?;
+    for i in 0..n {
+        let t = 1_000_000_000 + u64::from(i) * 10_000_000;
+        w.write(ch, i + 1, t, t, &encode(&lens_state(i)))?;
+    }
+    w.finish()?;
+    Ok(())
+}
+
+/// (offset, content length) of every Chunk record, walking MCAP framing up to Data End.
+fn chunks_of(b: &[u8]) -> Vec<(usize, usize)> {
+    let mut v = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= b.len() && b[pos] != 0x0f {
+        let Some(len) = b[pos + 1..pos + 9].try_into().ok().map(u64::from_le_bytes) else { break };
+        let Ok(len) = usize::try_from(len) else { break };
+        if b[pos] == 0x06 {
+            v.push((pos, len));
+        }
+        pos += 9 + len;
+    }
+    v
+}
+
+/// Message records (opcode 0x05) in one uncompressed Chunk record: its records start after
+/// the 9-byte prefix and 40 bytes of header (times, size, CRC, empty compression, length).
+fn messages_in_plain_chunk(rec: &[u8]) -> u64 {
+    let mut n = 0;
+    let mut pos = 9 + 40;
+    while pos + 9 <= rec.len() {
+        let len = rec[pos + 1..pos + 9].try_into().map(u64::from_le_bytes).unwrap_or(u64::MAX);
+        n += u64::from(rec[pos] == 0x05);
+        pos = pos.saturating_add(9).saturating_add(usize::try_from(len).unwrap_or(usize::MAX));
+    }
+    n
+}
+
+fn no_panic(what: &str, stderr: &str) -> Result<()> {
+    ensure!(!stderr.contains("panicked") && !stderr.contains("failed printing"), "{what}: {stderr}");
+    Ok(())
+}
+
+/// Finding 2: `coax bag info FILE | head -1` ended with a panic (exit 101). Now the command
+/// ends quietly with 141 (128 + SIGPIPE) when its reader goes away.
+#[test]
+fn r14_info_into_a_closed_pipe_exits_quietly_with_141() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let bag = dir.path().join("many.mcap");
+    write_many_chunk_bag(&bag, 2000)?;
+    let bag_s = bag.to_str().context("path")?;
+
+    // `| head -1`: read the first line, then close the pipe while coax is still writing.
+    let mut child = Command::new(BIN)
+        .args(["bag", "info", bag_s, "--verify", "--json"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let mut out = BufReader::new(child.stdout.take().context("stdout")?);
+    let mut first = String::new();
+    out.read_line(&mut first)?;
+    ensure!(first.trim() == "{", "first line {first:?}");
+    drop(out);
+    let mut err = String::new();
+    child.stderr.take().context("stderr")?.read_to_string(&mut err)?;
+    let status = child.wait()?;
+    no_panic("head -1", &err)?;
+    ensure!(status.code() == Some(141), "head -1: status {status}, stderr {err:?}");
+    ensure!(err.is_empty(), "a closed pipe is not an error to report: {err:?}");
+
+    // The reader gone before coax writes anything (plain text output, one small write).
+    let (reader, writer) = std::io::pipe()?;
+    drop(reader);
+    let out = Command::new(BIN)
+        .args(["bag", "info", bag_s])
+        .stdin(Stdio::null())
+        .stdout(Stdio::from(writer))
+        .stderr(Stdio::piped())
+        .output()?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    no_panic("closed pipe", &err)?;
+    ensure!(out.status.code() == Some(141), "closed pipe: status {}, stderr {err:?}", out.status);
+
+    // A reader that reads everything: the output is whole and the status 0.
+    let all = run_coax(&["bag", "info", bag_s, "--verify", "--json"])?;
+    ensure!(all.status.success(), "{}", all.stderr);
+    let v: serde_json::Value = serde_json::from_str(&all.stdout)?;
+    ensure!(v["verify"]["chunks"].as_array().map(Vec::len) == Some(2000), "chunks in {}", &all.stdout[..200]);
+    ensure!(all.stdout.len() > 256 * 1024, "output of {} bytes would fit a pipe", all.stdout.len());
+    Ok(())
+}
+
+/// Finding 2, the other half: `coax bag info FILE > /dev/full` panicked; now it is a clear
+/// error and status 1.
+#[test]
+fn r14_info_to_a_full_device_is_a_clear_error() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let bag = dir.path().join("small.mcap");
+    write_small_bag(&bag)?;
+    let bag_s = bag.to_str().context("path")?;
+    for args in [
+        vec!["bag", "info", bag_s],
+        vec!["bag", "info", bag_s, "--json"],
+        vec!["bag", "info", bag_s, "--verify"],
+    ] {
+        let full = std::fs::OpenOptions::new().write(true).open("/dev/full")?;
+        let out = Command::new(BIN)
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(full)
+            .stderr(Stdio::piped())
+            .output()?;
+        let err = String::from_utf8_lossy(&out.stderr);
+        no_panic("/dev/full", &err)?;
+        ensure!(out.status.code() == Some(1), "{args:?} > /dev/full: status {}, stderr {err:?}", out.status);
+        ensure!(
+            err.contains("coax: error: cannot write to standard output")
+                && err.contains("No space left on device"),
+            "{args:?}: {err:?}"
+        );
+    }
+    Ok(())
+}
+
+/// `info` reads the summary and cannot see a damaged chunk; `info --verify` reads every chunk,
+/// names the damaged one with its offset and exits 1.
+#[test]
+fn r14_info_verify_names_the_damaged_chunk() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let good = dir.path().join("good.mcap");
+    write_small_bag(&good)?;
+    let good_s = good.to_str().context("path")?;
+    let ok = run_coax(&["bag", "info", good_s, "--verify"])?;
+    ensure!(ok.status.success(), "{}", ok.stderr);
+    ensure!(ok.stdout.contains("40 msgs") && ok.stdout.contains("Result:      OK"), "{}", ok.stdout);
+    ensure!(ok.stdout.contains("Data CRC:    matched"), "{}", ok.stdout);
+
+    let bytes = std::fs::read(&good)?;
+    let (chunk_op, chunk_len) = first_chunk(&bytes).context("no chunk record")?;
+    let target = chunk_op + 9 + 40 + 30; // 30 bytes into the first chunk's records
+    ensure!(target < chunk_op + 9 + chunk_len, "chunk too small");
+    let mut b = bytes.clone();
+    b[target] ^= 0xff;
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, &b)?;
+    let bad_s = bad.to_str().context("path")?;
+    let plain = run_coax(&["bag", "info", bad_s])?;
+    ensure!(plain.status.success(), "the summary is intact: {}", plain.stderr);
+    let v = run_coax(&["bag", "info", bad_s, "--verify"])?;
+    ensure!(v.status.code() == Some(1), "verify of a damaged bag: {}", v.status);
+    ensure!(v.stdout.contains(&format!("Problem:     byte {chunk_op}: chunk CRC mismatch")), "{}", v.stdout);
+    ensure!(v.stderr.contains(&format!("the first at byte {chunk_op}")), "{}", v.stderr);
+    no_panic("verify", &v.stderr)?;
+    let j = run_coax(&["bag", "info", bad_s, "--verify", "--json"])?;
+    let j: serde_json::Value = serde_json::from_str(&j.stdout)?;
+    ensure!(j["verify"]["chunks"][0]["offset"] == chunk_op as u64, "{j:#}");
+    ensure!(j["verify"]["chunks"][0]["problem"]["kind"] == "crc_mismatch", "{j:#}");
+    ensure!(j["verify"]["chunks"][1]["problem"].is_null(), "{j:#}");
+    ensure!(j["message_count"] == 40, "info fields flattened in: {j:#}");
+    Ok(())
+}
+
+/// Finding 3 through the command: `--recover` on a bag with a zeroed chunk in the middle keeps
+/// every other message; an empty file does not suggest recovery.
+#[test]
+fn r14_info_recover_steps_over_a_zeroed_chunk() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let good = dir.path().join("good.mcap");
+    write_small_bag(&good)?;
+    let mut b = std::fs::read(&good)?;
+    // zero the second chunk record
+    let chunks = chunks_of(&b);
+    ensure!(chunks.len() > 4, "{chunks:?}");
+    let (second_at, second_len) = chunks[1];
+    let lost = messages_in_plain_chunk(&b[second_at..second_at + 9 + second_len]);
+    ensure!(lost > 0, "no messages in the second chunk");
+    b[second_at..second_at + 9 + second_len].fill(0);
+    let bag = dir.path().join("zeroed.mcap");
+    std::fs::write(&bag, &b)?;
+    let bag_s = bag.to_str().context("path")?;
+    let info = info_json(&bag, true)?;
+    let rec = &info["recovery"];
+    ensure!(rec["stopped_at"].is_null(), "{info:#}");
+    ensure!(rec["damage"][0]["offset"] == second_at as u64, "{info:#}");
+    ensure!(rec["damage"][0]["kind"] == "bad_opcode", "{info:#}");
+    let kept = info["message_count"].as_u64().context("count")?;
+    ensure!(kept == 40 - lost, "{kept} of 40 messages kept, {lost} lost with the chunk");
+    let text = run_coax(&["bag", "info", bag_s, "--recover"])?;
+    ensure!(text.status.success(), "{}", text.stderr);
+    ensure!(text.stdout.contains(&format!("Damaged:     byte {second_at}")), "{}", text.stdout);
+
+    let empty = dir.path().join("empty.mcap");
+    std::fs::write(&empty, b"")?;
+    for recover in [true, false] {
+        let mut args = vec!["bag", "info", empty.to_str().context("path")?];
+        if recover {
+            args.push("--recover");
+        }
+        let out = run_coax(&args)?;
+        ensure!(out.status.code() == Some(1), "{args:?}: {}", out.status);
+        ensure!(out.stderr.contains("is empty (0 bytes)"), "{}", out.stderr);
+        ensure!(!out.stderr.contains("--recover") && !out.stderr.contains("recovery"), "{}", out.stderr);
+    }
+    Ok(())
+}
