@@ -3,6 +3,7 @@
 
 mod cmd;
 mod launch;
+mod out;
 mod pipeline;
 mod plot;
 mod products;
@@ -62,6 +63,9 @@ fn main() -> ExitCode {
         Command::Launch(a) => cmd::launch::launch(a),
         Command::Node(c) => cmd::launch::node(c),
     };
+    if let Some(code) = out::quiet_exit(&result) {
+        return code; // stdout's reader went away (`| head`): quiet, status 141
+    }
     coax_wire::process::exit_code("coax", result)
 }
 
