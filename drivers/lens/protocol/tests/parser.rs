@@ -183,12 +183,14 @@ proptest! {
     /// which a flipped byte followed by CR LF can spell.
     #[test]
     fn a_corrupted_frame_costs_only_itself(
-        replies in proptest::collection::vec(replies(), 1..6),
+        others in proptest::collection::vec(replies(), 0..6),
+        victim_reply in replies().prop_filter("has a CRC", |r| !matches!(r, Reply::Ready | Reply::LegacyCrcError)),
         which in any::<proptest::sample::Index>(),
         bit in any::<proptest::sample::Index>(),
     ) {
-        let victim = which.index(replies.len());
-        prop_assume!(!matches!(replies[victim], Reply::Ready | Reply::LegacyCrcError));
+        let victim = which.index(others.len() + 1);
+        let mut replies = others;
+        replies.insert(victim, victim_reply);
         let mut bytes = Vec::new();
         let mut victim_range = 0..0;
         for (i, r) in replies.iter().enumerate() {
