@@ -3,7 +3,7 @@
 //!
 //! Start-up (on every connect): handshake (`Start` → `Ready`; it resets the lens current to
 //! zero), firmware type (hence the focal-power encoding), firmware version (both request forms
-//! are tried: the right one is [?] in hardware.md), lens serial number, driver ID, maximum and
+//! are tried: the right one is `[?]` in hardware.md), lens serial number, driver ID, maximum and
 //! software-limit currents, the configured temperature limits (`PwTA`, which the LD4 needs
 //! before focal-power mode and which returns the focal-power range it guarantees over that
 //! window), and focal-power mode (`MwCA`, which returns the range again). The range the driver

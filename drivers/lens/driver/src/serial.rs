@@ -3,7 +3,7 @@
 //!
 //! A port is named by path or found by its USB description ([`PortMatch`]): public drivers find
 //! the LD4 by "Optotune" in the port description, and one source gives VID:PID 03EB:2018 (an
-//! Atmel CDC ID; both are [1] in hardware.md §1.1, hence configurable).
+//! Atmel CDC ID; both are `[1]` in hardware.md §1.1, hence configurable).
 
 use std::io::{self, Read, Write};
 use std::time::Duration;

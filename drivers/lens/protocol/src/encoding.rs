@@ -51,7 +51,7 @@ impl std::fmt::Display for FirmwareType {
     }
 }
 
-/// The focal-power encoding, which depends on the firmware type (hardware.md §1.5, [2+]).
+/// The focal-power encoding, which depends on the firmware type (hardware.md §1.5, `[2+]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum FocalPowerEncoding {
     /// Firmware type A: `raw = (dpt + 5) × 200`.

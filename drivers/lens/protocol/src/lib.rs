@@ -2,7 +2,7 @@
 //! encoding, a byte-fed reply parser (host side) and request parser (device side, for the
 //! simulated LD4), CRC-16/ARC, and the value encodings (focal power per firmware type, °C, mA).
 //!
-//! The facts are those of `shared/reference/hardware.md` §1 rated [2+]; rows rated [?] (the
+//! The facts are those of `shared/reference/hardware.md` §1 rated `[2+]`; rows rated `[?]` (the
 //! firmware-version request form, the `E…` error layout, the `V` reply layout) are handled so
 //! that the driver can detect or configure them, and are marked where they are used.
 //!

@@ -7,7 +7,7 @@
 //! say which reply it is and hence how long it is, and the parser needs no hint about what was
 //! asked. The exceptions are the handshake's `Ready\r\n` and the old firmware's `N\r\n` (literal
 //! text, no CRC) and the newer firmware's error reply `E…`, whose layout is not confirmed
-//! (§1.6, [?]): it is taken as `E`, up to [`MAX_ERROR_CODE_LEN`] code bytes, CRC, CR LF, and ends
+//! (§1.6, `[?]`): it is taken as `E`, up to [`MAX_ERROR_CODE_LEN`] code bytes, CRC, CR LF, and ends
 //! at the first CR LF that follows a valid CRC.
 
 use crate::crc::crc16;
@@ -23,7 +23,7 @@ pub const MAX_ERROR_CODE_LEN: usize = 7;
 pub const MAX_ERROR_FRAME_LEN: usize = 1 + MAX_ERROR_CODE_LEN + 4;
 
 /// Firmware version from the `V` reply (`V major minor build:u16 revision:u16`; the layout is
-/// one source's, [?]).
+/// one source's, `[?]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct FirmwareVersion {
     /// major

@@ -9,7 +9,7 @@ use crate::error::ParseError;
 use crate::frame::{ByteQueue, Frame, Scan, be_i16, byte_in};
 use crate::reply::ReplyKind;
 
-/// The LD4 operating modes set with `Mw<m>A` (hardware.md §1.4, [2+]).
+/// The LD4 operating modes set with `Mw<m>A` (hardware.md §1.4, `[2+]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum OperatingMode {
     /// `D`: DC current (the mode after power-up and after the handshake).
@@ -91,7 +91,7 @@ impl CurrentLimit {
 }
 
 /// The two forms of the firmware-version request seen in public drivers (hardware.md §1.4,
-/// [?]): the driver tries them at start-up rather than assuming one.
+/// `[?]`): the driver tries them at start-up rather than assuming one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum VersionForm {
     /// `V` + CRC (pyopto).

@@ -1,6 +1,6 @@
 //! The LD4 status byte (in the `MwCA` and `PwTA` replies).
 //!
-//! Bit meanings come from one driver (LidkeLab `displayError`, hardware.md §1.6, [1]/[?]); they
+//! Bit meanings come from one driver (LidkeLab `displayError`, hardware.md §1.6, `[1]`/`[?]`); they
 //! are decoded for reporting only, and no decision of the driver rests on them alone.
 
 /// The status byte, with one accessor per documented bit.

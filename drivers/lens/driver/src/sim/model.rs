@@ -91,7 +91,7 @@ pub struct SimLensConfig {
     pub firmware_type: u8,
     /// `V` reply
     pub firmware_version: FirmwareVersion,
-    /// which `V` request form the firmware answers (`None`: both); the real one is [?]
+    /// which `V` request form the firmware answers (`None`: both); the real one is `[?]`
     pub version_form: Option<VersionForm>,
     /// `X` reply
     pub serial_number: [u8; 8],
