@@ -1,0 +1,328 @@
+//! The live sensor as its users run it: `coax launch` of the simulated sensor with a robot
+//! consumer (Rust, coax_wire) and an AR-headset consumer (Python eclipse-zenoh + rosbags, no
+//! Coax code) checking clouds against the simulator's truth, a node killed with SIGKILL and
+//! respawned, a clean SIGINT stop; and `launch/replay.toml`'s shape (a bag feeding the estimator
+//! and merger, recorded by the bag_recorder node) reproducing `coax depth` bit for bit.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use coax_msgs::sensor_msgs::{Image, PointCloud2};
+use coax_msgs::topics;
+use coax_wire::{CommonArgs, Node, Qos};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+fn ws() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn coax() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_coax"));
+    c.current_dir(ws());
+    c
+}
+
+fn python() -> PathBuf {
+    std::env::var("COAX_PYTHON").map(PathBuf::from).unwrap_or_else(|_| ws().join(".venv/bin/python"))
+}
+
+/// The simulated sensor's calibration in out/ (what the sim launch uses), built once.
+fn calibration() -> PathBuf {
+    static CAL: OnceLock<PathBuf> = OnceLock::new();
+    CAL.get_or_init(|| {
+        let out = coax().args(["run", "--cycles", "1", "--no-publish", "--out", "out"]).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        ws().join("out/calibration.json")
+    })
+    .clone()
+}
+
+/// A running launch whose output lines are collected.
+struct Launch {
+    child: Child,
+    lines: Arc<Mutex<Vec<String>>>,
+}
+
+impl Drop for Launch {
+    /// A failed test must not leave a sensor running: SIGINT stops the launch and its nodes.
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(15) && matches!(self.child.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let _ = self.child.kill();
+        }
+    }
+}
+
+impl Launch {
+    fn start(args: &[&str]) -> Self {
+        let mut child =
+            coax().arg("launch").args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        for s in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let lines = lines.clone();
+            std::thread::spawn(move || {
+                for l in BufReader::new(s).lines().map_while(Result::ok) {
+                    lines.lock().unwrap().push(l);
+                }
+            });
+        }
+        Self { child, lines }
+    }
+
+    fn text(&self) -> String {
+        self.lines.lock().unwrap().join("\n")
+    }
+
+    fn wait_for(&self, what: &str, timeout: Duration) -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if self.text().contains(what) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        false
+    }
+
+    fn signal(&self, sig: &str) {
+        let ok = Command::new("kill").args([sig, &self.child.id().to_string()]).status().unwrap();
+        assert!(ok.success());
+    }
+
+    fn wait(&mut self, timeout: Duration) -> (i32, String) {
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                std::thread::sleep(Duration::from_millis(200));
+                return (s.code().unwrap_or(-1), self.text());
+            }
+            if t0.elapsed() > timeout {
+                let _ = self.child.kill();
+                panic!("launch did not stop within {timeout:?}:\n{}", self.text());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
+    assert_eq!((cloud.width, cloud.height, cloud.point_step), (1024, 544, 16));
+    let names: Vec<&str> = cloud.fields.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(names, ["x", "y", "z", "rgb"]);
+    let mut rel = Vec::new();
+    for (p, t) in cloud.data.chunks_exact(16).zip(truth) {
+        let z = f32::from_le_bytes([p[8], p[9], p[10], p[11]]);
+        if z.is_finite() && t.is_finite() {
+            rel.push(f64::from(((z - t) / t).abs()));
+        }
+    }
+    rel.sort_by(f64::total_cmp);
+    let n = rel.len();
+    (n, rel.get(n / 2).copied().unwrap_or(f64::NAN))
+}
+
+#[test]
+fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_sigint() {
+    calibration();
+    let endpoint = "tcp/127.0.0.1:7481";
+    let out = tempfile::tempdir().unwrap();
+    let launch =
+        Launch::start(&["launch/sim.toml", "--endpoint", endpoint, "--out", out.path().to_str().unwrap()]);
+    assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
+
+    // AR headset: Python, no Coax code
+    let headset = Command::new(python())
+        .args([
+            ws().join("tests/python/zenoh_headset_sub.py").to_str().unwrap(),
+            "--connect",
+            endpoint,
+            "--clouds",
+            "2",
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+
+    // robot: a Rust subscriber in another process than the sensor nodes
+    let truth = {
+        let sensor = coax_sim::SensorConfig::from_toml_file(&ws().join("config/sensor.toml")).unwrap();
+        let scene = coax_sim::Scene::from_toml_file(&ws().join("config/scenes/five_objects.toml")).unwrap();
+        coax_sim::Simulator::new(sensor, scene, 0).unwrap().truth_depth_m(0.0).to_vec()
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    // the robot takes clouds until one merges every sub-range (the first cycle after a start may
+    // hold only the sub-ranges visited since), up to `clouds`
+    let robot = |wait: Duration, clouds: usize| {
+        rt.block_on(async {
+            let args = CommonArgs { connect: vec![endpoint.to_owned()], ..CommonArgs::default() };
+            let node = Node::open("robot", &args).await.unwrap();
+            let mut points = node.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(2)).await.unwrap();
+            let mut color = node.subscriber::<Image>(topics::CAMERA_COLOR, Qos::reliable(2)).await.unwrap();
+            let img = tokio::time::timeout(wait, color.recv()).await.expect("no RGB in time").unwrap();
+            let mut best = (0, f64::NAN);
+            for _ in 0..clouds {
+                let cloud =
+                    tokio::time::timeout(wait, points.recv()).await.expect("no cloud in time").unwrap();
+                let c = cloud_z_against_truth(&cloud.msg, &truth);
+                if c.0 > best.0 {
+                    best = c;
+                }
+                if best.0 > 350_000 {
+                    break;
+                }
+            }
+            node.close().await.unwrap();
+            (best, img.msg)
+        })
+    };
+    let ((n, median), img) = robot(Duration::from_secs(120), 6);
+    // the scene's surfaces fill most of the 557 k pixels; depth within 1 % of the truth
+    assert!(n > 250_000, "at best {n} points with depth");
+    assert!(median < 0.01, "median |z − truth| / truth = {median}");
+    assert_eq!((img.encoding.as_str(), img.width, img.height), ("rgb8", 1024, 544));
+
+    // SIGKILL the estimator: respawned, consumers see a gap, not a crash
+    let pgrep = Command::new("pgrep")
+        .args(["-f", &format!("node depth_estimator --connect {endpoint}")])
+        .output()
+        .unwrap();
+    let pid =
+        String::from_utf8_lossy(&pgrep.stdout).lines().next().map(str::to_owned).expect("estimator pid");
+    assert!(Command::new("kill").args(["-KILL", &pid]).status().unwrap().success());
+    assert!(
+        launch.wait_for("depth_estimator exited (signal 9); respawning", Duration::from_secs(10)),
+        "{}",
+        launch.text()
+    );
+    let ((n, median), _) = robot(Duration::from_secs(120), 6);
+    assert!(n > 250_000 && median < 0.01, "after the respawn: {n} points, median error {median}");
+
+    let headset = headset.wait_with_output().unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&headset.stdout).lines().last().unwrap()).unwrap();
+    assert!(headset.status.success(), "{report}");
+    let c = &report["cloud"];
+    assert_eq!(
+        (c["width"].as_u64(), c["height"].as_u64(), c["frame_id"].as_str()),
+        (Some(1024), Some(544), Some("coax_optical_frame"))
+    );
+    // five objects between 0.4 and 2.0 m
+    assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
+    assert!(report["images"].as_u64().unwrap() >= 1, "{report}");
+
+    let mut launch = launch;
+    launch.signal("-INT");
+    let (code, text) = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{text}");
+    for node in
+        ["lens_controller", "pattern_projector", "camera_grabber", "depth_estimator", "subrange_merger"]
+    {
+        assert!(text.contains(&format!("[launch] {node}: exit 0")), "{node} did not stop cleanly:\n{text}");
+    }
+    for f in ["depth.png", "rgb.png", "points.ply"] {
+        assert!(out.path().join(f).exists(), "{f} missing");
+    }
+}
+
+fn depth_images(bag: &Path) -> Vec<Vec<u8>> {
+    let r = coax_bag::BagReader::open(bag).unwrap();
+    let f = coax_bag::MessageFilter { topics: vec![topics::DEPTH_IMAGE.into()], ..Default::default() };
+    r.messages(&f).map(|m| m.unwrap().data.to_vec()).collect()
+}
+
+#[test]
+fn replay_launch_reproduces_coax_depth_bit_for_bit() {
+    let cal = calibration();
+    let dir = tempfile::tempdir().unwrap();
+    let cap = dir.path().join("cap.mcap");
+    let s = coax()
+        .args([
+            "sim",
+            "capture",
+            "--scene",
+            "config/scenes/stepped.toml",
+            "--cycles",
+            "2",
+            "--epoch-ns",
+            "1700000000000000000",
+            "-o",
+        ])
+        .arg(&cap)
+        .status()
+        .unwrap();
+    assert!(s.success());
+    let offline = dir.path().join("offline.mcap");
+    let s =
+        coax().args(["depth", "-i"]).arg(&cap).arg("-c").arg(&cal).arg("-o").arg(&offline).status().unwrap();
+    assert!(s.success());
+    let live = dir.path().join("live.mcap");
+    let file = dir.path().join("replay.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"[launch]
+name = "replay_test"
+endpoint = "tcp/127.0.0.1:7482"
+respawn = false
+
+[[node]]
+name = "bag_recorder"
+args = ["-o", "{live}", "/coax/depth/image"]
+
+[[node]]
+name = "depth_estimator"
+params_file = "config/depth_estimator.toml"
+params = ["calibration={cal}"]
+
+[[node]]
+name = "subrange_merger"
+
+[[node]]
+name = "camera_grabber"
+params = ["source=bag", "bag={cap}", "bag_rate=0"]
+"#,
+            live = live.display(),
+            cal = cal.display(),
+            cap = cap.display()
+        ),
+    )
+    .unwrap();
+    let launch = Launch::start(&[file.to_str().unwrap(), "--quiet", "--out", dir.path().to_str().unwrap()]);
+    assert!(launch.wait_for("the source has ended", Duration::from_secs(120)), "{}", launch.text());
+    // the last estimate and merge follow the last frame
+    let want = depth_images(&offline);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(60)
+        && !launch.text().contains(&format!("{} depth images received", want.len()))
+    {
+        std::thread::sleep(Duration::from_millis(500));
+        if t0.elapsed() > Duration::from_secs(8) {
+            break;
+        }
+    }
+    let mut launch = launch;
+    launch.signal("-TERM");
+    let (code, text) = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{text}");
+    let got = depth_images(&live);
+    assert!(!want.is_empty());
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "depth images: replay {} vs coax depth {}\n{text}",
+        got.len(),
+        want.len()
+    );
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert!(g == w, "depth image {i} differs between the replay launch and coax depth");
+    }
+}
