@@ -154,8 +154,8 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
 
     // robot: a Rust subscriber in another process than the sensor nodes
     let truth = {
-        let sensor = coax_sim::SensorConfig::from_toml_file(&ws().join("config/sensor.toml")).unwrap();
-        let scene = coax_sim::Scene::from_toml_file(&ws().join("config/scenes/five_objects.toml")).unwrap();
+        let sensor = coax_sim::SensorConfig::from_toml_file(ws().join("config/sensor.toml")).unwrap();
+        let scene = coax_sim::Scene::from_toml_file(ws().join("config/scenes/five_objects.toml")).unwrap();
         coax_sim::Simulator::new(sensor, scene, 0).unwrap().truth_depth_m(0.0).to_vec()
     };
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();

@@ -83,7 +83,7 @@ impl Projector for SimProjector {
                 ),
             });
         }
-        if !(exposure_us >= MIN_EXPOSURE_US) {
+        if exposure_us.is_nan() || exposure_us < MIN_EXPOSURE_US {
             return Err(ProjectorError::ExposureTooShort { exposure_us, min_us: MIN_EXPOSURE_US });
         }
         self.showing = Some((pattern_id, shift));
