@@ -3,10 +3,13 @@
 //!
 //! Two stages (style.md §10 item 10): the serde structs below mirror the TOML one-to-one
 //! (`deny_unknown_fields`, every field defaulted so a file may override only what it needs), and
-//! [`SensorConfig::validate`] checks ranges. Derived quantities (foci per sub-range, resolved
-//! pattern frequencies) come from methods, never from duplicated keys.
+//! [`SensorConfig::validate`] checks that every number is finite and in a physically sensible
+//! range and that the tables agree, naming the dotted key (`subranges[1].exposure_us`); loaded
+//! from a file, the error also names the file, line and column of that key (issue 14). Derived
+//! quantities (foci per sub-range, resolved pattern frequencies) come from methods, never from
+//! duplicated keys.
 
-use crate::error::{Result, SimError, toml_error};
+use crate::error::{Result, SimError, locate, toml_error};
 use crate::optics::{Geometry, GeometryMode, design_frequency_cpr};
 use crate::otf::OtfModel;
 use crate::pattern::{DmdLayout, Pattern, PatternKind};
@@ -15,6 +18,44 @@ use std::path::Path;
 
 /// `pattern_id` meaning "projector dark" (ambient/albedo-only frame), DESIGN.md §5.
 pub const PATTERN_DARK: u16 = 65535;
+
+/// Largest raw mosaic side accepted (a 16k × 16k mosaic is already 512 MB of u16).
+const MAX_RAW_SIDE_PX: usize = 16384;
+/// Largest DMD side accepted (mirror counts; real DMDs have a few thousand).
+const MAX_DMD_SIDE: usize = 16384;
+/// 0 K in °C.
+const ABSOLUTE_ZERO_C: f64 = -273.15;
+
+/// What a number must satisfy; every bound also requires it to be finite.
+#[derive(Debug, Clone, Copy)]
+enum Bound {
+    /// Any finite number.
+    Finite,
+    /// `> 0`.
+    Positive,
+    /// `≥ lo`.
+    AtLeast(f64),
+    /// `> lo`.
+    Above(f64),
+    /// `lo ≤ v ≤ hi`.
+    Within(f64, f64),
+}
+
+fn invalid(key: &str, message: impl Into<String>) -> Result<()> {
+    Err(SimError::Invalid { key: key.to_owned(), message: message.into() })
+}
+
+/// Check `v` (the value at dotted `key`) against `bound`.
+fn check(key: &str, v: f64, bound: Bound) -> Result<()> {
+    let (ok, want) = match bound {
+        Bound::Finite => (true, "a finite number".to_owned()),
+        Bound::Positive => (v > 0.0, "a finite number > 0".to_owned()),
+        Bound::AtLeast(lo) => (v >= lo, format!("a finite number ≥ {lo}")),
+        Bound::Above(lo) => (v > lo, format!("a finite number > {lo}")),
+        Bound::Within(lo, hi) => ((lo..=hi).contains(&v), format!("a finite number in [{lo}, {hi}]")),
+    };
+    if v.is_finite() && ok { Ok(()) } else { invalid(key, format!("must be {want}, got {v}")) }
+}
 
 /// Whole sensor configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -439,7 +480,9 @@ impl SensorConfig {
     }
 
     /// Parse TOML text (`path` only names the source in errors). Missing keys take the paper
-    /// defaults; a file with no `[[subranges]]`/`[[patterns]]` gets the default tables.
+    /// defaults; a file with no `[[subranges]]`/`[[patterns]]` gets the default tables. Every
+    /// error, from the parser or from [`Self::validate`], is a [`SimError::Toml`] naming the file,
+    /// the line and column, and the dotted key.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
         let mut cfg: Self = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
         let defaults = Self::paper_default();
@@ -449,7 +492,7 @@ impl SensorConfig {
         if cfg.patterns.is_empty() {
             cfg.patterns = defaults.patterns;
         }
-        cfg.validate()?;
+        cfg.validate().map_err(|e| locate(e, path, text))?;
         Ok(cfg)
     }
 
@@ -461,50 +504,204 @@ impl SensorConfig {
         Self::from_toml_str(&text, path)
     }
 
-    /// Range checks.
+    /// Range checks: every number finite and physically sensible, and the tables consistent.
+    /// The error ([`SimError::Invalid`]) names the dotted key, e.g. `subranges[1].exposure_us`.
     pub fn validate(&self) -> Result<()> {
-        let bad = |m: String| Err(SimError::Config(m));
+        self.check_fields()?;
+        self.check_relations()
+    }
+
+    /// Each number on its own (so a bad value is reported at its own key, before any relation
+    /// that involves it).
+    fn check_fields(&self) -> Result<()> {
+        use Bound::{Above, AtLeast, Finite, Positive, Within};
+        let o = &self.optics;
+        check("optics.projection_power_dpt", o.projection_power_dpt, Positive)?;
+        check("optics.dmd_distance_mm", o.dmd_distance_mm, Positive)?;
+        check("optics.cylinder_power_dpt", o.cylinder_power_dpt, Finite)?;
+        check("optics.cylinder_distance_mm", o.cylinder_distance_mm, Positive)?;
+        check("optics.cylinder_to_lens_mm", o.cylinder_to_lens_mm, AtLeast(0.0))?;
+        check("optics.pupil_diameter_mm", o.pupil_diameter_mm, Positive)?;
+        check("optics.dmd_pixel_um", o.dmd_pixel_um, Positive)?;
+        // UV to short-wave IR: wide enough for any lens, narrow enough to catch µm or m.
+        check("optics.wavelength_nm", o.wavelength_nm, Within(200.0, 2000.0))?;
+        check("focus.tl_gain", self.focus.tl_gain, Positive)?;
+        let t = &self.transfer;
+        check("transfer.projector_pupil_fill", t.projector_pupil_fill, Within(0.05, 1.0))?;
+        check("transfer.pixel_aperture_um", t.pixel_aperture_um, Positive)?;
+
         let s = &self.sensor;
-        if !s.raw_width_px.is_multiple_of(2) || !s.raw_height_px.is_multiple_of(2) || s.raw_width_px == 0 {
-            return bad("sensor.raw_width_px/raw_height_px must be even and > 0".into());
+        for (key, v) in [("sensor.raw_width_px", s.raw_width_px), ("sensor.raw_height_px", s.raw_height_px)] {
+            if v == 0 || !v.is_multiple_of(2) || v > MAX_RAW_SIDE_PX {
+                return invalid(key, format!("must be even and in 2..={MAX_RAW_SIDE_PX}, got {v}"));
+            }
         }
         if !(1..=16).contains(&s.bit_depth) {
-            return bad("sensor.bit_depth must be 1..=16".into());
+            return invalid("sensor.bit_depth", format!("must be 1..=16, got {}", s.bit_depth));
         }
-        if s.gain_dn_per_e <= 0.0 || s.full_well_e <= 0.0 || s.read_noise_e < 0.0 {
-            return bad("sensor gain/full well must be > 0 and read noise ≥ 0".into());
+        check("sensor.raw_pitch_um", s.raw_pitch_um, Positive)?;
+        check("sensor.fx_px", s.fx_px, Positive)?;
+        check("sensor.fy_px", s.fy_px, Positive)?;
+        check("sensor.cx_px", s.cx_px, Finite)?;
+        check("sensor.cy_px", s.cy_px, Finite)?;
+        check("sensor.black_level_dn", s.black_level_dn, AtLeast(0.0))?;
+        check("sensor.gain_dn_per_e", s.gain_dn_per_e, Positive)?;
+        check("sensor.full_well_e", s.full_well_e, Positive)?;
+        check("sensor.read_noise_e", s.read_noise_e, AtLeast(0.0))?;
+        check("sensor.poisson_exact_below_e", s.poisson_exact_below_e, AtLeast(0.0))?;
+
+        let il = &self.illumination;
+        check("illumination.projector_mean_e", il.projector_mean_e, AtLeast(0.0))?;
+        check("illumination.nominal_exposure_us", il.nominal_exposure_us, Positive)?;
+        check("illumination.ambient_nir_e", il.ambient_nir_e, AtLeast(0.0))?;
+        for (i, v) in il.visible_rgb_e.iter().enumerate() {
+            check(&format!("illumination.visible_rgb_e[{i}]"), *v, AtLeast(0.0))?;
         }
-        if self.optics.pupil_diameter_mm <= 0.0 || self.optics.wavelength_nm <= 0.0 {
-            return bad("optics.pupil_diameter_mm and wavelength_nm must be > 0".into());
+        check("illumination.falloff_reference_m", il.falloff_reference_m, Positive)?;
+
+        let ni = &self.nonideal;
+        check("nonideal.anamorphic_factor", ni.anamorphic_factor, AtLeast(0.0))?;
+        check("nonideal.field_curvature_dpt_at_corner", ni.field_curvature_dpt_at_corner, Finite)?;
+        check("nonideal.vignetting_cos_power", ni.vignetting_cos_power, AtLeast(0.0))?;
+        check("nonideal.vignetting_extra_at_corner", ni.vignetting_extra_at_corner, Within(0.0, 1.0))?;
+        check("nonideal.tl_power_error_dpt", ni.tl_power_error_dpt, Finite)?;
+        check("nonideal.tl_drift_dpt_per_k", ni.tl_drift_dpt_per_k, Finite)?;
+        check("nonideal.temperature_c", ni.temperature_c, Above(ABSOLUTE_ZERO_C))?;
+        check("nonideal.temperature_reference_c", ni.temperature_reference_c, Above(ABSOLUTE_ZERO_C))?;
+        check("nonideal.tl_time_constant_ms", ni.tl_time_constant_ms, AtLeast(0.0))?;
+        check("nonideal.tl_settled_tolerance_dpt", ni.tl_settled_tolerance_dpt, Positive)?;
+        check("nonideal.pattern_rotation_deg", ni.pattern_rotation_deg, Within(-180.0, 180.0))?;
+
+        let d = &self.dmd;
+        for (key, v) in [("dmd.columns", d.columns), ("dmd.rows", d.rows)] {
+            if v == 0 || v > MAX_DMD_SIDE {
+                return invalid(key, format!("must be in 1..={MAX_DMD_SIDE}, got {v}"));
+            }
         }
-        if !(0.05..=1.0).contains(&self.transfer.projector_pupil_fill) {
-            return bad("transfer.projector_pupil_fill must be in [0.05, 1]".into());
-        }
+        check("dmd.column_spacing_um", d.column_spacing_um, Positive)?;
+        check("dmd.row_spacing_um", d.row_spacing_um, Positive)?;
+        check("dmd.mirror_um", d.mirror_um, Positive)?;
+
         if self.subranges.is_empty() || self.subranges.len() > 255 {
-            return bad("need 1..=255 [[subranges]]".into());
+            return invalid("subranges", format!("need 1..=255 [[subranges]], got {}", self.subranges.len()));
+        }
+        for (i, sr) in self.subranges.iter().enumerate() {
+            check(&format!("subranges[{i}].tl_power_dpt"), sr.tl_power_dpt, Finite)?;
+            check(&format!("subranges[{i}].exposure_us"), sr.exposure_us, Positive)?;
+            for (name, v) in [
+                ("ordinary_focus_dpt", sr.ordinary_focus_dpt),
+                ("extraordinary_focus_dpt", sr.extraordinary_focus_dpt),
+            ] {
+                let Some(v) = v else { continue };
+                let key = format!("subranges[{i}].{name}");
+                check(&key, v, Finite)?;
+                if self.focus.preset != FocusPreset::Custom {
+                    return invalid(
+                        &key,
+                        "is used only with focus.preset = \"custom\"; remove it or set the preset",
+                    );
+                }
+            }
+        }
+        for (i, p) in self.patterns.iter().enumerate() {
+            if let Some(cpd) = p.frequency_cpd {
+                check(&format!("patterns[{i}].frequency_cpd"), cpd, Positive)?;
+            }
+            check(&format!("patterns[{i}].design_x"), p.design_x, Positive)?;
+            check(&format!("patterns[{i}].modulation"), p.modulation, Within(0.0, 1.0))?;
+            if p.shift_count == 0 {
+                return invalid(&format!("patterns[{i}].shift_count"), "must be ≥ 1");
+            }
+        }
+        Ok(())
+    }
+
+    /// Relations between keys and the quantities derived from them (foci, frequencies).
+    fn check_relations(&self) -> Result<()> {
+        let s = &self.sensor;
+        let (o, t) = (&self.optics, &self.transfer);
+        if o.geometry == GeometryMode::SelfConsistent && o.cylinder_to_lens_mm >= o.dmd_distance_mm {
+            return invalid(
+                "optics.cylinder_to_lens_mm",
+                format!(
+                    "must be < optics.dmd_distance_mm = {} with geometry = \"self_consistent\" (the cylinder sits at |zo| − t)",
+                    o.dmd_distance_mm
+                ),
+            );
+        }
+        let nir_pitch_um = 2.0 * s.raw_pitch_um;
+        if t.pixel_aperture_um > nir_pitch_um {
+            return invalid(
+                "transfer.pixel_aperture_um",
+                format!("must be ≤ the NIR pixel pitch 2·sensor.raw_pitch_um = {nir_pitch_um} µm"),
+            );
+        }
+        for (key, v, side) in
+            [("sensor.cx_px", s.cx_px, s.nir_width_px()), ("sensor.cy_px", s.cy_px, s.nir_height_px())]
+        {
+            if !(0.0..=side as f64).contains(&v) {
+                return invalid(key, format!("must lie on the {side}-pixel NIR image (0..={side}), got {v}"));
+            }
+        }
+        if s.black_level_dn >= s.max_dn() {
+            return invalid(
+                "sensor.black_level_dn",
+                format!("must be below the largest code {} of a {}-bit ADC", s.max_dn(), s.bit_depth),
+            );
+        }
+        if self.nonideal.anamorphic_enabled {
+            let a = self.anamorphic_factor();
+            if !(a.is_finite() && a > 0.0) {
+                return invalid(
+                    "nonideal.anamorphic_factor",
+                    format!("the geometry in [optics] gives a factor of {a}; set one > 0 or fix [optics]"),
+                );
+            }
         }
         for (i, sr) in self.subranges.iter().enumerate() {
             if usize::from(sr.pattern_id) >= self.patterns.len() {
-                return bad(format!(
-                    "subranges[{i}].pattern_id = {} but there are {} patterns",
-                    sr.pattern_id,
-                    self.patterns.len()
-                ));
+                return invalid(
+                    &format!("subranges[{i}].pattern_id"),
+                    format!("is {} but there are {} patterns", sr.pattern_id, self.patterns.len()),
+                );
             }
-            if sr.exposure_us <= 0.0 {
-                return bad(format!("subranges[{i}].exposure_us must be > 0"));
+            let (vo, ve) = self.nominal_foci_dpt(i).map_err(|e| match e {
+                SimError::Config(message) => SimError::Invalid { key: format!("subranges[{i}]"), message },
+                other => other,
+            })?;
+            if !(vo.is_finite() && ve.is_finite()) {
+                return invalid(
+                    &format!("subranges[{i}].tl_power_dpt"),
+                    format!("gives foci (V_o, V_e) = ({vo}, {ve}) D from [optics] and [focus]: not finite"),
+                );
             }
-            // Resolving the foci validates preset/custom consistency.
-            self.nominal_foci_dpt(i)?;
         }
         for (i, p) in self.patterns.iter().enumerate() {
-            if p.shift_count == 0 {
-                return bad(format!("patterns[{i}].shift_count must be ≥ 1"));
+            match (p.frequency_cpd, p.design_subrange) {
+                (Some(_), Some(_)) => {
+                    return invalid(
+                        &format!("patterns[{i}].design_subrange"),
+                        "give frequency_cpd or design_subrange, not both",
+                    );
+                }
+                (None, None) => {
+                    return invalid(&format!("patterns[{i}]"), "needs frequency_cpd or design_subrange");
+                }
+                (None, Some(sub)) if sub >= self.subranges.len() => {
+                    return invalid(
+                        &format!("patterns[{i}].design_subrange"),
+                        format!("is {sub} but there are {} sub-ranges", self.subranges.len()),
+                    );
+                }
+                _ => {}
             }
-            if !(0.0..=1.0).contains(&p.modulation) {
-                return bad(format!("patterns[{i}].modulation must be in [0, 1]"));
+            let cpr = self.pattern(i as u16)?.o_cpr;
+            if !(cpr.is_finite() && cpr > 0.0) {
+                return invalid(
+                    &format!("patterns[{i}].design_subrange"),
+                    format!("the sub-range's astigmatic interval gives a frequency of {cpr} cycles/rad"),
+                );
             }
-            self.pattern(i as u16)?;
         }
         Ok(())
     }
@@ -574,7 +771,7 @@ impl SensorConfig {
             .get(usize::from(id))
             .ok_or_else(|| SimError::Request(format!("no pattern {id}")))?;
         let cpr = match (p.frequency_cpd, p.design_subrange) {
-            (Some(cpd), _) if cpd > 0.0 => cpd * 180.0 / std::f64::consts::PI,
+            (Some(cpd), _) if cpd.is_finite() && cpd > 0.0 => cpd * 180.0 / std::f64::consts::PI,
             (None, Some(sub)) => {
                 let (vo, ve) = self.nominal_foci_dpt(sub)?;
                 design_frequency_cpr(self.pupil_diameter_m(), ve - vo, p.design_x)
@@ -621,6 +818,78 @@ mod tests {
         let msg = err.to_string();
         assert!(msg.contains("s.toml:3:"), "{msg}");
         assert!(msg.contains("pupil_diam_mm"), "{msg}");
+    }
+
+    /// The located error of loading `text` as `s.toml`: (line, key, message).
+    fn refused(text: &str) -> (usize, String, String) {
+        match SensorConfig::from_toml_str(text, Path::new("s.toml")) {
+            Err(SimError::Toml { location, message }) => {
+                assert_eq!(location.path, Path::new("s.toml"));
+                (location.line, location.field, message)
+            }
+            Err(other) => panic!("expected a located error, got {other}"),
+            Ok(_) => panic!("accepted:\n{text}"),
+        }
+    }
+
+    // Issue 14, finding 5: these rendered all-zero frames with exit 0.
+    #[test]
+    fn issue14_nan_full_well_is_refused_at_its_line() {
+        let (line, key, message) = refused("[sensor]\nbit_depth = 12\nfull_well_e = nan\n");
+        assert_eq!((line, key.as_str()), (3, "sensor.full_well_e"));
+        assert!(message.contains("finite") && message.contains("NaN"), "{message}");
+    }
+
+    #[test]
+    fn issue14_nan_gain_is_refused_at_its_line() {
+        let (line, key, message) = refused("# gain\n[sensor]\ngain_dn_per_e = nan\n");
+        assert_eq!((line, key.as_str()), (3, "sensor.gain_dn_per_e"));
+        assert!(message.contains("> 0"), "{message}");
+    }
+
+    #[test]
+    fn issue14_infinite_projector_mean_is_refused_at_its_line() {
+        let (line, key, message) = refused("[illumination]\nprojector_mean_e = inf\n");
+        assert_eq!((line, key.as_str()), (2, "illumination.projector_mean_e"));
+        assert!(message.contains("inf"), "{message}");
+    }
+
+    // Issue 14, finding 5: range errors named the key but not the file and line.
+    #[test]
+    fn issue14_range_errors_name_file_line_and_key() {
+        let text = "[[subranges]]\nname = \"near\"\ntl_power_dpt = 0.5\npattern_id = 0\nexposure_us = 2000.0\n\n\
+                    [[subranges]]\nname = \"middle\"\ntl_power_dpt = 0.0\npattern_id = 1\nexposure_us = 0.0\n";
+        let err = SensorConfig::from_toml_str(text, Path::new("cfg/sensor.toml")).expect_err("exposure 0");
+        let shown = err.to_string();
+        assert!(
+            shown.starts_with("cfg/sensor.toml:11:15: field `subranges[1].exposure_us`: must be"),
+            "{shown}"
+        );
+        // A relation between keys is reported at the key that breaks it.
+        let (line, key, message) =
+            refused("[[subranges]]\nname = \"a\"\ntl_power_dpt = 0.0\npattern_id = 9\nexposure_us = 1.0\n");
+        assert_eq!((line, key.as_str()), (4, "subranges[0].pattern_id"), "{message}");
+        // A key left to its default stands at its table: four sub-ranges for the 3-entry Table 3.
+        let four =
+            "[[subranges]]\nname = \"a\"\ntl_power_dpt = 0.0\npattern_id = 0\nexposure_us = 1.0\n".repeat(4);
+        let (line, key, message) = refused(&four);
+        assert_eq!(key, "subranges[3]", "{message}");
+        assert_eq!(line, 16, "{message}");
+        // Parse errors carry the dotted key too.
+        let (line, key, _) = refused("[sensor]\nraw_width_px = -2\n");
+        assert_eq!((line, key.as_str()), (2, "sensor.raw_width_px"));
+    }
+
+    #[test]
+    fn validate_names_the_key_without_a_file() {
+        let mut cfg = SensorConfig::paper_default();
+        cfg.sensor.full_well_e = f64::NAN;
+        let err = cfg.validate().expect_err("nan");
+        assert!(matches!(&err, SimError::Invalid { key, .. } if key == "sensor.full_well_e"), "{err}");
+        cfg.sensor.full_well_e = 1e4;
+        cfg.patterns[3].design_subrange = Some(0);
+        let err = cfg.validate().expect_err("both frequency and design rule");
+        assert!(err.to_string().contains("patterns[3].design_subrange"), "{err}");
     }
 
     #[test]

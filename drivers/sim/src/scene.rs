@@ -525,11 +525,11 @@ pub enum ObjectKind {
 pub struct ObjectDesc {
     kind: Spanned<ObjectKind>,
     #[serde(default)]
-    position_m: Option<[f64; 3]>,
+    position_m: Option<Spanned<[Spanned<f64>; 3]>>,
     #[serde(default)]
-    rotation_deg: Option<[f64; 3]>,
+    rotation_deg: Option<Spanned<[Spanned<f64>; 3]>>,
     #[serde(default)]
-    size_m: Option<Spanned<Vec<f64>>>,
+    size_m: Option<Spanned<Vec<Spanned<f64>>>>,
     #[serde(default)]
     radius_m: Option<Spanned<f64>>,
     #[serde(default)]
@@ -550,7 +550,7 @@ struct MaterialDesc {
     #[serde(default)]
     nir_albedo: Option<Spanned<f64>>,
     #[serde(default)]
-    rgb_albedo: Option<Spanned<[f64; 3]>>,
+    rgb_albedo: Option<Spanned<[Spanned<f64>; 3]>>,
     #[serde(default)]
     texture: Option<TextureDesc>,
 }
@@ -581,9 +581,9 @@ struct TextureDesc {
 #[serde(deny_unknown_fields)]
 struct MotionDesc {
     #[serde(default)]
-    velocity_m_per_s: [f64; 3],
+    velocity_m_per_s: Option<Spanned<[Spanned<f64>; 3]>>,
     #[serde(default)]
-    angular_velocity_deg_per_s: [f64; 3],
+    angular_velocity_deg_per_s: Option<Spanned<[Spanned<f64>; 3]>>,
 }
 
 struct Ctx<'a> {
@@ -603,6 +603,46 @@ impl Ctx<'_> {
         } else {
             Err(self.err(v.span(), field, format!("must be a finite number > 0, got {x}")))
         }
+    }
+
+    /// A vector of finite numbers (positions, angles, rates: any sign), `default` when absent.
+    fn finite3(
+        &self,
+        v: Option<&Spanned<[Spanned<f64>; 3]>>,
+        field: &str,
+        default: [f64; 3],
+    ) -> Result<DVec3> {
+        let Some(v) = v else { return Ok(DVec3::from_array(default)) };
+        let mut out = [0.0; 3];
+        for (i, (o, x)) in out.iter_mut().zip(v.get_ref()).enumerate() {
+            *o = *x.get_ref();
+            if !o.is_finite() {
+                return Err(self.err(
+                    x.span(),
+                    format!("{field}[{i}]"),
+                    format!("must be a finite number, got {o}"),
+                ));
+            }
+        }
+        Ok(DVec3::from_array(out))
+    }
+
+    /// `len` sizes, each finite and > 0 (`shape` says what the list is, for a wrong length).
+    fn sizes(
+        &self,
+        v: &Spanned<Vec<Spanned<f64>>>,
+        field: &str,
+        len: usize,
+        shape: &str,
+    ) -> Result<Vec<f64>> {
+        if v.get_ref().len() != len {
+            return Err(self.err(
+                v.span(),
+                field.to_owned(),
+                format!("needs {shape}, got {} numbers", v.get_ref().len()),
+            ));
+        }
+        v.get_ref().iter().enumerate().map(|(i, x)| self.positive(x, format!("{field}[{i}]"))).collect()
     }
 
     fn unit(&self, v: &Spanned<f64>, field: String) -> Result<f64> {
@@ -635,14 +675,7 @@ impl ObjectDesc {
                 let half_size_m = match &self.size_m {
                     None => None,
                     Some(s) => {
-                        let v = s.get_ref();
-                        if v.len() != 2 || v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
-                            return Err(ctx.err(
-                                s.span(),
-                                f("size_m"),
-                                "a plane needs size_m = [width, height] with both > 0",
-                            ));
-                        }
+                        let v = ctx.sizes(s, &f("size_m"), 2, "[width, height] for a plane")?;
                         Some([v[0] / 2.0, v[1] / 2.0])
                     }
                 };
@@ -650,14 +683,7 @@ impl ObjectDesc {
             }
             ObjectKind::Box => {
                 let s = self.size_m.as_ref().ok_or_else(|| need("size_m"))?;
-                let v = s.get_ref();
-                if v.len() != 3 || v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
-                    return Err(ctx.err(
-                        s.span(),
-                        f("size_m"),
-                        "a box needs size_m = [x, y, z] with all > 0",
-                    ));
-                }
+                let v = ctx.sizes(s, &f("size_m"), 3, "[x, y, z] for a box")?;
                 Shape::Box { half_size_m: DVec3::new(v[0], v[1], v[2]) / 2.0 }
             }
             ObjectKind::Sphere => {
@@ -717,15 +743,9 @@ impl ObjectDesc {
                 material.nir_albedo = ctx.unit(a, f("material.nir_albedo"))?;
             }
             if let Some(a) = &md.rgb_albedo {
-                let v = *a.get_ref();
-                if v.iter().any(|c| !(0.0..=1.0).contains(c)) {
-                    return Err(ctx.err(
-                        a.span(),
-                        f("material.rgb_albedo"),
-                        "each channel must be in [0, 1]",
-                    ));
+                for (i, (c, x)) in material.rgb_albedo.iter_mut().zip(a.get_ref()).enumerate() {
+                    *c = ctx.unit(x, f(&format!("material.rgb_albedo[{i}]")))?;
                 }
-                material.rgb_albedo = v;
             } else if md.nir_albedo.is_some() {
                 material.rgb_albedo = [material.nir_albedo; 3];
             }
@@ -740,19 +760,26 @@ impl ObjectDesc {
                 });
             }
         }
-        let motion = self.motion.as_ref().map(|m| Motion {
-            velocity_m_per_s: DVec3::from_array(m.velocity_m_per_s),
-            angular_velocity_deg_per_s: DVec3::from_array(m.angular_velocity_deg_per_s),
-        });
-        Ok(SceneObject {
-            shape,
-            pose: Pose {
-                position_m: DVec3::from_array(self.position_m.unwrap_or([0.0, 0.0, 1.0])),
-                rotation_deg: DVec3::from_array(self.rotation_deg.unwrap_or([0.0; 3])),
-            },
-            motion,
-            material,
-        })
+        let motion = match &self.motion {
+            None => None,
+            Some(m) => Some(Motion {
+                velocity_m_per_s: ctx.finite3(
+                    m.velocity_m_per_s.as_ref(),
+                    &f("motion.velocity_m_per_s"),
+                    [0.0; 3],
+                )?,
+                angular_velocity_deg_per_s: ctx.finite3(
+                    m.angular_velocity_deg_per_s.as_ref(),
+                    &f("motion.angular_velocity_deg_per_s"),
+                    [0.0; 3],
+                )?,
+            }),
+        };
+        let pose = Pose {
+            position_m: ctx.finite3(self.position_m.as_ref(), &f("position_m"), [0.0, 0.0, 1.0])?,
+            rotation_deg: ctx.finite3(self.rotation_deg.as_ref(), &f("rotation_deg"), [0.0; 3])?,
+        };
+        Ok(SceneObject { shape, pose, motion, material })
     }
 }
 
@@ -867,10 +894,18 @@ length_m = 0.3
         // Unknown key.
         let e = parse("[[objects]]\nkind = \"sphere\"\nradius = 0.1\n").expect_err("unknown");
         assert!(e.to_string().starts_with("scenes/bad.toml:3:"), "{e}");
-        assert_eq!(location(&e), (3, "radius".into()));
+        assert_eq!(location(&e), (3, "objects[0].radius".into()));
         // Wrong type.
         let e = parse("[[objects]]\nkind = \"sphere\"\n\nradius_m = \"big\"\n").expect_err("type");
-        assert_eq!(location(&e), (4, "radius_m".into()));
+        assert_eq!(location(&e), (4, "objects[0].radius_m".into()));
+        // Not a number (issue 14: NaN and infinity pass `x < 0` style checks).
+        let e = parse("[[objects]]\nkind = \"sphere\"\nradius_m = nan\n").expect_err("nan radius");
+        assert_eq!(location(&e), (3, "objects[0].radius_m".into()));
+        let e = parse("[[objects]]\nkind = \"plane\"\nposition_m = [0, inf, 1]\n").expect_err("inf position");
+        assert_eq!(location(&e), (3, "objects[0].position_m[1]".into()));
+        let e = parse("[[objects]]\nkind = \"box\"\nsize_m = [0.1, 0.2, -0.3]\n").expect_err("negative size");
+        assert_eq!(location(&e), (3, "objects[0].size_m[2]".into()));
+        assert!(e.to_string().starts_with("scenes/bad.toml:3:21: field `objects[0].size_m[2]`"), "{e}");
         // Semantic: negative radius, second object.
         let text = "[[objects]]\nkind = \"plane\"\n[[objects]]\nkind = \"sphere\"\nradius_m = -1.0\n";
         let e = parse(text).expect_err("negative");
