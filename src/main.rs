@@ -4,6 +4,7 @@
 mod cmd;
 mod launch;
 mod out;
+mod output_file;
 mod pipeline;
 mod plot;
 mod products;

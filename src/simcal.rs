@@ -69,7 +69,10 @@ pub fn sim_calibration(
     }
     let cal = builder.finish()?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    cal.save(&cache)?;
+    // written whole or not at all, like every output (issue 14)
+    let file = crate::output_file::AtomicOutput::create(&cache, crate::output_file::Existing::Replace)?;
+    cal.save(file.temp_path())?;
+    file.commit()?;
     println!("calibrated in {:.0} s → {}", t0.elapsed().as_secs_f64(), cache.display());
     Ok(Arc::new(cal))
 }

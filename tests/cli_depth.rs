@@ -140,3 +140,229 @@ fn calibrate_then_depth_through_bags() {
     let text = run_err(c);
     assert!(text.contains("no /coax/camera/raw"), "{text}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// Issue 14, finding 1 and the "Outputs" class: an output that is an input is refused, an
+// existing output needs --force, and a failed run leaves nothing at the output path.
+
+/// Inputs shared by the output-safety tests, made once per test binary run.
+struct Inputs {
+    cal_bag: PathBuf,
+    cal: PathBuf,
+    /// A flat wall at 1 m, one cycle: `coax depth` with `cal` produces depth from it.
+    scene: PathBuf,
+    /// The same scene from a sensor with half the mosaic: `cal` does not match it.
+    small_scene: PathBuf,
+}
+
+fn inputs() -> &'static Inputs {
+    static INPUTS: std::sync::OnceLock<Inputs> = std::sync::OnceLock::new();
+    INPUTS.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli_depth_outputs_{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let cal_bag = dir.join("cal.mcap");
+        let mut c = coax();
+        c.args(["sim", "calibration", "--distances", "12", "--output"]).arg(&cal_bag);
+        run_ok(c);
+        let cal = dir.join("cal.json");
+        let mut c = coax();
+        c.args(["calibrate", "--input"]).arg(&cal_bag).arg("--output").arg(&cal);
+        run_ok(c);
+        let scene = dir.join("scene.mcap");
+        let mut c = coax();
+        c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--output"]).arg(&scene);
+        run_ok(c);
+        let small = dir.join("small_sensor.toml");
+        std::fs::write(
+            &small,
+            "[sensor]\nraw_width_px = 1024\nraw_height_px = 544\ncx_px = 256.0\ncy_px = 136.0\nfx_px = 881.25\nfy_px = 881.25\n",
+        )
+        .unwrap();
+        let small_scene = dir.join("small.mcap");
+        let mut c = coax();
+        c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--sensor"])
+            .arg(&small)
+            .arg("--output")
+            .arg(&small_scene);
+        run_ok(c);
+        Inputs { cal_bag, cal, scene, small_scene }
+    })
+}
+
+fn digest(path: &Path) -> Vec<u8> {
+    use sha2::Digest;
+    sha2::Sha256::digest(std::fs::read(path).unwrap()).to_vec()
+}
+
+/// Names in `dir`, sorted (to show that no temporary or partial file is left behind).
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+fn depth_cmd(input: &Path, cal: &Path, output: &Path) -> Command {
+    let mut c = coax();
+    c.args(["depth", "--input"]).arg(input).arg("--calibration").arg(cal).arg("--output").arg(output);
+    c
+}
+
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+#[test]
+fn issue14_depth_refuses_an_output_that_is_its_input() {
+    let f = inputs();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let bag = d.join("same.mcap");
+    std::fs::copy(&f.scene, &bag).unwrap();
+    std::fs::create_dir(d.join("sub")).unwrap();
+    let before = digest(&bag);
+    // The same file under other names: `..`, a hard link, a symlink; --force changes nothing.
+    let mut aliases = vec![bag.clone(), d.join("sub/../same.mcap")];
+    #[cfg(unix)]
+    {
+        std::fs::hard_link(&bag, d.join("hard.mcap")).unwrap();
+        std::os::unix::fs::symlink(&bag, d.join("soft.mcap")).unwrap();
+        aliases.push(d.join("hard.mcap"));
+        aliases.push(d.join("soft.mcap"));
+    }
+    for out in &aliases {
+        for force in [false, true] {
+            let mut c = depth_cmd(&bag, &f.cal, out);
+            if force {
+                c.arg("--force");
+            }
+            let text = run_err(c);
+            assert!(text.contains("is the input"), "-o {}: {text}", out.display());
+            assert_eq!(digest(&bag), before, "-o {} changed the input", out.display());
+        }
+    }
+    // The calibration is an input too.
+    let cal = d.join("cal.json");
+    std::fs::copy(&f.cal, &cal).unwrap();
+    let cal_before = digest(&cal);
+    let text = run_err(depth_cmd(&bag, &cal, &cal));
+    assert!(text.contains("is the input"), "{text}");
+    assert_eq!(digest(&cal), cal_before);
+    let mut expect = vec!["cal.json", "same.mcap", "sub"];
+    if cfg!(unix) {
+        expect.extend(["hard.mcap", "soft.mcap"]);
+    }
+    expect.sort();
+    assert_eq!(names(d), expect);
+}
+
+#[test]
+fn issue14_depth_needs_force_to_replace_an_output() {
+    let f = inputs();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = d.join("depth.mcap");
+    std::fs::write(&out, "an earlier result").unwrap();
+    let text = run_err(depth_cmd(&f.scene, &f.cal, &out));
+    assert!(text.contains("exists") && text.contains("--force"), "{text}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier result");
+
+    // Preview files of an earlier run count as outputs too.
+    let preview = d.join("preview");
+    std::fs::create_dir(&preview).unwrap();
+    std::fs::write(preview.join("depth_0000.png"), "old preview").unwrap();
+    std::fs::write(preview.join("notes.txt"), "not ours").unwrap();
+    let mut c = depth_cmd(&f.scene, &f.cal, &d.join("new.mcap"));
+    c.arg("--preview").arg(&preview);
+    let text = run_err(c);
+    assert!(text.contains("depth_0000.png") && text.contains("--force"), "{text}");
+    assert_eq!(std::fs::read_to_string(preview.join("depth_0000.png")).unwrap(), "old preview");
+    assert!(!d.join("new.mcap").exists());
+
+    let mut c = depth_cmd(&f.scene, &f.cal, &out);
+    c.arg("--preview").arg(&preview).arg("--force");
+    let text = run_ok(c);
+    assert!(text.contains("wrote 1 cycles"), "{text}");
+    assert!(std::fs::read(&out).unwrap().starts_with(MCAP_MAGIC), "the bag replaced the old file");
+    assert!(std::fs::read(preview.join("depth_0000.png")).unwrap().starts_with(b"\x89PNG"));
+    assert_eq!(names(&preview), ["depth_0000.png", "last_cloud.ply", "notes.txt"]);
+    assert_eq!(names(d), ["depth.mcap", "preview"]);
+}
+
+#[test]
+fn issue14_failed_depth_leaves_no_output() {
+    let f = inputs();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // RawFrames of another sensor geometry: every frame is skipped, no cycle, exit 1.
+    let out = d.join("depth.mcap");
+    let mut c = depth_cmd(&f.small_scene, &f.cal, &out);
+    c.arg("--preview").arg(d.join("preview"));
+    let text = run_err(c);
+    assert!(text.contains("no cycle produced depth"), "{text}");
+    assert!(names(d).is_empty(), "a failed run left {:?}", names(d));
+
+    // With --force over an existing output, a failed run leaves the old file as it was.
+    std::fs::write(&out, "an earlier result").unwrap();
+    let mut c = depth_cmd(&f.small_scene, &f.cal, &out);
+    c.arg("--force");
+    run_err(c);
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier result");
+
+    // A bag without RawFrames (the calibration bag has them; a depth bag does not).
+    let mut c = depth_cmd(&f.scene, &f.cal, &d.join("products.mcap"));
+    run_ok(c);
+    c = depth_cmd(&d.join("products.mcap"), &f.cal, &d.join("again.mcap"));
+    let text = run_err(c);
+    assert!(text.contains("no /coax/camera/raw"), "{text}");
+    assert_eq!(names(d), ["depth.mcap", "products.mcap"]);
+}
+
+#[test]
+fn issue14_calibrate_outputs_are_safe() {
+    let f = inputs();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let bag = d.join("cal.mcap");
+    std::fs::copy(&f.cal_bag, &bag).unwrap();
+    let before = digest(&bag);
+    let calibrate = |output: &Path| {
+        let mut c = coax();
+        c.args(["calibrate", "--input"]).arg(&bag).arg("--output").arg(output);
+        c
+    };
+    // The input as the output: refused at once, the bag intact.
+    let text = run_err(calibrate(&bag));
+    assert!(text.contains("is the input"), "{text}");
+    assert_eq!(digest(&bag), before);
+
+    // An existing output needs --force.
+    let out = d.join("cal.json");
+    std::fs::write(&out, "an earlier calibration").unwrap();
+    let text = run_err(calibrate(&out));
+    assert!(text.contains("--force"), "{text}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier calibration");
+
+    // A report directory that cannot be one fails the run before the calibration is written.
+    let not_a_dir = d.join("report");
+    std::fs::write(&not_a_dir, "a file").unwrap();
+    let mut c = calibrate(&d.join("new.json"));
+    c.arg("--report").arg(&not_a_dir);
+    let text = run_err(c);
+    assert!(text.contains("not a directory"), "{text}");
+    assert!(!d.join("new.json").exists());
+
+    // A bag without calibration targets: no output.
+    let mut c = coax();
+    c.args(["calibrate", "--input"]).arg(&f.scene).arg("--output").arg(d.join("none.json"));
+    run_err(c);
+    assert_eq!(names(d), ["cal.json", "cal.mcap", "report"]);
+
+    // --force replaces the old file with a whole calibration.
+    let mut c = calibrate(&out);
+    c.arg("--force");
+    run_ok(c);
+    assert!(std::fs::read_to_string(&out).unwrap().contains("\"format\": \"coax-calibration\""));
+    assert_eq!(names(d), ["cal.json", "cal.mcap", "report"]);
+}

@@ -2,7 +2,14 @@
 //!
 //! Both read MCAP bags through `coax_bag` and run the same estimator and merger code as the live
 //! nodes. A frame that fails is reported and skipped; the rest are processed.
+//!
+//! Outputs (issue 14): an output that is one of the inputs is refused, and so is an existing
+//! output (or preview/report files already in the directory) without `--force`, before anything
+//! is read or written; every output is written to a temporary file next to it and moved into
+//! place only when the whole run has succeeded ([`crate::output_file`]), so a failed run leaves
+//! nothing at the output paths and an existing output is replaced whole or not at all.
 
+use crate::output_file::{AtomicOutput, CreatedDir, Existing, check_outputs, check_product_dir, commit_all};
 use crate::pipeline::{CycleOutput, Pipeline};
 use crate::plot::{PALETTE, Plot, Series, Style};
 use crate::products::OutputBag;
@@ -42,6 +49,9 @@ pub struct CalibrateArgs {
     /// Read a bag whose recording was interrupted (scan complete chunks).
     #[arg(long)]
     pub recover: bool,
+    /// Replace an existing output file (and report plots of an earlier run).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `coax depth`.
@@ -69,6 +79,9 @@ pub struct DepthArgs {
     /// Read a bag whose recording was interrupted.
     #[arg(long)]
     pub recover: bool,
+    /// Replace an existing output bag (and preview files of an earlier run).
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn open(path: &Path, recover: bool) -> Result<BagReader> {
@@ -91,8 +104,32 @@ fn toml_from_str<T: serde::de::DeserializeOwned>(text: &str) -> Result<T> {
     Ok(toml::from_str(text)?)
 }
 
+/// The files `write_report` writes: `noise.png` and `sub*_pattern*_{q,residual,sigma}.png`.
+fn is_report_file(name: &str) -> bool {
+    name == "noise.png"
+        || (name.starts_with("sub")
+            && name.contains("_pattern")
+            && ["_q.png", "_residual.png", "_sigma.png"].iter().any(|s| name.ends_with(s)))
+}
+
+/// The files `coax depth --preview` writes: `depth_NNNN.png` and `last_cloud.ply`.
+fn is_preview_file(name: &str) -> bool {
+    name == "last_cloud.ply"
+        || name
+            .strip_prefix("depth_")
+            .and_then(|n| n.strip_suffix(".png"))
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
 /// Run `coax calibrate`.
 pub fn calibrate(a: CalibrateArgs) -> Result<()> {
+    let existing = Existing::from_force(a.force);
+    let mut inputs = vec![a.input.as_path()];
+    inputs.extend(a.config.as_deref());
+    check_outputs(&inputs, &[&a.output], existing)?;
+    if let Some(dir) = &a.report {
+        check_product_dir(dir, is_report_file, &inputs, existing)?;
+    }
     let cfg: CalibrationConfig = load_toml(a.config.as_deref())?;
     let bag = open(&a.input, a.recover)?;
     let source = format!("coax calibrate --input {}", a.input.display());
@@ -173,10 +210,19 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         }
     }
     let (cal, report) = builder.finish_with_report()?;
-    cal.save(&a.output)?;
-    println!("wrote {} ({})", a.output.display(), summary(&cal));
+    // Declared before the outputs, so that on failure their temporary files are gone before
+    // the directory (if this run created it) is removed.
+    let report_dir = a.report.as_deref().map(CreatedDir::create).transpose()?;
+    let out = AtomicOutput::create(&a.output, existing)?;
+    cal.save(out.temp_path()).with_context(|| format!("cannot write {}", a.output.display()))?;
+    let mut outputs = vec![out];
     if let Some(dir) = &a.report {
-        write_report(dir, &cal, &report)?;
+        outputs.extend(write_report(dir, &cal, &report, existing)?);
+    }
+    commit_all(outputs)?;
+    println!("wrote {} ({})", a.output.display(), summary(&cal));
+    if let (Some(dir), Some(created)) = (&a.report, report_dir) {
+        created.keep();
         println!("report in {}", dir.display());
     }
     Ok(())
@@ -211,11 +257,20 @@ fn summary(cal: &Calibration) -> String {
     )
 }
 
-fn write_report(dir: &Path, cal: &Calibration, report: &CalibrationReport) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let save = |plot: Plot, name: &str| -> Result<()> {
+/// The report plots, written to temporary files (moved into place by the caller).
+fn write_report(
+    dir: &Path,
+    cal: &Calibration,
+    report: &CalibrationReport,
+    existing: Existing,
+) -> Result<Vec<AtomicOutput>> {
+    let mut outputs = Vec::new();
+    let mut save = |plot: Plot, name: &str| -> Result<()> {
         let p = dir.join(name);
-        plot.save(&p).with_context(|| format!("cannot write {}", p.display()))
+        let out = AtomicOutput::create(&p, existing)?;
+        plot.save(out.temp_path()).with_context(|| format!("cannot write {}", p.display()))?;
+        outputs.push(out);
+        Ok(())
     };
     for s in &cal.subranges {
         for p in &s.patterns {
@@ -339,12 +394,20 @@ fn write_report(dir: &Path, cal: &Calibration, report: &CalibrationReport) -> Re
             log_y: false,
         },
         "noise.png",
-    )
+    )?;
+    Ok(outputs)
 }
 
 /// Run `coax depth`: the bag source feeds the grabber's colour rule, the estimator and the
 /// merger ([`Pipeline`]), and every merged cycle is written to the output bag.
 pub fn depth(a: DepthArgs) -> Result<()> {
+    let existing = Existing::from_force(a.force);
+    let mut inputs = vec![a.input.as_path(), a.calibration.as_path()];
+    inputs.extend(a.config.as_deref());
+    check_outputs(&inputs, &[&a.output], existing)?;
+    if let Some(dir) = &a.preview {
+        check_product_dir(dir, is_preview_file, &inputs, existing)?;
+    }
     let cal = Arc::new(Calibration::load(&a.calibration)?);
     let cfg: EstimatorConfig = load_toml(a.config.as_deref())?;
     let est = Estimator::new(cal.clone(), cfg)?;
@@ -361,10 +424,9 @@ pub fn depth(a: DepthArgs) -> Result<()> {
     };
     let merger = SubrangeMergerNode::new(merger_cfg, model)?;
     let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::ALL);
-    let mut out = OutputBag::create(&a.output)?;
-    if let Some(dir) = &a.preview {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
+    let mut out = OutputBag::new(AtomicOutput::create(&a.output, existing)?)?;
+    let preview_dir = a.preview.as_deref().map(CreatedDir::create).transpose()?;
+    let mut previews: Vec<AtomicOutput> = Vec::new();
     let (mut cycles, mut frames, mut bad) = (0usize, 0usize, 0usize);
     let mut last: Option<CycleOutput> = None;
     let mut handle = |c: CycleOutput, out: &mut OutputBag| -> Result<()> {
@@ -376,9 +438,11 @@ pub fn depth(a: DepthArgs) -> Result<()> {
             let p = dir.join(format!("depth_{cycles:04}.png"));
             let values = coax_msgs::image::float32_values(depth)?;
             let rgb = c.merged.color.as_ref().map(|i| i.data.as_slice());
+            let png = AtomicOutput::create(&p, existing)?;
             depth_rgb_preview(&values, rgb, c.width(), c.height(), (0.3, 2.2))
-                .save(&p)
+                .save(png.temp_path())
                 .with_context(|| format!("cannot write {}", p.display()))?;
+            previews.push(png);
         }
         let valid = c.merged.fused.valid_pixels as f64 / (c.width() * c.height()).max(1) as f64;
         println!(
@@ -416,13 +480,20 @@ pub fn depth(a: DepthArgs) -> Result<()> {
     for c in pipe.flush() {
         handle(c, &mut out)?;
     }
-    out.finish()?;
+    if cycles == 0 {
+        // `out` and the previews are dropped here: nothing is left at the output paths
+        bail!("no cycle produced depth ({frames} frames read, {bad} undecodable)");
+    }
+    let bag = out.finish_staged()?;
     if let (Some(dir), Some(cloud)) = (&a.preview, last.as_ref().and_then(|c| c.merged.points.as_ref())) {
         let p = dir.join("last_cloud.ply");
-        write_ply(&p, cloud).with_context(|| format!("cannot write {}", p.display()))?;
+        let ply = AtomicOutput::create(&p, existing)?;
+        write_ply(ply.temp_path(), cloud).with_context(|| format!("cannot write {}", p.display()))?;
+        previews.push(ply);
     }
-    if cycles == 0 {
-        bail!("no cycle produced depth ({frames} frames read, {bad} undecodable)");
+    commit_all(std::iter::once(bag).chain(previews))?;
+    if let Some(created) = preview_dir {
+        created.keep();
     }
     println!("wrote {cycles} cycles from {frames} raw frames to {} ({bad} undecodable)", a.output.display());
     Ok(())
