@@ -5,6 +5,10 @@
 //! multi-host use, point nodes at each other (`--connect`, `--listen`) or pass a full zenoh
 //! config (`--zenoh-config`, json5); the file is taken as is and only the flags given on the
 //! command line override it.
+//!
+//! There is no shared `--config`: no flag may be accepted and ignored (issue 14), and most
+//! commands have no node configuration to read. A command that reads one declares its own
+//! `--config` next to this struct, with the keys it has.
 
 use std::path::PathBuf;
 
@@ -16,9 +20,6 @@ pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:0";
 /// Arguments shared by every node; `#[command(flatten)]` it into the binary's `clap::Parser`.
 #[derive(Debug, Clone, PartialEq, Eq, clap::Args)]
 pub struct CommonArgs {
-    /// Node configuration file (TOML).
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
     /// zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
@@ -43,7 +44,6 @@ impl Default for CommonArgs {
     /// What an empty command line gives (namespace `/`, everything else unset).
     fn default() -> Self {
         Self {
-            config: None,
             connect: Vec::new(),
             listen: Vec::new(),
             zenoh_config: None,
@@ -164,12 +164,10 @@ mod tests {
             "7",
             "--namespace",
             "/robot1",
-            "--config",
-            "lens.toml",
             "--multicast-scouting",
         ]);
         assert_eq!(args.domain_id().unwrap(), 7);
-        assert_eq!(args.config, Some(PathBuf::from("lens.toml")));
+        assert_eq!(args.namespace, "/robot1");
         let cfg = args.zenoh_config().unwrap();
         assert_eq!(
             get(&cfg, "connect/endpoints"),
@@ -177,6 +175,13 @@ mod tests {
         );
         assert_eq!(get(&cfg, "listen/endpoints"), serde_json::json!(["tcp/0.0.0.0:7448"]));
         assert_eq!(get(&cfg, "scouting/multicast/enabled"), true);
+    }
+
+    // Issue 14, finding 5: `--config FILE` was accepted by every command and read by none.
+    #[test]
+    fn issue14_no_config_flag_that_nothing_reads() {
+        let err = Cli::try_parse_from(["node", "--config", "missing.toml"]).unwrap_err();
+        assert_eq!(err.kind(), clap::error::ErrorKind::UnknownArgument, "{err}");
     }
 
     #[test]
