@@ -273,6 +273,34 @@ fn every_scene_number_is_checked_at_its_key() {
     }
 }
 
+/// Which file a document is.
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    Sensor,
+    Scene,
+}
+
+impl Kind {
+    fn file(self) -> &'static str {
+        match self {
+            Kind::Sensor => SENSOR_FILE,
+            Kind::Scene => SCENE_FILE,
+        }
+    }
+    fn signed(self, key: &str) -> bool {
+        match self {
+            Kind::Sensor => sensor_signed(key),
+            Kind::Scene => scene_signed(key),
+        }
+    }
+    fn load(self, text: &str) -> Result<(), SimError> {
+        match self {
+            Kind::Sensor => load_sensor(text),
+            Kind::Scene => load_scene(text),
+        }
+    }
+}
+
 fn bad_number() -> impl Strategy<Value = f64> {
     prop_oneof![
         Just(f64::NAN),
@@ -294,15 +322,15 @@ proptest! {
         pick in any::<prop::sample::Index>(),
         x in bad_number(),
     ) {
-        let (doc, file, signed, load): (Value, &str, fn(&str) -> bool, fn(&str) -> Result<(), SimError>) =
-            match which {
-                0 | 1 => (sensor_docs().swap_remove(which), SENSOR_FILE, sensor_signed, load_sensor),
-                _ => (toml::from_str(SCENE).unwrap(), SCENE_FILE, scene_signed, load_scene),
-            };
+        let kind = if which < 2 { Kind::Sensor } else { Kind::Scene };
+        let doc = match kind {
+            Kind::Sensor => sensor_docs().swap_remove(which),
+            Kind::Scene => toml::from_str(SCENE).unwrap(),
+        };
         let all = numeric_leaves(&doc);
         let leaf = pick.get(&all);
-        prop_assume!(!(x.is_finite() && signed(&leaf.key)));
+        prop_assume!(!(x.is_finite() && kind.signed(&leaf.key)));
         let text = with_leaf(&doc, leaf, bad_value(leaf, x));
-        assert_refused_at(load(&text), &text, Path::new(file), leaf, &format!("{} = {x}", leaf.key));
+        assert_refused_at(kind.load(&text), &text, Path::new(kind.file()), leaf, &format!("{} = {x}", leaf.key));
     }
 }
