@@ -145,25 +145,37 @@ fn calibrate_then_depth_through_bags() {
 // Issue 14, finding 1 and the "Outputs" class: an output that is an input is refused, an
 // existing output needs --force, and a failed run leaves nothing at the output path.
 
-/// Inputs shared by the output-safety tests, made once per test binary run.
+/// Inputs shared by the output-safety tests, made once per test binary run. They use a sensor
+/// with a quarter of the mosaic (the centre crop: same optics and pixel scale), which keeps the
+/// calibration bag at ~230 MB and the setup at seconds.
 struct Inputs {
     cal_bag: PathBuf,
     cal: PathBuf,
     /// A flat wall at 1 m, one cycle: `coax depth` with `cal` produces depth from it.
     scene: PathBuf,
-    /// The same scene from a sensor with half the mosaic: `cal` does not match it.
-    small_scene: PathBuf,
+    /// The same scene from the full-size sensor (config/sensor.toml): `cal` does not match it.
+    other_sensor_scene: PathBuf,
 }
 
 fn inputs() -> &'static Inputs {
     static INPUTS: std::sync::OnceLock<Inputs> = std::sync::OnceLock::new();
     INPUTS.get_or_init(|| {
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli_depth_outputs_{}", std::process::id()));
+        // One fixed directory, replaced by each run, so that runs leave at most one behind.
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_depth_outputs");
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
+        let sensor = dir.join("crop_sensor.toml");
+        std::fs::write(
+            &sensor,
+            "[sensor]\nraw_width_px = 1024\nraw_height_px = 544\ncx_px = 256.0\ncy_px = 136.0\n",
+        )
+        .unwrap();
         let cal_bag = dir.join("cal.mcap");
         let mut c = coax();
-        c.args(["sim", "calibration", "--distances", "12", "--output"]).arg(&cal_bag);
+        c.args(["sim", "calibration", "--distances", "12", "--sensor"])
+            .arg(&sensor)
+            .arg("--output")
+            .arg(&cal_bag);
         run_ok(c);
         let cal = dir.join("cal.json");
         let mut c = coax();
@@ -171,22 +183,17 @@ fn inputs() -> &'static Inputs {
         run_ok(c);
         let scene = dir.join("scene.mcap");
         let mut c = coax();
-        c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--output"]).arg(&scene);
-        run_ok(c);
-        let small = dir.join("small_sensor.toml");
-        std::fs::write(
-            &small,
-            "[sensor]\nraw_width_px = 1024\nraw_height_px = 544\ncx_px = 256.0\ncy_px = 136.0\nfx_px = 881.25\nfy_px = 881.25\n",
-        )
-        .unwrap();
-        let small_scene = dir.join("small.mcap");
-        let mut c = coax();
         c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--sensor"])
-            .arg(&small)
+            .arg(&sensor)
             .arg("--output")
-            .arg(&small_scene);
+            .arg(&scene);
         run_ok(c);
-        Inputs { cal_bag, cal, scene, small_scene }
+        let other_sensor_scene = dir.join("full_sensor.mcap");
+        let mut c = coax();
+        c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--output"])
+            .arg(&other_sensor_scene);
+        run_ok(c);
+        Inputs { cal_bag, cal, scene, other_sensor_scene }
     })
 }
 
@@ -297,7 +304,7 @@ fn issue14_failed_depth_leaves_no_output() {
     let d = dir.path();
     // RawFrames of another sensor geometry: every frame is skipped, no cycle, exit 1.
     let out = d.join("depth.mcap");
-    let mut c = depth_cmd(&f.small_scene, &f.cal, &out);
+    let mut c = depth_cmd(&f.other_sensor_scene, &f.cal, &out);
     c.arg("--preview").arg(d.join("preview"));
     let text = run_err(c);
     assert!(text.contains("no cycle produced depth"), "{text}");
@@ -305,7 +312,7 @@ fn issue14_failed_depth_leaves_no_output() {
 
     // With --force over an existing output, a failed run leaves the old file as it was.
     std::fs::write(&out, "an earlier result").unwrap();
-    let mut c = depth_cmd(&f.small_scene, &f.cal, &out);
+    let mut c = depth_cmd(&f.other_sensor_scene, &f.cal, &out);
     c.arg("--force");
     run_err(c);
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier result");
