@@ -43,6 +43,9 @@ enum Command {
     /// Start the sensor's nodes from a launch file (default: the simulated sensor) with a live
     /// status line; writes depth/RGB PNGs and the cloud as PLY at the end.
     Launch(cmd::launch::LaunchArgs),
+    /// A quick look at the bus: `list`, `info`, `hz`, `echo` (as `ros2 topic`).
+    #[command(subcommand)]
+    Topic(cmd::topic::TopicCommand),
     /// Run one node in this process (what `coax launch` starts for each node).
     #[command(subcommand)]
     Node(cmd::launch::NodeCommand),
@@ -63,6 +66,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cmd::bench::bench(a),
         Command::Launch(a) => cmd::launch::launch(a),
         Command::Node(c) => cmd::launch::node(c),
+        Command::Topic(c) => cmd::topic::run(c),
     };
     if let Some(code) = out::quiet_exit(&result) {
         return code; // stdout's reader went away (`| head`): quiet, status 141

@@ -190,6 +190,18 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
     assert!(median < 0.01, "median |z − truth| / truth = {median}");
     assert_eq!((img.encoding.as_str(), img.width, img.height), ("rgb8", 1024, 544));
 
+    // `coax topic` sees the graph and the rates, as `ros2 topic` would
+    let list = coax().args(["topic", "list", "--connect", endpoint]).output().unwrap();
+    let list = String::from_utf8_lossy(&list.stdout).to_string();
+    assert!(list.contains("/coax/points [sensor_msgs/msg/PointCloud2] 1 publisher(s)"), "{list}");
+    assert!(list.contains("/coax/camera/raw [coax_msgs/msg/RawFrame] 1 publisher(s)"), "{list}");
+    let hz = coax()
+        .args(["topic", "hz", "/coax/projector/state", "--duration", "3", "--connect", endpoint])
+        .output()
+        .unwrap();
+    let hz = String::from_utf8_lossy(&hz.stdout).to_string();
+    assert!(hz.contains("/coax/projector/state:") && hz.contains("0 lost in sequence gaps"), "{hz}");
+
     // SIGKILL the estimator: respawned, consumers see a gap, not a crash
     let pgrep = Command::new("pgrep")
         .args(["-f", &format!("node depth_estimator --connect {endpoint}")])

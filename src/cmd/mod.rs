@@ -6,3 +6,4 @@ pub mod depth;
 pub mod launch;
 pub mod run;
 pub mod sim;
+pub mod topic;

@@ -354,14 +354,15 @@ mod tests {
         assert_eq!(n.subrange, 0, "the last exposure runs until 61 ms");
         let s = n.step(61 * MS, LensInput::Tick);
         assert_eq!((n.subrange, s[0].settled, s[0].commanded_power_dpt), (1, false, 1.0));
-        // no projector: the visit times out 250 ms after settling
+        // no projector: the visit times out 250 ms after settling, which the 0.5 D step from
+        // 0.5 to 1.0 D reaches after 5 ms · ln(0.5 / 0.005) ≈ 23 ms: 61 + 23 + 250 ≈ 334 ms
         let mut t = 62;
         while n.subrange == 1 {
             n.step(t * MS, LensInput::Tick);
             t += 1;
         }
         assert_eq!(n.stats().visit_timeouts, 1);
-        assert!((300..320).contains(&t), "left sub-range 1 at {t} ms");
+        assert!((332..338).contains(&t), "left sub-range 1 at {t} ms");
     }
 
     #[test]

@@ -139,6 +139,38 @@ impl Status {
     }
 }
 
+/// Gaps in the attachment sequence numbers of each publisher (by GID): the samples the
+/// transport lost between a publisher and this subscriber.
+#[derive(Debug, Clone, Default)]
+pub struct GapCounter {
+    last: std::collections::HashMap<[u8; 16], i64>,
+    lost: u64,
+    reordered: u64,
+}
+
+impl GapCounter {
+    /// Account for one sample of publisher `gid` with sequence number `seq`.
+    pub fn observe(&mut self, gid: [u8; 16], seq: i64) {
+        match self.last.insert(gid, seq) {
+            Some(prev) if seq > prev + 1 => self.lost += (seq - prev - 1) as u64,
+            Some(prev) if seq <= prev => self.reordered += 1,
+            _ => {}
+        }
+    }
+    /// Samples missing so far (all publishers).
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+    /// Samples that came out of order or repeated (a publisher that restarted counts here once).
+    pub fn reordered(&self) -> u64 {
+        self.reordered
+    }
+    /// Publishers seen.
+    pub fn publishers(&self) -> usize {
+        self.last.len()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -164,5 +196,10 @@ mod tests {
         assert_eq!(s.level, DiagnosticStatus::ERROR);
         assert_eq!(s.message, "not settled; gone");
         assert_eq!(s.values[0].value, "10");
+        let mut g = GapCounter::default();
+        for (gid, seq) in [(1u8, 1), (1, 2), (2, 7), (1, 5), (2, 8), (1, 5)] {
+            g.observe([gid; 16], seq);
+        }
+        assert_eq!((g.lost(), g.reordered(), g.publishers()), (2, 1, 2), "3 and 4 of publisher 1 are lost");
     }
 }

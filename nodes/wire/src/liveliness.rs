@@ -108,10 +108,84 @@ pub fn gid_from_token(token: &str) -> [u8; GID_LEN] {
     xxhash_rust::xxh3::xxh3_128(token.as_bytes()).to_le_bytes()
 }
 
+/// A publisher or subscription as its liveliness token describes it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GraphEntity {
+    /// `MP` or `MS`
+    pub kind: EntityKind,
+    /// the node's namespace
+    pub namespace: String,
+    /// the node's name
+    pub node: String,
+    /// fully qualified topic
+    pub topic: String,
+    /// DDS type name (`sensor_msgs::msg::dds_::Image_`)
+    pub dds_type: String,
+    /// RIHS01 hash
+    pub type_hash: String,
+    /// the QoS part of the token, as written
+    pub qos: String,
+}
+
+/// Parse an entity token (`…/MP/…` or `…/MS/…`); `None` for node tokens and foreign keys.
+pub fn parse_entity_token(key: &str) -> Option<GraphEntity> {
+    let parts: Vec<&str> = key.split('/').collect();
+    // @ros2_lv / domain / zid / nid / eid / kind / enclave / ns / node / topic / type / hash / qos
+    if parts.len() < 13 || parts[0] != ADMIN_SPACE {
+        return None;
+    }
+    let kind = match parts[5] {
+        "MP" => EntityKind::Publisher,
+        "MS" => EntityKind::Subscription,
+        _ => return None,
+    };
+    Some(GraphEntity {
+        kind,
+        namespace: demangle(parts[7]),
+        node: demangle(parts[8]),
+        topic: demangle(parts[9]),
+        dds_type: demangle(parts[10]),
+        type_hash: demangle(parts[11]),
+        qos: parts[12..].join("/"),
+    })
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn entity_tokens_parse_back() {
+        let node = NodeIdentity {
+            domain_id: 3,
+            zid: "aac3178e146ba6f1fc6e6a4085e77f21".into(),
+            node_id: 0,
+            enclave: "/".into(),
+            namespace: "/robot".into(),
+            name: "subrange_merger".into(),
+        };
+        let ty = crate::names::TopicType::of::<coax_msgs::sensor_msgs::PointCloud2>();
+        let key = entity_token(
+            &node,
+            4,
+            EntityKind::Publisher,
+            "/robot/coax/points",
+            &ty,
+            &crate::Qos::reliable(4),
+        );
+        let e = parse_entity_token(&key).unwrap();
+        assert_eq!(
+            (e.kind, e.node.as_str(), e.namespace.as_str(), e.topic.as_str()),
+            (EntityKind::Publisher, "subrange_merger", "/robot", "/robot/coax/points")
+        );
+        assert_eq!(
+            (e.dds_type.as_str(), e.type_hash.as_str()),
+            (ty.dds_name.as_str(), ty.type_hash.as_str())
+        );
+        assert!(parse_entity_token(&node_token(&node)).is_none(), "a node token is no entity");
+        assert!(parse_entity_token("0/coax/points").is_none());
+    }
 
     const STRING_HASH: &str = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18";
 
