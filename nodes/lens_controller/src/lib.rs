@@ -9,6 +9,7 @@
 
 pub mod lens;
 pub mod logic;
+pub mod optotune;
 pub mod params;
 pub mod run;
 

@@ -29,11 +29,10 @@ pub struct Args {
 pub fn open_lens(p: &LensParams) -> Result<Box<dyn Lens>> {
     match p.device.as_str() {
         "sim" => Ok(Box::new(SimLens::new(p.sim.clone()))),
-        other => bail!(
-            "lens device {other:?} (port {:?}): device not found — the Optotune Lens Driver 4 driver is not part of \
-             this build yet; use device = \"sim\"",
-            p.port
-        ),
+        "optotune" => Ok(Box::new(crate::optotune::OptotuneLens::open(&p.port).with_context(|| {
+            format!("Optotune Lens Driver 4 on {:?}: device not found or not answering", p.port)
+        })?)),
+        other => bail!("lens device {other:?}: not one of sim, optotune"),
     }
 }
 
