@@ -1,8 +1,8 @@
 //! `coax launch FILE` and `coax node NAME`: the command-line side of `crate::launch`.
 
+use crate::launch::LaunchFile;
 use crate::launch::monitor::{watch, write_outputs};
 use crate::launch::supervisor::{NodeRun, run_in_process, run_processes};
-use crate::launch::{LaunchFile, file::NODES};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use coax_wire::{Node, Shutdown};
@@ -156,7 +156,6 @@ pub enum NodeCommand {
 
 /// Run one node.
 pub fn node(c: NodeCommand) -> Result<()> {
-    debug_assert_eq!(NODES.len(), 7);
     let rt = crate::runtime()?;
     match c {
         NodeCommand::LensController(a) => rt.block_on(coax_lens_controller::run::main(a)),

@@ -7,6 +7,7 @@
 //! Everything runs in one process here; the five separate nodes of DESIGN.md §3 reuse the same
 //! estimator/merger libraries (node processes are the subject of a later issue).
 
+use crate::launch::monitor::accuracy;
 use crate::pipeline::{CycleOutput, Pipeline};
 use crate::products::OutputBag;
 use crate::simcal::sim_calibration;
@@ -79,35 +80,6 @@ impl Publishers {
             diag: node.publisher(topics::DIAGNOSTICS, Qos::default()).await?,
             node,
         })
-    }
-}
-
-/// Accuracy of one cycle against the truth depth.
-struct Accuracy {
-    valid: f64,
-    median_rel: f64,
-    wrong5: f64,
-}
-
-/// Accuracy of a merged depth image (NIR resolution) against the simulator's truth.
-fn accuracy(depth: &[f32], truth: &[f32]) -> Accuracy {
-    let mut rel = Vec::new();
-    let mut considered = 0usize;
-    for (z, t) in depth.iter().zip(truth) {
-        if !t.is_finite() {
-            continue;
-        }
-        considered += 1;
-        if z.is_finite() {
-            rel.push(((z - t) / t).abs());
-        }
-    }
-    let wrong = rel.iter().filter(|r| **r > 0.05).count();
-    rel.sort_by(f32::total_cmp);
-    Accuracy {
-        valid: rel.len() as f64 / considered.max(1) as f64,
-        median_rel: rel.get(rel.len() / 2).copied().map_or(f64::NAN, f64::from),
-        wrong5: wrong as f64 / considered.max(1) as f64,
     }
 }
 

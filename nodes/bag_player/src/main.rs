@@ -14,9 +14,5 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    coax_wire::process::init_logging(&cli.log);
-    let result = coax_wire::process::runtime(2)
-        .map_err(anyhow::Error::from)
-        .and_then(|rt| rt.block_on(coax_bag_player::run::play(cli.args)));
-    coax_wire::process::exit_code("bag_player", result)
+    coax_wire::process::node_main("bag_player", &cli.log, 2, || coax_bag_player::run::play(cli.args))
 }

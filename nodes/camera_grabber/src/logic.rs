@@ -71,11 +71,10 @@ impl TriggerLogic {
     /// The exposure of a trigger received at `now_ns`, or why there is none.
     pub fn trigger(&mut self, now_ns: i64, p: &PatternState) -> Result<Exposure, Skip> {
         self.stats.triggers += 1;
-        let Some((l, at)) = self.lens.as_ref().filter(|(_, at)| now_ns - at <= self.lens_timeout_ns) else {
+        let Some((l, _)) = self.lens.as_ref().filter(|(_, at)| now_ns - at <= self.lens_timeout_ns) else {
             self.stats.skipped_no_lens += 1;
             return Err(Skip::NoLensState);
         };
-        let _ = at;
         if l.subrange >= self.subranges {
             self.stats.skipped_manual += 1;
             return Err(Skip::ManualLens);

@@ -12,7 +12,7 @@ use coax_msgs::mosaic::RawMosaic;
 use coax_msgs::sensor_msgs::{CameraInfo, Image};
 use coax_msgs::topics;
 use coax_wire::diag::{RateMeter, Status};
-use coax_wire::{CommonArgs, History, Node, ParamArgs, Qos, Reliability, Shutdown, system_time_ns};
+use coax_wire::{History, Node, Qos, Reliability, Shutdown, system_time_ns};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
@@ -23,21 +23,13 @@ use tokio::sync::mpsc;
 pub const NODE: &str = "camera_grabber";
 
 /// Command-line arguments of the node.
-#[derive(Debug, Clone, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    /// zenoh and graph arguments
-    pub common: CommonArgs,
-    #[command(flatten)]
-    /// parameters
-    pub params: ParamArgs,
-}
+pub type Args = coax_wire::NodeArgs;
 
 /// What one exposure gives.
 struct Products {
     raw: RawFrame,
     nir: Option<Image>,
-    color: Option<(Image, CameraInfo)>,
+    color: Option<(Image, Option<CameraInfo>)>,
     capture_ms: f64,
 }
 
@@ -51,10 +43,7 @@ enum Event {
 
 /// The node as a process: open zenoh from the arguments, stop on SIGINT/SIGTERM.
 pub async fn main(args: Args) -> Result<()> {
-    let params: GrabberParams = coax_wire::params::load(&args.params)?;
-    let stop = Shutdown::on_signals(NODE)?;
-    let mut node = Node::open(NODE, &args.common).await.context("cannot open the zenoh session")?;
-    node.set_remaps(&args.params.remaps)?;
+    let (node, params, stop) = coax_wire::start_node::<GrabberParams>(NODE, &args).await?;
     run(node, params, stop).await
 }
 
@@ -83,15 +72,10 @@ fn products(
         )
     });
     let color = picker.color_image(&raw, &camera.color_scale(&raw)).map_err(|e| e.to_string())?;
-    let info = camera.intrinsics().map(|i| i.camera_info(header.clone()));
-    let color = match (color, info) {
-        (Some(c), Some(i)) => Some((c, i)),
-        (Some(c), None) => {
-            let (w, h) = (c.width, c.height);
-            Some((c, coax_msgs::image::pinhole_camera_info(header, w, h, (1762.5, 1762.5), (512.0, 272.0))))
-        }
-        _ => None,
-    };
+    // a camera that does not know its intrinsics (a bag source) sends no CameraInfo rather than
+    // one made up; the merger keeps the contract's model then
+    let info = camera.intrinsics().map(|i| i.camera_info(header));
+    let color = color.map(|c| (c, info));
     Ok(Products { raw, nir, color, capture_ms: 0.0 })
 }
 
@@ -255,7 +239,9 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                     }
                     if let Some((c, i)) = &p.color {
                         color_pub.publish(c).await?;
-                        info_pub.publish(i).await?;
+                        if let Some(i) = i {
+                            info_pub.publish(i).await?;
+                        }
                     }
                 }
                 Some(Event::Failed(e)) => {

@@ -14,9 +14,7 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    coax_wire::process::init_logging(&cli.log);
-    let result = coax_wire::process::runtime(2)
-        .map_err(anyhow::Error::from)
-        .and_then(|rt| rt.block_on(coax_depth_estimator::run::main(cli.args)));
-    coax_wire::process::exit_code("depth_estimator", result)
+    coax_wire::process::node_main("depth_estimator", &cli.log, 2, || {
+        coax_depth_estimator::run::main(cli.args)
+    })
 }

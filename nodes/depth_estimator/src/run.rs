@@ -10,7 +10,7 @@ use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::topics;
 use coax_wire::diag::{Latency, RateMeter, Status};
 use coax_wire::params::{ParamError, Params, check_range};
-use coax_wire::{CommonArgs, History, Node, ParamArgs, Qos, Reliability, Shutdown, system_time_ns};
+use coax_wire::{History, Node, Qos, Reliability, Shutdown, system_time_ns};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -60,22 +60,11 @@ impl Params for EstimatorParams {
 }
 
 /// Command-line arguments of the node.
-#[derive(Debug, Clone, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    /// zenoh and graph arguments
-    pub common: CommonArgs,
-    #[command(flatten)]
-    /// parameters
-    pub params: ParamArgs,
-}
+pub type Args = coax_wire::NodeArgs;
 
 /// The node as a process: open zenoh from the arguments, stop on SIGINT/SIGTERM.
 pub async fn main(args: Args) -> Result<()> {
-    let params: EstimatorParams = coax_wire::params::load(&args.params)?;
-    let stop = Shutdown::on_signals(NODE)?;
-    let mut node = Node::open(NODE, &args.common).await.context("cannot open the zenoh session")?;
-    node.set_remaps(&args.params.remaps)?;
+    let (node, params, stop) = coax_wire::start_node::<EstimatorParams>(NODE, &args).await?;
     run(node, params, stop).await
 }
 

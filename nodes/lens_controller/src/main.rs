@@ -14,9 +14,7 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    coax_wire::process::init_logging(&cli.log);
-    let result = coax_wire::process::runtime(1)
-        .map_err(anyhow::Error::from)
-        .and_then(|rt| rt.block_on(coax_lens_controller::run::main(cli.args)));
-    coax_wire::process::exit_code("lens_controller", result)
+    coax_wire::process::node_main("lens_controller", &cli.log, 1, || {
+        coax_lens_controller::run::main(cli.args)
+    })
 }

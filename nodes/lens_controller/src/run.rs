@@ -8,22 +8,14 @@ use coax_msgs::coax_msgs::{LensCommand, LensState, PatternState, SubrangeSchedul
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::topics;
 use coax_wire::diag::{RateMeter, Status};
-use coax_wire::{CommonArgs, Node, ParamArgs, Qos, Shutdown, system_time_ns};
+use coax_wire::{Node, Qos, Shutdown, system_time_ns};
 use std::time::Duration;
 
 /// Node name on the graph.
 pub const NODE: &str = "lens_controller";
 
 /// Command-line arguments of the node.
-#[derive(Debug, Clone, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    /// zenoh and graph arguments
-    pub common: CommonArgs,
-    #[command(flatten)]
-    /// parameters
-    pub params: ParamArgs,
-}
+pub type Args = coax_wire::NodeArgs;
 
 /// Open the lens device the parameters name.
 pub fn open_lens(p: &LensParams) -> Result<Box<dyn Lens>> {
@@ -38,10 +30,7 @@ pub fn open_lens(p: &LensParams) -> Result<Box<dyn Lens>> {
 
 /// The node as a process: open zenoh from the arguments, stop on SIGINT/SIGTERM.
 pub async fn main(args: Args) -> Result<()> {
-    let params: LensParams = coax_wire::params::load(&args.params)?;
-    let stop = Shutdown::on_signals(NODE)?;
-    let mut node = Node::open(NODE, &args.common).await.context("cannot open the zenoh session")?;
-    node.set_remaps(&args.params.remaps)?;
+    let (node, params, stop) = coax_wire::start_node::<LensParams>(NODE, &args).await?;
     run(node, params, stop).await
 }
 

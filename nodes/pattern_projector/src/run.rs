@@ -11,22 +11,14 @@ use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::topics;
 use coax_sim::SensorConfig;
 use coax_wire::diag::{RateMeter, Status};
-use coax_wire::{CommonArgs, Node, ParamArgs, Qos, Shutdown, system_time_ns};
+use coax_wire::{Node, Qos, Shutdown, system_time_ns};
 use std::time::Duration;
 
 /// Node name on the graph.
 pub const NODE: &str = "pattern_projector";
 
 /// Command-line arguments of the node.
-#[derive(Debug, Clone, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    /// zenoh and graph arguments
-    pub common: CommonArgs,
-    #[command(flatten)]
-    /// parameters
-    pub params: ParamArgs,
-}
+pub type Args = coax_wire::NodeArgs;
 
 /// The sub-ranges' patterns from the sensor config.
 pub fn subrange_patterns(sensor: &SensorConfig) -> Result<Vec<SubrangePatterns>> {
@@ -67,10 +59,7 @@ pub fn open_projector(p: &ProjectorParams, sensor: &SensorConfig) -> Result<Box<
 
 /// The node as a process: open zenoh from the arguments, stop on SIGINT/SIGTERM.
 pub async fn main(args: Args) -> Result<()> {
-    let params: ProjectorParams = coax_wire::params::load(&args.params)?;
-    let stop = Shutdown::on_signals(NODE)?;
-    let mut node = Node::open(NODE, &args.common).await.context("cannot open the zenoh session")?;
-    node.set_remaps(&args.params.remaps)?;
+    let (node, params, stop) = coax_wire::start_node::<ProjectorParams>(NODE, &args).await?;
     run(node, params, stop).await
 }
 

@@ -14,9 +14,7 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    coax_wire::process::init_logging(&cli.log);
-    let result = coax_wire::process::runtime(1)
-        .map_err(anyhow::Error::from)
-        .and_then(|rt| rt.block_on(coax_subrange_merger::run::main(cli.args)));
-    coax_wire::process::exit_code("subrange_merger", result)
+    coax_wire::process::node_main("subrange_merger", &cli.log, 1, || {
+        coax_subrange_merger::run::main(cli.args)
+    })
 }

@@ -4,7 +4,7 @@
 //! `/diagnostics` with the coverage per sub-range.
 
 use crate::{MergerInput, MergerNodeConfig, PinholeModel, SubrangeMergerNode, Wants};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use coax_msgs::coax_msgs::{SubrangeDepth, SubrangeSchedule};
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::geometry_msgs::{Quaternion, Transform, TransformStamped, Vector3};
@@ -14,7 +14,7 @@ use coax_msgs::tf2_msgs::TFMessage;
 use coax_msgs::topics;
 use coax_wire::diag::{Latency, RateMeter, Status};
 use coax_wire::params::{ParamError, Params};
-use coax_wire::{CommonArgs, Node, ParamArgs, Qos, Shutdown, system_time_ns};
+use coax_wire::{Node, Qos, Shutdown, system_time_ns};
 use std::time::Duration;
 
 /// Node name on the graph.
@@ -30,15 +30,7 @@ impl Params for MergerNodeConfig {
 }
 
 /// Command-line arguments of the node.
-#[derive(Debug, Clone, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    /// zenoh and graph arguments
-    pub common: CommonArgs,
-    #[command(flatten)]
-    /// parameters
-    pub params: ParamArgs,
-}
+pub type Args = coax_wire::NodeArgs;
 
 /// `coax_link` → `coax_optical_frame` (REP-103: x forward, y left, z up → z forward, x right,
 /// y down), origin at the stop: the rotation RViz and Foxglove need to place the cloud.
@@ -57,10 +49,7 @@ pub fn tf_static(stamp_ns: u64) -> TFMessage {
 
 /// The node as a process: open zenoh from the arguments, stop on SIGINT/SIGTERM.
 pub async fn main(args: Args) -> Result<()> {
-    let params: MergerNodeConfig = coax_wire::params::load(&args.params)?;
-    let stop = Shutdown::on_signals(NODE)?;
-    let mut node = Node::open(NODE, &args.common).await.context("cannot open the zenoh session")?;
-    node.set_remaps(&args.params.remaps)?;
+    let (node, params, stop) = coax_wire::start_node::<MergerNodeConfig>(NODE, &args).await?;
     run(node, params, stop).await
 }
 

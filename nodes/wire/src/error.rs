@@ -98,3 +98,17 @@ impl WireError {
         Self::Zenoh { op, key: key.into(), source }
     }
 }
+
+/// Why a node could not start.
+#[derive(Debug, Error)]
+pub enum NodeStartError {
+    /// Its parameters are unreadable or out of range.
+    #[error(transparent)]
+    Params(#[from] crate::params::ParamsError),
+    /// SIGINT/SIGTERM could not be taken over.
+    #[error("cannot handle SIGINT/SIGTERM: {0}")]
+    Signals(std::io::Error),
+    /// zenoh refused (session, names, remaps).
+    #[error("cannot open the zenoh session: {0}")]
+    Wire(#[from] WireError),
+}

@@ -43,11 +43,12 @@ pub mod signals;
 
 pub use args::CommonArgs;
 pub use attachment::{Attachment, AttachmentError};
-pub use error::WireError;
+pub use error::{NodeStartError, WireError};
 pub use gate::{CountersHandle, SubscriberCounters};
 pub use names::{TopicKey, TopicType};
 pub use node::{
-    Node, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber, system_time_ns,
+    Node, NodeArgs, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber, start_node,
+    system_time_ns,
 };
 pub use params::{ParamArgs, ParamError, Params};
 pub use qos::{Durability, History, Liveliness, Qos, Reliability};

@@ -35,6 +35,30 @@ use crate::liveliness::{self, EntityKind, NodeIdentity};
 use crate::names::{self, TopicKey, TopicType};
 use crate::qos::{Durability, History, Qos, Reliability};
 
+/// The command-line arguments of every sensor node: zenoh and graph arguments, parameters.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NodeArgs {
+    #[command(flatten)]
+    /// zenoh and graph arguments
+    pub common: CommonArgs,
+    #[command(flatten)]
+    /// parameters and remaps
+    pub params: crate::params::ParamArgs,
+}
+
+/// What a node's `main` does before its loop: its parameters loaded and checked, SIGINT/SIGTERM
+/// taken over, the zenoh session opened, the remaps applied.
+pub async fn start_node<P: crate::params::Params>(
+    name: &str,
+    args: &NodeArgs,
+) -> Result<(Node, P, crate::signals::Shutdown), crate::NodeStartError> {
+    let params: P = crate::params::load(&args.params)?;
+    let stop = crate::signals::Shutdown::on_signals(name).map_err(crate::NodeStartError::Signals)?;
+    let mut node = Node::open(name, &args.common).await?;
+    node.set_remaps(&args.params.remaps)?;
+    Ok((node, params, stop))
+}
+
 /// Current time in ns since the UNIX epoch, for callers that do not inject a clock.
 pub fn system_time_ns() -> i64 {
     // before 1970 only on a broken clock; 0 is as good a stamp as any there

@@ -31,3 +31,17 @@ pub fn exit_code<E: std::fmt::Debug + std::fmt::Display>(name: &str, result: Res
         }
     }
 }
+
+/// The body of a node binary's `main`: logging with `log`, a runtime of `workers` threads, the
+/// node's future, the exit status.
+pub fn node_main<E, F>(name: &str, log: &str, workers: usize, node: impl FnOnce() -> F) -> ExitCode
+where
+    E: std::fmt::Debug + std::fmt::Display,
+    F: std::future::Future<Output = Result<(), E>>,
+{
+    init_logging(log);
+    match runtime(workers) {
+        Ok(rt) => exit_code(name, rt.block_on(node())),
+        Err(e) => exit_code(name, Err(e)),
+    }
+}
