@@ -3,7 +3,9 @@
 //! The lens moves between sub-range visits. A visit ends when the projector has shown the last
 //! shift of the sub-range's pattern set and that exposure is over (from `PatternState`), or
 //! after `visit_timeout_ms` of settled lens without that; the next sub-range is the next one of
-//! the merger's `SubrangeSchedule` (every sub-range until one arrives). `LensCommand` switches
+//! the merger's `SubrangeSchedule` (every sub-range until one arrives). The timeout counts from
+//! the projector's last pattern of the visit: it catches a projector that stalled, not one that
+//! runs at a low frame rate. `LensCommand` switches
 //! between running the sequence, holding one sub-range, a manual power and stopping; a command
 //! outside the lens's range or of an unknown sub-range is refused with the reason.
 
@@ -72,6 +74,8 @@ pub struct LensControllerNode {
     settled_ns: Option<i64>,
     /// the visit's pattern set is complete once this time has passed
     visit_done_ns: Option<i64>,
+    /// the projector's last pattern of this visit
+    last_pattern_ns: Option<i64>,
     last_state_ns: Option<i64>,
     last_reading: LensReading,
     stats: LensStats,
@@ -125,6 +129,7 @@ impl LensControllerNode {
             command_ns: now_ns,
             settled_ns: None,
             visit_done_ns: None,
+            last_pattern_ns: None,
             last_state_ns: None,
             last_reading: LensReading { power_dpt: 0.0, temperature_c: 0.0 },
             stats: LensStats::default(),
@@ -155,6 +160,7 @@ impl LensControllerNode {
         self.command_ns = now_ns;
         self.settled_ns = None;
         self.visit_done_ns = None;
+        self.last_pattern_ns = None;
         self.last_state_ns = None;
         Ok(())
     }
@@ -217,7 +223,8 @@ impl LensControllerNode {
         if self.visit_done_ns.is_some_and(|t| now_ns >= t) {
             return true;
         }
-        if now_ns - settled_ns >= self.visit_timeout_ns {
+        let progress_ns = self.last_pattern_ns.map_or(settled_ns, |t| t.max(settled_ns));
+        if now_ns - progress_ns >= self.visit_timeout_ns {
             self.stats.visit_timeouts += 1;
             return true;
         }
@@ -227,6 +234,9 @@ impl LensControllerNode {
     fn observe_pattern(&mut self, p: &PatternState) {
         let last_shift = p.pattern_id != PatternState::PATTERN_DARK && p.pattern_shift + 1 >= p.shift_count;
         let shown_ns = p.header.stamp.as_nanos() as i64;
+        if self.settled_ns.is_some_and(|t| shown_ns >= t) {
+            self.last_pattern_ns = Some(shown_ns);
+        }
         // only a set shown after this visit's lens settled completes it
         if last_shift && self.settled_ns.is_some_and(|t| shown_ns >= t) {
             // the exposure runs until stamp + exposure time
@@ -363,6 +373,27 @@ mod tests {
         }
         assert_eq!(n.stats().visit_timeouts, 1);
         assert!((332..338).contains(&t), "left sub-range 1 at {t} ms");
+    }
+
+    /// A projector slower than the timeout per set (a pattern every 100 ms, 400 ms a set) keeps
+    /// the visit as long as it makes progress.
+    #[test]
+    fn a_slow_projector_is_not_cut_off() {
+        let mut n = node();
+        for t in 0..30 {
+            n.step(t * MS, LensInput::Tick);
+        }
+        for (k, t) in [(0u8, 100), (1, 200), (2, 300), (3, 400)] {
+            let p = PatternState { pattern_shift: k, ..last_shift(t * MS) };
+            n.step(t * MS, LensInput::Pattern(p));
+            for u in t..t + 100 {
+                n.step(u * MS, LensInput::Tick);
+            }
+            assert_eq!(n.subrange, 0, "left mid-set after shift {k}");
+        }
+        n.step(500 * MS, LensInput::Pattern(last_shift(500 * MS)));
+        n.step(503 * MS, LensInput::Tick);
+        assert_eq!((n.subrange, n.stats().visit_timeouts), (1, 0));
     }
 
     #[test]
