@@ -1092,6 +1092,7 @@ fn sample<'a>(topic: &'a str, payload: &'a [u8], t: u64, seq: i64) -> Sample<'a>
         recv_time_ns: t,
         source_time_ns: t - 10,
         sequence: seq,
+        publisher_gid: [1; 16],
     }
 }
 
@@ -1103,7 +1104,10 @@ fn recorder_creates_channels_on_first_sight() {
     rec.set_topic_qos("/b", QosProfile::sensor_data());
     let p = cloud_msg(1);
     for i in 0..10u64 {
-        rec.record(&sample("/a", &p, T0_NS + i * 1000, i as i64 + 1)).unwrap();
+        if i != 4 {
+            // sequence number 5 of /a never arrives
+            rec.record(&sample("/a", &p, T0_NS + i * 1000, i as i64 + 1)).unwrap();
+        }
         if i.is_multiple_of(2) {
             rec.record(&sample("/b", &p, T0_NS + i * 1000 + 1, i as i64 / 2 + 1)).unwrap();
         }
@@ -1115,17 +1119,37 @@ fn recorder_creates_channels_on_first_sight() {
         type_name: ti.ros_name,
         type_hash: Some(&ti.type_hash),
         schema_text: &ti.schema_text,
+        publisher_gid: [2; 16],
         ..sample("/a", &img, T0_NS + 20_000, 99)
     })
     .unwrap();
-    assert_eq!(rec.counters()["/a"].messages, 11);
-    assert_eq!(rec.counters()["/b"].messages, 5);
+    let a = &rec.counters()["/a"];
+    assert_eq!(
+        (a.messages, a.missing, a.publishers),
+        (10, 1, 2),
+        "a second publisher's first sample is no gap"
+    );
+    assert_eq!((rec.counters()["/b"].messages, rec.counters()["/b"].missing), (5, 0));
     assert!(!rec.tick(T0_NS + 30_000).unwrap());
-    rec.finish().unwrap();
+    rec.finish([("note".to_string(), "kept".to_string())].into()).unwrap();
+    // the bag states its loss in a Metadata record, read here with the mcap crate's own reader
+    let bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+    let loss: Vec<_> = summary
+        .metadata_indexes
+        .iter()
+        .map(|i| mcap::read::metadata(&bytes, i).unwrap())
+        .filter(|m| m.name == coax_bag_recorder::LOSS_METADATA)
+        .collect();
+    assert_eq!(loss.len(), 1);
+    assert_eq!(loss[0].metadata["/a/missing"], "1");
+    assert_eq!(loss[0].metadata["/a/messages"], "10");
+    assert_eq!(loss[0].metadata["/b/missing"], "0");
+    assert_eq!(loss[0].metadata["note"], "kept");
     let r = BagReader::open(&path).unwrap();
     let info = r.info();
     assert_eq!(info.topics.len(), 3);
-    assert_eq!(info.message_count, 16);
+    assert_eq!(info.message_count, 15);
     let b = r.channels().find(|c| c.topic == "/b").unwrap();
     assert!(b.metadata["offered_qos_profiles"].contains("best_effort"));
     let first = r.messages(&MessageFilter::default()).next().unwrap().unwrap();

@@ -7,4 +7,4 @@
 mod recorder;
 pub mod run;
 
-pub use recorder::{Recorder, Sample, TopicCounters};
+pub use recorder::{LOSS_METADATA, Recorder, Sample, TopicCounters};

@@ -7,13 +7,14 @@
 //! The CLI also calls [`Recorder::tick`] from a timer so a chunk on a quiet topic still
 //! reaches the disk within `max_chunk_age_ns`.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use std::io::{Seek, Write};
 
 use coax_bag::BagError;
 use coax_bag::QosProfile;
 use coax_bag::{BagWriter, ChannelId, ChannelSpec, WriteStats};
+use coax_wire::diag::GapCounter;
 
 /// One received sample, borrowed from the transport's buffers.
 #[derive(Debug, Clone, Copy)]
@@ -33,6 +34,8 @@ pub struct Sample<'a> {
     pub source_time_ns: u64,
     /// Publisher sequence number from the attachment (rmw_zenoh counts from 1).
     pub sequence: i64,
+    /// GID of the publisher (from the attachment): sequence gaps are counted per publisher.
+    pub publisher_gid: [u8; 16],
 }
 
 /// Per-topic counters.
@@ -40,7 +43,19 @@ pub struct Sample<'a> {
 pub struct TopicCounters {
     pub messages: u64,
     pub payload_bytes: u64,
+    /// messages the bag does not hold: gaps in the publishers' sequence numbers, whether the
+    /// transport lost them or the recorder's queue dropped them
+    pub missing: u64,
+    /// messages that arrived out of order or repeated
+    pub out_of_order: u64,
+    /// publishers seen
+    pub publishers: u64,
 }
+
+/// Name of the MCAP Metadata record in which a recording states what it is missing: keys
+/// `<topic>/messages`, `<topic>/missing`, `<topic>/out_of_order`, `<topic>/publishers`, plus
+/// whatever the caller adds (the recorder adds its subscriptions' drop counters).
+pub const LOSS_METADATA: &str = "coax_recording_loss";
 
 /// Writes samples into a bag, creating channels lazily.
 pub struct Recorder<W: Write + Seek> {
@@ -51,6 +66,7 @@ pub struct Recorder<W: Write + Seek> {
     qos: HashMap<String, QosProfile>,
     default_qos: QosProfile,
     counters: HashMap<String, TopicCounters>,
+    gaps: HashMap<String, GapCounter>,
 }
 
 impl<W: Write + Seek> Recorder<W> {
@@ -61,6 +77,7 @@ impl<W: Write + Seek> Recorder<W> {
             qos: HashMap::new(),
             default_qos: QosProfile::default(),
             counters: HashMap::new(),
+            gaps: HashMap::new(),
         }
     }
 
@@ -103,6 +120,12 @@ impl<W: Write + Seek> Recorder<W> {
         };
         c.messages += 1;
         c.payload_bytes += s.payload.len() as u64;
+        let g = match self.gaps.get_mut(s.topic) {
+            Some(g) => g,
+            None => self.gaps.entry(s.topic.to_string()).or_default(),
+        };
+        g.observe(s.publisher_gid, s.sequence);
+        (c.missing, c.out_of_order, c.publishers) = (g.lost(), g.reordered(), g.publishers() as u64);
         Ok(())
     }
 
@@ -119,8 +142,20 @@ impl<W: Write + Seek> Recorder<W> {
         self.writer.stats()
     }
 
-    /// Writes the summary; returns the sink and the final counters.
-    pub fn finish(self) -> Result<(W, HashMap<String, TopicCounters>), BagError> {
+    /// Writes the [`LOSS_METADATA`] record (per-topic counts and `extra`), then the summary;
+    /// returns the sink and the final counters.
+    pub fn finish(
+        mut self,
+        extra: BTreeMap<String, String>,
+    ) -> Result<(W, HashMap<String, TopicCounters>), BagError> {
+        let mut entries = extra;
+        for (topic, c) in &self.counters {
+            entries.insert(format!("{topic}/messages"), c.messages.to_string());
+            entries.insert(format!("{topic}/missing"), c.missing.to_string());
+            entries.insert(format!("{topic}/out_of_order"), c.out_of_order.to_string());
+            entries.insert(format!("{topic}/publishers"), c.publishers.to_string());
+        }
+        self.writer.write_metadata(LOSS_METADATA, entries)?;
         let w = self.writer.finish()?;
         Ok((w, self.counters))
     }

@@ -85,8 +85,17 @@ pub fn seconds(name: &str, s: f64) -> Result<Duration> {
 }
 
 enum WriterMsg {
-    Sample { sample: RawSample, recv_ns: u64 },
-    Tick { now_ns: u64 },
+    Sample {
+        sample: RawSample,
+        recv_ns: u64,
+    },
+    Tick {
+        now_ns: u64,
+    },
+    /// the subscriptions' counters at the end, stored in the bag beside its per-topic gaps
+    Finish {
+        subscriptions: Vec<(String, SubscriberCounters)>,
+    },
 }
 
 /// What the writer thread skipped, per topic.
@@ -115,8 +124,25 @@ fn writer_loop(
     let mut skipped = Skipped::default();
     let mut written = 0u64;
     let mut done = Some(done);
+    let mut extra = BTreeMap::new();
     while let Some(msg) = rx.blocking_recv() {
         match msg {
+            WriterMsg::Finish { subscriptions } => {
+                for (key, c) in subscriptions {
+                    extra.insert(
+                        format!("subscription {key}/lost_in_transport"),
+                        c.lost_in_transport.to_string(),
+                    );
+                    extra.insert(
+                        format!("subscription {key}/dropped_queue_full"),
+                        c.dropped_queue_full.to_string(),
+                    );
+                    extra.insert(
+                        format!("subscription {key}/dropped_other"),
+                        (c.dropped() - c.dropped_queue_full).to_string(),
+                    );
+                }
+            }
             WriterMsg::Tick { now_ns } => {
                 recorder.tick(now_ns)?;
             }
@@ -165,6 +191,7 @@ fn writer_loop(
                         recv_time_ns: recv_ns,
                         source_time_ns: non_negative(sample.attachment.source_timestamp_ns),
                         sequence: sample.attachment.sequence_number,
+                        publisher_gid: sample.attachment.source_gid,
                     })
                     .with_context(|| format!("cannot record a sample of {}", sample.key.topic))?;
                 written += 1;
@@ -178,7 +205,7 @@ fn writer_loop(
         }
     }
     let stats = recorder.write_stats().clone();
-    let (_, counters) = recorder.finish().context("cannot finish the bag")?;
+    let (_, counters) = recorder.finish(extra).context("cannot finish the bag")?;
     Ok(WriterOutcome { counters, stats, skipped })
 }
 
@@ -305,13 +332,15 @@ pub async fn record(a: RecordArgs) -> Result<()> {
         // an aborted task returns a cancellation error: expected here
         let _ = t.await;
     }
+    let drops: Vec<(String, SubscriberCounters)> =
+        drop_counters.into_iter().map(|(k, h)| (k, h.get())).collect();
+    // the writer may have stopped on an error: then the send fails and its error is reported below
+    let _ = tx.send(WriterMsg::Finish { subscriptions: drops.clone() }).await;
     drop(tx);
     let outcome = tokio::task::spawn_blocking(move || writer_thread.join())
         .await
         .context("cannot join the writer thread")?
         .map_err(|_| anyhow::anyhow!("the bag writer thread panicked"))?;
-    let drops: Vec<(String, SubscriberCounters)> =
-        drop_counters.into_iter().map(|(k, h)| (k, h.get())).collect();
     if let Err(e) = node.close().await {
         tracing::warn!("closing the zenoh session: {e}");
     }
@@ -337,9 +366,20 @@ fn print_record_summary(
     );
     let topics: BTreeMap<_, _> = o.counters.iter().collect();
     for (topic, c) in topics {
-        println!("  {topic}: {} messages, {} bytes", c.messages, c.payload_bytes);
+        let missing = match (c.missing, c.out_of_order) {
+            (0, 0) => String::new(),
+            (m, 0) => format!(", {m} missing (sequence gaps)"),
+            (m, o) => format!(", {m} missing (sequence gaps), {o} out of order"),
+        };
+        println!("  {topic}: {} messages, {} bytes{missing}", c.messages, c.payload_bytes);
     }
     for (key, c) in drops {
+        if c.lost_in_transport > 0 {
+            println!(
+                "  lost in transport on {key}: {} samples (publisher sequence gaps)",
+                c.lost_in_transport
+            );
+        }
         if c.dropped() > 0 {
             println!(
                 "  dropped on {key}: {} queue full, {} without attachment, {} bad attachment, \
@@ -355,5 +395,9 @@ fn print_record_summary(
         println!("  skipped {n} messages on {topic}: type hash {hash} differs from coax_msgs");
     }
     let dropped: u64 = drops.iter().map(|(_, c)| c.dropped()).sum();
-    println!("dropped {dropped} samples");
+    let missing: u64 = o.counters.values().map(|c| c.missing).sum();
+    println!(
+        "dropped {dropped} samples; the bag is missing {missing} messages (sequence gaps, stored in its {} metadata)",
+        crate::recorder::LOSS_METADATA
+    );
 }

@@ -265,6 +265,12 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                     .kv("missed_triggers", missed)
                     .kv("failed_captures", failed);
                 capture_ms.clear();
+                if let Some(t) = triggers.as_ref() {
+                    s = s.input("pattern_states", &t.counters());
+                }
+                if let Some(l) = lens.as_ref() {
+                    s = s.input("lens_states", &l.counters());
+                }
                 if let Some(l) = logic.as_ref() {
                     let st = l.stats();
                     s = s

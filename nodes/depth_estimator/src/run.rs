@@ -166,7 +166,7 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                     .kv("unsettled_frames", stats.unsettled_frames)
                     .kv("estimates_out", stats.estimates_out)
                     .kv("errors", errors)
-                    .kv("input_dropped", c.dropped());
+                    .input("raw_frames", &c);
                 step_ms.clear();
                 for (sub, frac) in &stats.valid_fraction {
                     s = s.kv(&format!("subrange_{sub}_valid_fraction"), format!("{frac:.4}"));
@@ -178,9 +178,6 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                 }
                 if errors > 0 {
                     s = s.warn(format!("estimation failed: {last_error}"));
-                }
-                if c.dropped() > 0 {
-                    s = s.warn(format!("{} raw frames dropped on input", c.dropped()));
                 }
                 diag_pub.publish(&s.array(now.max(0) as u64)).await?;
             }

@@ -72,7 +72,9 @@ pub async fn run(node: Node, params: LensParams, mut stop: Shutdown) -> Result<(
                     .kv("commands_accepted", st.commands_accepted)
                     .kv("commands_refused", st.commands_refused)
                     .kv("device_errors", st.device_errors)
-                    .kv("command_subscriber_dropped", commands.counters().dropped());
+                    .input("lens_commands", &commands.counters())
+                    .input("schedules", &schedules.counters())
+                    .input("pattern_states", &patterns.counters());
                 if st.commands_refused > refused_reported {
                     refused_reported = st.commands_refused;
                     s = s.warn(format!("refused a lens command: {}", st.last_refusal.unwrap_or_default()));

@@ -95,7 +95,8 @@ pub async fn run(node: Node, params: ProjectorParams, mut stop: Shutdown) -> Res
                     .kv("visits", st.visits)
                     .kv("visits_aborted", st.aborted)
                     .kv("idle_slots", st.idle_slots)
-                    .kv("errors", st.errors);
+                    .kv("errors", st.errors)
+                    .input("lens_states", &lens.counters());
                 if st.errors > errors_reported {
                     errors_reported = st.errors;
                     s = s.error(st.last_error.unwrap_or_default());

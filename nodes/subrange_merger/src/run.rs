@@ -99,7 +99,9 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                     .kv("refused", st.refused)
                     .kv("schedule", format!("{:?}", logic.schedule()))
                     .kv("depth_subscribed", depth_pub.is_matched())
-                    .kv("points_subscribed", points_pub.is_matched());
+                    .kv("points_subscribed", points_pub.is_matched())
+                    .input("subrange_depths", &depths.counters())
+                    .input("color_images", &colors.counters());
                 latency.clear();
                 if let Some(c) = &last_coverage {
                     let c: &crate::Coverage = c;

@@ -108,6 +108,26 @@ impl Status {
         self
     }
 
+    /// Report one subscription: `{input}_received`, `{input}_lost_in_transport` (gaps in the
+    /// publishers' sequence numbers), `{input}_dropped` (dropped here: undecodable, or a full
+    /// KEEP_LAST queue) and `{input}_out_of_order`; any loss raises the level to WARN, naming the
+    /// input, so a monitor sees that a stream has holes, not only that it is slow.
+    pub fn input(self, input: &str, c: &crate::gate::SubscriberCounters) -> Self {
+        let s = self
+            .kv(&format!("{input}_received"), c.received)
+            .kv(&format!("{input}_lost_in_transport"), c.lost_in_transport)
+            .kv(&format!("{input}_dropped"), c.dropped())
+            .kv(&format!("{input}_out_of_order"), c.out_of_order);
+        match (c.lost_in_transport, c.dropped()) {
+            (0, 0) => s,
+            (lost, 0) => s.warn(format!("{input}: {lost} samples lost in transport")),
+            (0, dropped) => s.warn(format!("{input}: {dropped} samples dropped on input")),
+            (lost, dropped) => {
+                s.warn(format!("{input}: {lost} samples lost in transport, {dropped} dropped on input"))
+            }
+        }
+    }
+
     /// Raise the level to WARN (or keep ERROR) with `message` (messages accumulate with "; ").
     pub fn warn(self, message: impl Into<String>) -> Self {
         self.raise(DiagnosticStatus::WARN, message.into())

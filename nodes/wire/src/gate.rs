@@ -32,6 +32,14 @@ pub struct SubscriberCounters {
     pub dropped_bad_key: u64,
     /// oldest samples discarded because a KEEP_LAST queue was full (the caller was too slow)
     pub dropped_queue_full: u64,
+    /// samples that never arrived: gaps in each publisher's attachment sequence numbers, counted
+    /// as samples arrive (before the queue), so the transport's loss and this subscriber's own
+    /// drops are told apart
+    pub lost_in_transport: u64,
+    /// samples that arrived out of order or repeated (a publisher that restarted counts once)
+    pub out_of_order: u64,
+    /// publishers (GIDs) seen
+    pub publishers: u64,
 }
 
 impl SubscriberCounters {
@@ -63,6 +71,21 @@ pub(crate) struct Counters {
     decode: AtomicU64,
     bad_key: AtomicU64,
     queue_full: AtomicU64,
+    lost_in_transport: AtomicU64,
+    out_of_order: AtomicU64,
+    publishers: AtomicU64,
+    gaps: Mutex<crate::diag::GapCounter>,
+}
+
+impl Counters {
+    /// Account for an arriving sample's attachment (called on zenoh's receive thread).
+    pub(crate) fn arrived(&self, gid: [u8; 16], sequence_number: i64) {
+        let mut g = self.gaps.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        g.observe(gid, sequence_number);
+        self.lost_in_transport.store(g.lost(), Ordering::Relaxed);
+        self.out_of_order.store(g.reordered(), Ordering::Relaxed);
+        self.publishers.store(g.publishers() as u64, Ordering::Relaxed);
+    }
 }
 
 /// A cloneable read handle on a subscriber's counters.
@@ -80,6 +103,9 @@ impl CountersHandle {
             dropped_decode: c.decode.load(Ordering::Relaxed),
             dropped_bad_key: c.bad_key.load(Ordering::Relaxed),
             dropped_queue_full: c.queue_full.load(Ordering::Relaxed),
+            lost_in_transport: c.lost_in_transport.load(Ordering::Relaxed),
+            out_of_order: c.out_of_order.load(Ordering::Relaxed),
+            publishers: c.publishers.load(Ordering::Relaxed),
         }
     }
 }

@@ -347,11 +347,18 @@ impl Node {
         let counters = Arc::new(Counters::default());
         let inbox = Inbox::new(qos.queue_depth(), counters.clone());
         let guard = CloseOnDrop(inbox.clone());
+        let arrivals = counters.clone();
         let subscriber = self
             .shared
             .session
             .declare_subscriber(key.to_owned())
-            .callback(move |sample| guard.0.push(sample))
+            .callback(move |sample| {
+                // sequence gaps are counted on arrival, before the queue can drop anything
+                if let Some(a) = sample.attachment().and_then(|b| Attachment::parse(&b.to_bytes()).ok()) {
+                    arrivals.arrived(a.source_gid, a.sequence_number);
+                }
+                guard.0.push(sample)
+            })
             .await
             .map_err(|e| WireError::zenoh("declare_subscriber", key, e))?;
         Ok((subscriber, inbox, Gate::new(key.to_owned(), counters)))

@@ -115,6 +115,14 @@ async fn typed_delivery_sequence_matching_and_garbage() {
         .unwrap();
     t!(session.put(key.clone(), coax_msgs::encode(&lens_command(9))).attachment(vec![0u8; 12])).unwrap();
     t!(session.put(key.clone(), b"not cdr at all".to_vec()).attachment(good_attachment)).unwrap();
+    // a foreign publisher whose samples 2 and 3 never arrive: counted as lost in transport
+    for seq in [1, 4] {
+        let att = Attachment { sequence_number: seq, source_timestamp_ns: 1, source_gid: [8; 16] }.encode();
+        t!(session.put(key.clone(), coax_msgs::encode(&lens_command(20))).attachment(att)).unwrap();
+    }
+    for _ in 0..2 {
+        assert_eq!(t!(sub.recv()).unwrap().msg, lens_command(20));
+    }
 
     // the subscriber is still alive and the next valid sample comes through, with seq 4
     let att = t!(publisher.publish(&lens_command(4))).unwrap();
@@ -125,11 +133,16 @@ async fn typed_delivery_sequence_matching_and_garbage() {
     assert_eq!(
         sub.counters(),
         SubscriberCounters {
-            received: 4,
+            received: 6,
             dropped_no_attachment: 1,
             dropped_bad_attachment: 1,
             dropped_decode: 2,
-            ..Default::default()
+            dropped_bad_key: 0,
+            dropped_queue_full: 0,
+            lost_in_transport: 2,
+            // the foreign publisher [7; 16] sent sequence number 99 twice
+            out_of_order: 1,
+            publishers: 3,
         }
     );
 
