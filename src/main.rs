@@ -3,6 +3,7 @@
 
 mod cmd;
 mod launch;
+mod livebench;
 mod out;
 mod output_file;
 mod pipeline;
@@ -63,7 +64,11 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cmd::depth::calibrate(a),
         Command::Depth(a) => cmd::depth::depth(a),
         Command::Run(a) => cmd::run::run(a),
-        Command::Bench(a) => cmd::bench::bench(a),
+        Command::Bench(a) => match a.what {
+            Some(cmd::bench::BenchWhat::Live(l)) => cmd::bench::live(l),
+            Some(cmd::bench::BenchWhat::Sink(s)) => cmd::bench::sink(s),
+            None => cmd::bench::bench(a),
+        },
         Command::Launch(a) => cmd::launch::launch(a),
         Command::Node(c) => cmd::launch::node(c),
         Command::Topic(c) => cmd::topic::run(c),

@@ -10,7 +10,7 @@
 use crate::plot::{PALETTE, Plot, Series, Style};
 use crate::simcal::sim_calibration;
 use anyhow::{Context, Result};
-use clap::Args;
+use clap::{Args, Subcommand};
 use coax_camera::frames::raw_frame;
 use coax_depth_estimator::{DepthEstimatorNode, Estimator, EstimatorConfig, FitBasis, Mode, Precision};
 use coax_msgs::coax_msgs::RawFrame;
@@ -24,7 +24,11 @@ use std::time::Instant;
 
 /// `coax bench`.
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct BenchArgs {
+    /// `live`: the live pipeline at the sensor's rate; without: the estimator's knobs.
+    #[command(subcommand)]
+    pub what: Option<BenchWhat>,
     /// Simulated sensor parameters.
     #[arg(long, default_value = "config/sensor.toml")]
     pub sensor: PathBuf,
@@ -396,4 +400,149 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     }
     println!("\nwrote {}, pareto.png, bound.png in {}", csv_path.display(), a.out.display());
     Ok(())
+}
+
+/// `coax bench live|sink`.
+#[derive(Debug, Subcommand)]
+pub enum BenchWhat {
+    /// The live pipeline: a looping bag source at the sensor's rate through the launched
+    /// estimator and merger, measured from another process (rates, losses, exposure → cloud
+    /// latency, CPU per node), per deployment variant, beside the raw zenoh floor.
+    Live(LiveArgs),
+    /// (internal) the floor's subscriber process.
+    #[command(hide = true)]
+    Sink(SinkArgs),
+}
+
+/// `coax bench live`.
+#[derive(Debug, Args)]
+pub struct LiveArgs {
+    /// Raw frames per second (the sensor runs at 170).
+    #[arg(long, default_value_t = 170.0)]
+    pub rate_hz: f64,
+    /// Measured seconds per variant.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Seconds after the first cloud before measuring.
+    #[arg(long, default_value_t = 5.0)]
+    pub warmup_s: f64,
+    /// Estimator mode: single (one estimate per raw frame) or multi (one per visit).
+    #[arg(long, default_value = "single", value_parser = ["single", "multi"])]
+    pub mode: String,
+    /// Variants: tcp (a process per node, TCP loopback), shm (the same with shared memory),
+    /// in-process (all nodes in one process).
+    #[arg(long, value_delimiter = ',', default_value = "tcp,shm,in-process")]
+    pub variants: Vec<String>,
+    /// Shared-memory pool per node process for the shm variant, MiB.
+    #[arg(long, default_value_t = 256)]
+    pub shm_pool_mib: u32,
+    /// No raw zenoh floor.
+    #[arg(long)]
+    pub no_floor: bool,
+    /// Scene of the capture the grabber loops.
+    #[arg(long, default_value = "config/scenes/five_objects.toml")]
+    pub scene: PathBuf,
+    /// Simulated sensor parameters.
+    #[arg(long, default_value = "config/sensor.toml")]
+    pub sensor: PathBuf,
+    /// Output directory (capture, calibration, launch files and logs, live.md).
+    #[arg(long, default_value = "out/bench-live")]
+    pub out: PathBuf,
+    /// zenoh endpoint of the benchmark's launches.
+    #[arg(long, default_value = "tcp/127.0.0.1:7460")]
+    pub endpoint: String,
+}
+
+/// `coax bench sink`.
+#[derive(Debug, Args)]
+pub struct SinkArgs {
+    /// Seconds to listen.
+    #[arg(long)]
+    pub seconds: f64,
+    #[command(flatten)]
+    pub common: coax_wire::CommonArgs,
+}
+
+/// `coax bench live`.
+pub fn live(a: LiveArgs) -> Result<()> {
+    if !(a.rate_hz > 0.0 && a.rate_hz <= 10_000.0) {
+        anyhow::bail!("--rate-hz {}: expected 0 < Hz <= 10000", a.rate_hz);
+    }
+    if !(a.seconds > 0.0 && a.warmup_s >= 0.0) {
+        anyhow::bail!("--seconds must be > 0 and --warmup-s >= 0");
+    }
+    let mut variants = Vec::new();
+    for v in &a.variants {
+        variants.push(match v.as_str() {
+            "tcp" => crate::livebench::Variant { name: "tcp".into(), in_process: false, shm_pool_mib: 0 },
+            "shm" => crate::livebench::Variant {
+                name: "shm".into(),
+                in_process: false,
+                shm_pool_mib: a.shm_pool_mib,
+            },
+            "in-process" => {
+                crate::livebench::Variant { name: "in-process".into(), in_process: true, shm_pool_mib: 0 }
+            }
+            other => anyhow::bail!("--variants: {other:?} is not one of tcp, shm, in-process"),
+        });
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let sensor = SensorConfig::from_toml_file(&a.sensor)?;
+    // the sim launch's calibration cache (out/calibration.json), built once for both
+    let cal_dir = PathBuf::from("out");
+    sim_calibration(None, &a.sensor, &sensor, &cal_dir, 42)?;
+    let calibration = cal_dir.join("calibration.json");
+    let exe = std::env::current_exe().context("cannot find this executable")?;
+    let capture = a
+        .out
+        .join(format!("capture-{}.mcap", a.scene.file_stem().and_then(|s| s.to_str()).unwrap_or("scene")));
+    if !capture.exists() {
+        let s = std::process::Command::new(&exe)
+            .args(["sim", "capture", "--cycles", "2", "--sensor"])
+            .arg(&a.sensor)
+            .arg("--scene")
+            .arg(&a.scene)
+            .arg("-o")
+            .arg(&capture)
+            .status()
+            .context("cannot run coax sim capture")?;
+        if !s.success() {
+            anyhow::bail!("coax sim capture failed ({s})");
+        }
+    }
+    let cfg = crate::livebench::LiveConfig {
+        coax_exe: exe,
+        capture,
+        calibration,
+        mode: a.mode.clone(),
+        rate_hz: a.rate_hz,
+        warmup_s: a.warmup_s,
+        measure_s: a.seconds,
+        endpoint: a.endpoint.clone(),
+        out: a.out.clone(),
+    };
+    let rt = crate::runtime()?;
+    let mut rows = Vec::new();
+    for v in &variants {
+        eprintln!("coax bench live: {} …", v.name);
+        rows.push(crate::livebench::run_variant(&rt, &cfg, v)?);
+    }
+    let mut floors = Vec::new();
+    if !a.no_floor {
+        for shm in [0, a.shm_pool_mib] {
+            eprintln!("coax bench live: zenoh floor (shm pool {shm} MiB) …");
+            floors.push(crate::livebench::run_floor(&rt, &cfg, shm)?);
+        }
+    }
+    let table = crate::livebench::table(&cfg, &rows, &floors);
+    print!("{table}");
+    let path = a.out.join(format!("live-{}.md", a.mode));
+    std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("coax bench live: wrote {}", path.display());
+    Ok(())
+}
+
+/// `coax bench sink`.
+pub fn sink(a: SinkArgs) -> Result<()> {
+    crate::runtime()?.block_on(crate::livebench::sink(a.common, a.seconds))
 }

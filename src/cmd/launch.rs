@@ -31,6 +31,10 @@ pub struct LaunchArgs {
     /// Listen on this zenoh endpoint instead of the launch file's.
     #[arg(long, value_name = "ENDPOINT")]
     pub endpoint: Option<String>,
+    /// Shared-memory pool of each node process in MiB instead of the launch file's
+    /// `shm_pool_mib` (0 = off: large messages go over TCP loopback).
+    #[arg(long, value_name = "MIB")]
+    pub shm_pool_mib: Option<u32>,
 }
 
 /// Run a launch.
@@ -38,6 +42,12 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
     let mut f = LaunchFile::load(&a.file)?;
     if let Some(e) = &a.endpoint {
         f.launch.endpoint = e.clone();
+    }
+    if let Some(mib) = a.shm_pool_mib {
+        f.launch.shm_pool_mib = mib;
+    }
+    if f.launch.shm_pool_mib > 16 * 1024 {
+        anyhow::bail!("--shm-pool-mib {}: expected 0 (off) to 16384 MiB", f.launch.shm_pool_mib);
     }
     if let Some(d) = a.duration_s
         && !(d.is_finite() && d > 0.0)

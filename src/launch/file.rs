@@ -49,6 +49,8 @@ pub struct LaunchSection {
     pub max_respawns: u32,
     /// time a node gets to exit after SIGTERM before it is killed, ms
     pub stop_timeout_ms: u64,
+    /// shared-memory pool of each node for large messages, MiB (0 = off: TCP loopback only)
+    pub shm_pool_mib: u32,
 }
 
 impl Default for LaunchSection {
@@ -61,6 +63,7 @@ impl Default for LaunchSection {
             respawn_delay_ms: 500,
             max_respawns: 10,
             stop_timeout_ms: 5000,
+            shm_pool_mib: 0,
         }
     }
 }
@@ -170,6 +173,13 @@ impl LaunchFile {
                 at("launch.endpoint")
             );
         }
+        if f.launch.shm_pool_mib > 16 * 1024 {
+            bail!(
+                "{}: launch.shm_pool_mib = {} must be 0 (off) to 16384 MiB",
+                at("shm_pool_mib"),
+                f.launch.shm_pool_mib
+            );
+        }
         Ok(f)
     }
 
@@ -189,6 +199,10 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
         "--domain-id".to_owned(),
         f.launch.domain_id.to_string(),
     ];
+    if f.launch.shm_pool_mib > 0 {
+        a.push("--shm-pool-mib".into());
+        a.push(f.launch.shm_pool_mib.to_string());
+    }
     let params_node = !matches!(spec.name.as_str(), "bag_recorder" | "bag_player");
     if params_node {
         if let Some(p) = &spec.params_file {

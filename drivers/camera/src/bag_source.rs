@@ -25,6 +25,19 @@ impl BagSource {
     /// Open `path` (with `recover`, a bag without a summary, e.g. from a killed recording, is
     /// read as far as its complete chunks go). Fails when the bag holds no RawFrames.
     pub fn open(path: &Path, recover: bool) -> Result<Self, CameraError> {
+        Self::open_with(path, recover, false)
+    }
+
+    /// As [`BagSource::open`]; with `looping`, the bag's RawFrames are loaded into memory once
+    /// (at most [`MAX_LOOP_BYTES`]) and replayed from the start whenever the end is reached, a
+    /// source that never ends (the live-rate benchmark: frames cost one copy, as from a camera's
+    /// DMA buffer, and no disk or decode time). Give the frames fresh stamps with
+    /// [`restamp`] as they are published.
+    pub fn open_looping(path: &Path, recover: bool) -> Result<Self, CameraError> {
+        Self::open_with(path, recover, true)
+    }
+
+    fn open_with(path: &Path, recover: bool, looping: bool) -> Result<Self, CameraError> {
         let opts = ReadOptions {
             mode: if recover { OpenMode::Recover } else { OpenMode::Auto },
             ..ReadOptions::default()
@@ -49,7 +62,13 @@ impl BagSource {
         let p = path.to_path_buf();
         std::thread::Builder::new()
             .name("bag-source".into())
-            .spawn(move || read_frames(&reader, &p, &tx))
+            .spawn(move || {
+                if looping {
+                    loop_frames(&reader, &p, &tx);
+                } else {
+                    read_frames(&reader, &p, &tx);
+                }
+            })
             .map_err(|e| CameraError::Request(format!("cannot start the bag reader thread: {e}")))?;
         Ok(Self { path: path.to_path_buf(), rx, raw_frames, intrinsics: None })
     }
@@ -73,7 +92,62 @@ impl BagSource {
     }
 }
 
+/// The most a looping source loads into memory: a few cycles of 4.5 MB frames is what a
+/// benchmark needs; a bigger bag is refused rather than swapping the machine.
+pub const MAX_LOOP_BYTES: u64 = 2 << 30;
+
+/// Give a replayed frame the stamp and sequence number of a fresh exposure: mid-exposure `now`,
+/// the camera's counter `sequence`.
+pub fn restamp(frame: &mut RawFrame, now_ns: u64, sequence: u64) {
+    frame.header.stamp = coax_msgs::builtin_interfaces::Time::from_nanos(now_ns);
+    frame.image.header.stamp = frame.header.stamp.clone();
+    frame.sequence = sequence;
+}
+
+fn loop_frames(reader: &BagReader, path: &Path, tx: &SyncSender<Item>) {
+    let mut items = Vec::new();
+    for_each_frame(reader, path, |item| {
+        let last = item.is_err();
+        items.push(item);
+        !last
+    });
+    let mut frames = Vec::new();
+    let mut bytes = 0u64;
+    for item in items {
+        match item {
+            Ok(f) => {
+                bytes += f.image.data.len() as u64;
+                if bytes > MAX_LOOP_BYTES {
+                    let _ = tx.send(Err(CameraError::Request(format!(
+                        "{}: its RawFrames exceed {} MiB, too many to loop from memory; use a shorter bag",
+                        path.display(),
+                        MAX_LOOP_BYTES >> 20
+                    ))));
+                    return;
+                }
+                frames.push(f);
+            }
+            Err(e) => {
+                let _ = tx.send(Err(e));
+                return;
+            }
+        }
+    }
+    loop {
+        for f in &frames {
+            if tx.send(Ok(f.clone())).is_err() {
+                return;
+            }
+        }
+    }
+}
+
 fn read_frames(reader: &BagReader, path: &Path, tx: &SyncSender<Item>) {
+    for_each_frame(reader, path, |item| tx.send(item).is_ok());
+}
+
+/// Hand each RawFrame (or the error that ends the bag) to `take` until it returns false.
+fn for_each_frame(reader: &BagReader, path: &Path, mut take: impl FnMut(Item) -> bool) {
     let filter = MessageFilter { topics: vec![topics::CAMERA_RAW.to_owned()], ..MessageFilter::default() };
     for m in reader.messages(&filter) {
         let item = match m {
@@ -85,11 +159,11 @@ fn read_frames(reader: &BagReader, path: &Path, tx: &SyncSender<Item>) {
             }),
             Err(source) => {
                 // a damaged record: report it and stop (what follows cannot be trusted to be in order)
-                let _ = tx.send(Err(CameraError::Bag { path: path.to_path_buf(), source }));
+                take(Err(CameraError::Bag { path: path.to_path_buf(), source }));
                 return;
             }
         };
-        if tx.send(item).is_err() {
+        if !take(item) {
             return; // the source was dropped
         }
     }

@@ -21,6 +21,12 @@ pub struct GrabberParams {
     pub bag_recover: bool,
     /// bag playback speed: 1 = as recorded, 0 = as fast as the subscribers take the frames
     pub bag_rate: f64,
+    /// replay the bag's RawFrames forever from memory, each with a fresh stamp and sequence
+    /// number (a camera that never ends: the live-rate benchmark)
+    pub bag_loop: bool,
+    /// with `bag_loop`: frames per second (a fixed period; the recorded spacing does not
+    /// survive a restamp)
+    pub bag_loop_rate_hz: f64,
     /// publish a frame whose exposure the lens was not settled for (flagged `lens_settled =
     /// false`); otherwise it is dropped and counted
     pub keep_unsettled: bool,
@@ -40,6 +46,8 @@ impl Default for GrabberParams {
             bag: PathBuf::new(),
             bag_recover: false,
             bag_rate: 1.0,
+            bag_loop: false,
+            bag_loop_rate_hz: 0.0,
             keep_unsettled: false,
             lens_state_timeout_ms: 200.0,
             lossless: true,
@@ -63,6 +71,13 @@ impl Params for GrabberParams {
             }
         }
         check_range("bag_rate", self.bag_rate, 0.0..=1000.0)?;
+        check_range("bag_loop_rate_hz", self.bag_loop_rate_hz, 0.0..=10_000.0)?;
+        if (self.bag_loop_rate_hz > 0.0) != self.bag_loop {
+            return Err(ParamError::new(
+                "bag_loop_rate_hz",
+                "a looping bag source (bag_loop = true) needs its frame rate, bag_loop_rate_hz > 0, and only it has one",
+            ));
+        }
         check_range("lens_state_timeout_ms", self.lens_state_timeout_ms, 1.0..=60_000.0)
     }
 }

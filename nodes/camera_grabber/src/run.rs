@@ -114,16 +114,43 @@ fn triggered_worker(
 
 /// Free-running capture (the bag source): frames at their recorded spacing over `rate`, or as
 /// fast as the channel takes them (`rate` 0).
-fn free_worker(mut source: BagSource, rate: f64, want_nir: Arc<AtomicBool>, out: mpsc::Sender<Event>) {
+/// A looping source with `loop_rate_hz` > 0 publishes at that fixed rate, each frame restamped
+/// as a fresh exposure at the moment it is due.
+fn free_worker(
+    mut source: BagSource,
+    rate: f64,
+    loop_rate_hz: Option<f64>,
+    want_nir: Arc<AtomicBool>,
+    out: mpsc::Sender<Event>,
+) {
     std::thread::spawn(move || {
         let mut picker = ColorPicker::default();
         let mut first: Option<(u64, Instant)> = None;
+        let (started, mut sequence) = (Instant::now(), 0u64);
         loop {
-            let t0 = Instant::now();
             let ev = match source.next_frame() {
                 None => Event::Ended,
                 Some(Err(e)) => Event::Failed(e.to_string()),
+                Some(Ok(mut raw)) if loop_rate_hz.is_some() => {
+                    let period_s = 1.0 / loop_rate_hz.unwrap_or(1.0).max(1e-6);
+                    let due = started + Duration::from_secs_f64(sequence as f64 * period_s);
+                    if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                        std::thread::sleep(wait);
+                    }
+                    // the exposure happens now: latency downstream is measured from this stamp
+                    let t0 = Instant::now();
+                    coax_camera::bag_source::restamp(&mut raw, system_time_ns().max(0) as u64, sequence);
+                    sequence += 1;
+                    match products(&source, &mut picker, raw, want_nir.load(Ordering::Relaxed)) {
+                        Ok(mut p) => {
+                            p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
+                            Event::Frame(Box::new(p))
+                        }
+                        Err(e) => Event::Failed(e),
+                    }
+                }
                 Some(Ok(raw)) => {
+                    let t0 = Instant::now();
                     let stamp = raw.header.stamp.as_nanos();
                     if rate > 0.0 {
                         let (s0, t) = *first.get_or_insert((stamp, Instant::now()));
@@ -181,7 +208,11 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             (Some(triggers), Some(lens), Some(logic), Some(request), id)
         }
         "bag" => {
-            let source = BagSource::open(&params.bag, params.bag_recover)?;
+            let source = if params.bag_loop {
+                BagSource::open_looping(&params.bag, params.bag_recover)?
+            } else {
+                BagSource::open(&params.bag, params.bag_recover)?
+            };
             // a replay is only useful to someone: wait for the first RawFrame subscriber, so the
             // first frames are not published into the void (what a trigger-less source would do)
             tracing::info!("{NODE}: waiting for a {} subscriber", topics::CAMERA_RAW);
@@ -193,7 +224,9 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             }
             let id = source.hardware_id();
             tracing::info!("{NODE}: {} RawFrames in {}", source.raw_frame_count(), params.bag.display());
-            free_worker(source, params.bag_rate, want_nir.clone(), ev_tx);
+            let loop_rate_hz =
+                (params.bag_loop && params.bag_loop_rate_hz > 0.0).then_some(params.bag_loop_rate_hz);
+            free_worker(source, params.bag_rate, loop_rate_hz, want_nir.clone(), ev_tx);
             (None, None, None, None, id)
         }
         other => bail!(

@@ -38,6 +38,10 @@ pub struct CommonArgs {
     /// Enable zenoh multicast scouting (off by default: discovery is by explicit endpoints).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Shared memory for large messages to peers on this host: the pool size in MiB (a raw
+    /// frame is 4.5 MB; 0 = off, every message goes through the TCP link) [default: off].
+    #[arg(long, value_name = "MIB")]
+    pub shm_pool_mib: Option<u32>,
 }
 
 impl Default for CommonArgs {
@@ -50,6 +54,7 @@ impl Default for CommonArgs {
             domain_id: None,
             namespace: "/".to_owned(),
             multicast_scouting: false,
+            shm_pool_mib: None,
         }
     }
 }
@@ -83,6 +88,21 @@ impl CommonArgs {
         }
         if !self.connect.is_empty() {
             insert(&mut cfg, "connect/endpoints", json_list(&self.connect))?;
+        }
+        // explicit either way: zenoh's own default (on, a 16 MiB pool) holds three raw frames
+        match (self.shm_pool_mib, &self.zenoh_config) {
+            (None, Some(_)) => {} // the config file decides
+            (None | Some(0), _) => insert(&mut cfg, "transport/shared_memory/enabled", "false".into())?,
+            (Some(mib), _) => {
+                insert(&mut cfg, "transport/shared_memory/enabled", "true".into())?;
+                insert(&mut cfg, "transport/shared_memory/transport_optimization/enabled", "true".into())?;
+                let bytes = u64::from(mib) << 20;
+                insert(
+                    &mut cfg,
+                    "transport/shared_memory/transport_optimization/pool_size",
+                    bytes.to_string(),
+                )?;
+            }
         }
         Ok(cfg)
     }
