@@ -819,6 +819,100 @@ async fn python_readers_decode_recorded_bags_and_play_accepts_python_bags() -> R
     Ok(())
 }
 
+/// `coax bag record --rosbag2`: the directory layout (`metadata.yaml` beside `<dir>_0.mcap`),
+/// checked by rosbags' rosbag2 directory Reader and a YAML parser, and the .mcap against the
+/// MCAP ros2 profile (tests/python/rosbag2_dir_check.py). The default topic set includes
+/// /tf_static, which Foxglove's 3D panel needs to place the cloud.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rosbag2_directory_opens_in_rosbags_and_follows_the_ros2_profile() -> Result<()> {
+    use coax_msgs::geometry_msgs::{Quaternion, Transform, TransformStamped, Vector3};
+    use coax_msgs::tf2_msgs::TFMessage;
+    let _serial = SERIAL.lock().await;
+    let tmp = tempfile::tempdir()?;
+    let dir = tmp.path().join("run");
+    let dir_s = dir.to_str().context("path")?;
+
+    // a plain file path that is a directory, and a non-empty directory without --force, are refused
+    std::fs::create_dir(tmp.path().join("full"))?;
+    std::fs::write(tmp.path().join("full/x"), b"x")?;
+    let r = run_coax(&["bag", "record", "-o", tmp.path().join("full").to_str().context("p")?])?;
+    ensure!(!r.status.success() && r.stderr.contains("--rosbag2"), "{}", r.stderr);
+    let r = run_coax(&["bag", "record", "--rosbag2", "-o", tmp.path().join("full").to_str().context("p")?])?;
+    ensure!(!r.status.success() && r.stderr.contains("not empty"), "{}", r.stderr);
+
+    const PER_TOPIC: u32 = 4;
+    let rec_port = free_port()?;
+    let mut rec = Proc::spawn(&[
+        "bag",
+        "record",
+        "--rosbag2",
+        "-o",
+        dir_s,
+        "--listen",
+        &endpoint(rec_port),
+        "--max-messages",
+        &(3 * PER_TOPIC).to_string(),
+    ])?;
+    rec.wait_for_stderr("recording to", STARTUP).await?;
+    let node = open_node("test_rosbag2_pub", Some(rec_port), None).await?;
+    let points = node.publisher::<PointCloud2>(topics::POINTS, Qos::reliable(10)).await?;
+    let color = node.publisher::<Image>(topics::CAMERA_COLOR, Qos::reliable(10)).await?;
+    let tf = node.publisher::<TFMessage>(topics::TF_STATIC, Qos::reliable(10)).await?;
+    wait_matched(|| points.is_matched(), "points").await?;
+    wait_matched(|| color.is_matched(), "color").await?;
+    wait_matched(|| tf.is_matched(), "tf_static").await?;
+    for i in 0..PER_TOPIC {
+        points.publish(&cloud(i)).await?;
+        color.publish(&mono16(i)).await?;
+        tf.publish(&TFMessage {
+            transforms: vec![TransformStamped {
+                header: Header::new(u64::from(i), topics::FRAME_LINK),
+                child_frame_id: topics::FRAME_OPTICAL.into(),
+                transform: Transform {
+                    translation: Vector3 { x: 0.0, y: 0.0, z: 0.0 },
+                    rotation: Quaternion { x: -0.5, y: 0.5, z: -0.5, w: 0.5 },
+                },
+            }],
+        })
+        .await?;
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let out = rec.finish(STARTUP).await?;
+    ensure!(out.status.success(), "record failed: {}", out.stderr);
+    ensure!(out.stdout.contains("rosbag2 metadata:"), "{}", out.stdout);
+    node.close().await?;
+    ensure!(dir.join("run_0.mcap").is_file() && dir.join("metadata.yaml").is_file());
+
+    let expect = serde_json::json!({"topics": {
+        topics::POINTS: {"type": PointCloud2::ROS_NAME, "type_hash": PointCloud2::type_info().type_hash,
+                         "min_count": PER_TOPIC, "fields": {"header.frame_id": "coax_optical_frame",
+                         "fields.3.name": "rgb", "point_step": 16}},
+        topics::CAMERA_COLOR: {"type": Image::ROS_NAME, "type_hash": Image::type_info().type_hash,
+                               "min_count": PER_TOPIC, "fields": {"width": 7, "height": 3, "encoding": "mono16"}},
+        topics::TF_STATIC: {"type": TFMessage::ROS_NAME, "type_hash": TFMessage::type_info().type_hash,
+                            "min_count": PER_TOPIC, "fields": {"transforms.0.child_frame_id": topics::FRAME_OPTICAL,
+                            "transforms.0.header.frame_id": topics::FRAME_LINK}},
+    }});
+    let expect_path = tmp.path().join("expect.json");
+    std::fs::write(&expect_path, serde_json::to_string_pretty(&expect)?)?;
+    let check = Command::new(python())
+        .arg(Path::new(WORKSPACE).join("tests/python/rosbag2_dir_check.py"))
+        .arg(&dir)
+        .arg("--expect")
+        .arg(&expect_path)
+        .output()?;
+    let py_out = String::from_utf8_lossy(&check.stdout);
+    ensure!(
+        check.status.success() && py_out.contains("all checks passed"),
+        "the rosbag2 directory check failed:\n{py_out}\n{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    // coax's own reader opens the directory too
+    let info = info_json(&dir, false)?;
+    ensure!(info["message_count"].as_u64() == Some(u64::from(3 * PER_TOPIC)), "{info:#}");
+    Ok(())
+}
+
 #[test]
 fn every_sensor_topic_type_has_a_schema() {
     for (topic, ty) in topics::ALL {

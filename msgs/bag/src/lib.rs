@@ -10,6 +10,8 @@
 //! - [`verify`] reads the whole file and checks every chunk's CRC and every record's framing,
 //!   reporting each chunk's state ([`VerifyReport`]).
 //!
+//! - [`rosbag2`] writes the `metadata.yaml` of the rosbag2 directory layout.
+//!
 //! No zenoh here: the crate works on payload bytes and channel descriptions. The recorder and
 //! player that sit on the bus are nodes (`nodes/bag_recorder`, `nodes/bag_player`).
 //!
@@ -35,6 +37,7 @@ mod error;
 pub mod format;
 pub mod qos;
 pub mod reader;
+pub mod rosbag2;
 mod scan;
 pub mod writer;
 
@@ -44,5 +47,6 @@ pub use reader::{
     BagInfo, BagMessage, BagReader, ChannelInfo, IndexSource, MessageFilter, Messages, OpenMode, Payload,
     ReadOptions, RecoveryReport, ScanIssue, TopicInfo,
 };
+pub use rosbag2::{Rosbag2Metadata, TopicSummary};
 pub use scan::{ChunkCheck, CrcCheck, SummaryState, VerifyReport, verify};
 pub use writer::{BagWriter, ChannelId, ChannelSpec, Compression, WriteStats, WriterOptions};

@@ -263,6 +263,15 @@ impl<W: Write + Seek> BagWriter<W> {
         &self.path
     }
 
+    /// Writes an MCAP Metadata record (`name` → string map): what a recording says about
+    /// itself, e.g. the messages it is missing. Closes the open chunk first (MCAP keeps metadata
+    /// outside chunks); readers find it through the summary's metadata index.
+    pub fn write_metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), BagError> {
+        self.close_chunk()?;
+        self.inner.write_metadata(&mcap::records::Metadata { name: name.to_owned(), metadata: entries })?;
+        Ok(())
+    }
+
     /// Writes the summary section and footer, flushes, and returns the sink.
     pub fn finish(mut self) -> Result<W, BagError> {
         if self.chunk_first_log_ns.is_some() {

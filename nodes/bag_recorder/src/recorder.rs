@@ -13,7 +13,7 @@ use std::io::{Seek, Write};
 
 use coax_bag::BagError;
 use coax_bag::QosProfile;
-use coax_bag::{BagWriter, ChannelId, ChannelSpec, WriteStats};
+use coax_bag::{BagWriter, ChannelId, ChannelSpec, Rosbag2Metadata, TopicSummary, WriteStats};
 
 /// One received sample, borrowed from the transport's buffers.
 #[derive(Debug, Clone, Copy)]
@@ -48,6 +48,10 @@ pub struct Recorder<W: Write + Seek> {
     /// (topic, type, hash) → channel. A Vec: a sensor has ~15 topics, and a linear probe with
     /// borrowed comparisons beats hashing an owned tuple key per message.
     channels: Vec<(String, String, String, ChannelId)>,
+    /// per channel (same order): the QoS recorded and the messages written
+    channel_info: Vec<(QosProfile, u64)>,
+    /// earliest and latest log time written (rosbag2's starting_time and duration)
+    log_time_range_ns: Option<(u64, u64)>,
     qos: HashMap<String, QosProfile>,
     default_qos: QosProfile,
     counters: HashMap<String, TopicCounters>,
@@ -58,6 +62,8 @@ impl<W: Write + Seek> Recorder<W> {
         Self {
             writer,
             channels: Vec::new(),
+            channel_info: Vec::new(),
+            log_time_range_ns: None,
             qos: HashMap::new(),
             default_qos: QosProfile::default(),
             counters: HashMap::new(),
@@ -77,26 +83,35 @@ impl<W: Write + Seek> Recorder<W> {
 
     pub fn record(&mut self, s: &Sample<'_>) -> Result<(), BagError> {
         let hash = s.type_hash.unwrap_or("");
-        let id =
-            match self.channels.iter().find(|(t, ty, h, _)| t == s.topic && ty == s.type_name && h == hash) {
-                Some((_, _, _, id)) => *id,
-                None => {
+        let index = match self
+            .channels
+            .iter()
+            .position(|(t, ty, h, _)| t == s.topic && ty == s.type_name && h == hash)
+        {
+            Some(i) => i,
+            None => {
                     let qos = self.qos.get(s.topic).cloned().unwrap_or_else(|| self.default_qos.clone());
                     let id = self.writer.add_channel(&ChannelSpec {
                         topic: s.topic.to_string(),
                         type_name: s.type_name.to_string(),
                         schema_text: s.schema_text.to_string(),
                         type_hash: s.type_hash.map(str::to_string),
-                        qos: vec![qos],
+                        qos: vec![qos.clone()],
                     })?;
                     self.channels.push((s.topic.to_string(), s.type_name.to_string(), hash.to_string(), id));
-                    id
+                    self.channel_info.push((qos, 0));
+                    self.channels.len() - 1
                 }
             };
+        let id = self.channels[index].3;
         // MCAP sequence is u32; rmw sequence numbers are i64 from 1. Keep the low 32 bits so
         // gaps stay visible (a wrap after 4e9 messages is harmless).
         let sequence = s.sequence as u32;
         self.writer.write(id, sequence, s.recv_time_ns, s.source_time_ns, s.payload)?;
+        self.channel_info[index].1 += 1;
+        let t = s.recv_time_ns;
+        let range = self.log_time_range_ns.get_or_insert((t, t));
+        *range = (range.0.min(t), range.1.max(t));
         let c = match self.counters.get_mut(s.topic) {
             Some(c) => c,
             None => self.counters.entry(s.topic.to_string()).or_default(),
@@ -117,6 +132,43 @@ impl<W: Write + Seek> Recorder<W> {
 
     pub fn write_stats(&self) -> &WriteStats {
         self.writer.stats()
+    }
+
+    /// What rosbag2's `metadata.yaml` says about the bag so far, for bag file `file_name`.
+    pub fn rosbag2_metadata(&self, file_name: &str) -> Rosbag2Metadata {
+        let (start, end) = self.log_time_range_ns.unwrap_or((0, 0));
+        let topics: Vec<TopicSummary> = self
+            .channels
+            .iter()
+            .zip(&self.channel_info)
+            .map(|((topic, ty, hash, _), (qos, n))| TopicSummary {
+                name: topic.clone(),
+                type_name: ty.clone(),
+                type_hash: hash.clone(),
+                qos: vec![qos.clone()],
+                message_count: *n,
+            })
+            .collect();
+        Rosbag2Metadata {
+            file_name: file_name.to_owned(),
+            starting_time_ns: start,
+            duration_ns: end - start,
+            message_count: topics.iter().map(|t| t.message_count).sum(),
+            topics,
+        }
+    }
+
+    /// Writes the summary, with the MCAP `rosbag2` Metadata record rosbag2's MCAP plugin reads
+    /// first; returns the metadata (for `metadata.yaml`), the sink and the final counters.
+    pub fn finish_rosbag2(
+        mut self,
+        file_name: &str,
+    ) -> Result<(Rosbag2Metadata, W, HashMap<String, TopicCounters>), BagError> {
+        let meta = self.rosbag2_metadata(file_name);
+        let entries = [(coax_bag::rosbag2::MCAP_METADATA_KEY.to_owned(), meta.serialized_metadata())];
+        self.writer.write_metadata(coax_bag::rosbag2::MCAP_METADATA_NAME, entries.into_iter().collect())?;
+        let (w, counters) = self.finish()?;
+        Ok((meta, w, counters))
     }
 
     /// Writes the summary; returns the sink and the final counters.

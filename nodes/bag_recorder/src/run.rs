@@ -43,10 +43,15 @@ pub enum CompressionArg {
 /// `coax bag record`.
 #[derive(Debug, Args)]
 pub struct RecordArgs {
-    /// Output bag file (.mcap).
-    #[arg(short = 'o', long = "output", value_name = "FILE.mcap")]
+    /// Output bag file (.mcap), or with --rosbag2 the bag directory to create.
+    #[arg(short = 'o', long = "output", value_name = "FILE.mcap|DIR")]
     pub output: PathBuf,
-    /// Topics to record [default: every /coax topic and /diagnostics].
+    /// Write the rosbag2 directory layout: OUTPUT is a directory holding `<name>_0.mcap` and the
+    /// `metadata.yaml` that `ros2 bag info|play OUTPUT` read (written when the recording stops;
+    /// a killed recording keeps its closed chunks in the .mcap but has no metadata.yaml).
+    #[arg(long)]
+    pub rosbag2: bool,
+    /// Topics to record [default: every /coax topic, /tf_static and /diagnostics].
     #[arg(value_name = "TOPIC")]
     pub topics: Vec<String>,
     /// Chunk compression, one for the whole bag. `none` by default: zstd cannot keep up with
@@ -97,6 +102,8 @@ struct Skipped {
 }
 
 struct WriterOutcome {
+    /// the rosbag2 metadata written beside the bag, with --rosbag2
+    rosbag2: Option<PathBuf>,
     counters: HashMap<String, crate::TopicCounters>,
     stats: coax_bag::WriteStats,
     skipped: Skipped,
@@ -106,11 +113,51 @@ fn non_negative(ns: i64) -> u64 {
     u64::try_from(ns).unwrap_or(0)
 }
 
+/// Where the bag goes: a file, or a rosbag2 directory with the file inside.
+#[derive(Debug, Clone)]
+struct Output {
+    mcap: PathBuf,
+    /// the rosbag2 directory and the bag's file name in it
+    rosbag2: Option<(PathBuf, String)>,
+}
+
+impl Output {
+    /// Check the output path (and create the rosbag2 directory) before anything is recorded.
+    fn prepare(path: &std::path::Path, rosbag2: bool, force: bool) -> Result<Self> {
+        if !rosbag2 {
+            if path.is_dir() {
+                bail!("{} is a directory; pass --rosbag2 to record a rosbag2 directory there", path.display());
+            }
+            if path.exists() && !force {
+                bail!("{} exists; pass --force to overwrite it", path.display());
+            }
+            return Ok(Self { mcap: path.to_path_buf(), rosbag2: None });
+        }
+        if path.exists() {
+            if !path.is_dir() {
+                bail!("--rosbag2: {} exists and is not a directory", path.display());
+            }
+            let non_empty = std::fs::read_dir(path)
+                .with_context(|| format!("cannot list {}", path.display()))?
+                .next()
+                .is_some();
+            if non_empty && !force {
+                bail!("--rosbag2: directory {} is not empty; pass --force to write into it", path.display());
+            }
+        } else {
+            std::fs::create_dir_all(path).with_context(|| format!("cannot create directory {}", path.display()))?;
+        }
+        let name = coax_bag::rosbag2::bag_file_name(path);
+        Ok(Self { mcap: path.join(&name), rosbag2: Some((path.to_path_buf(), name)) })
+    }
+}
+
 fn writer_loop(
     mut recorder: Recorder<std::io::BufWriter<std::fs::File>>,
     mut rx: mpsc::Receiver<WriterMsg>,
     max_messages: Option<u64>,
     done: oneshot::Sender<()>,
+    rosbag2: Option<(PathBuf, String)>,
 ) -> Result<WriterOutcome> {
     let mut skipped = Skipped::default();
     let mut written = 0u64;
@@ -178,15 +225,27 @@ fn writer_loop(
         }
     }
     let stats = recorder.write_stats().clone();
-    let (_, counters) = recorder.finish().context("cannot finish the bag")?;
-    Ok(WriterOutcome { counters, stats, skipped })
+    let (counters, rosbag2) = match rosbag2 {
+        None => (recorder.finish().context("cannot finish the bag")?.1, None),
+        Some((dir, name)) => {
+            let (meta, _, counters) = recorder.finish_rosbag2(&name).context("cannot finish the bag")?;
+            let path = meta.write_to_dir(&dir).context("cannot write the rosbag2 metadata")?;
+            (counters, Some(path))
+        }
+    };
+    Ok(WriterOutcome { rosbag2, counters, stats, skipped })
 }
 
 /// Key expressions to subscribe to: the topic with any type, or the defaults.
 fn record_keys(node: &Node, topics: &[String]) -> Result<Vec<String>> {
     let domain = node.domain_id();
     if topics.is_empty() {
-        return Ok(vec![format!("{domain}/coax/**"), format!("{domain}/diagnostics/**")]);
+        // /tf_static too: without it Foxglove's 3D panel cannot place the cloud's frame
+        return Ok(vec![
+            format!("{domain}/coax/**"),
+            format!("{domain}/tf_static/**"),
+            format!("{domain}/diagnostics/**"),
+        ]);
     }
     let mut keys = BTreeSet::new();
     for t in topics {
@@ -210,9 +269,6 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     if a.queue_depth == 0 {
         bail!("--queue-depth must be > 0");
     }
-    if a.output.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.output.display());
-    }
     let mut signals = StopSignals::install().context("cannot handle SIGINT/SIGTERM")?;
     let compression = match a.compression {
         CompressionArg::None => Compression::None,
@@ -221,11 +277,12 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     // zenoh first: a bad endpoint or topic name must not leave an empty bag behind
     let node = Node::open("bag_recorder", &a.common).await.context("cannot open the zenoh session")?;
     let keys = record_keys(&node, &a.topics)?;
+    let output = Output::prepare(&a.output, a.rosbag2, a.force)?;
     let writer = coax_bag::BagWriter::create(
-        &a.output,
+        &output.mcap,
         WriterOptions { max_chunk_age_ns, compression, ..WriterOptions::default() },
     )
-    .with_context(|| format!("cannot create {}", a.output.display()))?;
+    .with_context(|| format!("cannot create {}", output.mcap.display()))?;
     let recorder = Recorder::new(writer);
     let qos = Qos {
         reliability: Reliability::Reliable,
@@ -238,7 +295,10 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     let max_messages = a.max_messages;
     let writer_thread = std::thread::Builder::new()
         .name("bag-writer".into())
-        .spawn(move || writer_loop(recorder, rx, max_messages, done_tx))
+        .spawn({
+            let rosbag2 = output.rosbag2.clone();
+            move || writer_loop(recorder, rx, max_messages, done_tx, rosbag2)
+        })
         .context("cannot start the writer thread")?;
 
     let mut tasks = Vec::new();
@@ -275,7 +335,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
 
     eprintln!(
         "coax bag record: recording to {} from {} (compression {}); SIGINT/SIGTERM stops",
-        a.output.display(),
+        output.mcap.display(),
         keys.join(", "),
         match a.compression {
             CompressionArg::None => "none",
@@ -335,6 +395,9 @@ fn print_record_summary(
         a.output.display(),
         elapsed.as_secs_f64()
     );
+    if let Some(m) = &o.rosbag2 {
+        println!("  rosbag2 metadata: {}", m.display());
+    }
     let topics: BTreeMap<_, _> = o.counters.iter().collect();
     for (topic, c) in topics {
         println!("  {topic}: {} messages, {} bytes", c.messages, c.payload_bytes);
