@@ -12,7 +12,7 @@ step "Python test clients (.venv)"
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
-if ! .venv/bin/python -c 'import zenoh, rosbags, mcap, mcap_ros2, numpy' 2>/dev/null; then
+if ! .venv/bin/python -c 'import zenoh, rosbags, mcap, mcap_ros2, numpy, PIL' 2>/dev/null; then
     .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 fi
 export COAX_PYTHON="$ROOT/.venv/bin/python"

@@ -204,7 +204,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         ..MergerNodeConfig::default()
     };
     // Only the fused cells are timed (the images and cloud are the merger bench's subject).
-    let no_products = Wants { depth: false, sigma: false, points: false };
+    let no_products = Wants { depth: false, sigma: false, points: false, ..Wants::RAW };
     // Repeats go round-robin over the configurations, so a burst of load on a shared machine
     // slows one repeat of every configuration rather than every repeat of one. Repeat 0 is the
     // warm-up (precomputation per pattern is cached) and gives the maps that are scored.

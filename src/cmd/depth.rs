@@ -423,7 +423,7 @@ pub fn depth(a: DepthArgs) -> Result<()> {
         ..MergerNodeConfig::default()
     };
     let merger = SubrangeMergerNode::new(merger_cfg, model)?;
-    let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::ALL);
+    let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::RAW);
     let mut out = OutputBag::new(AtomicOutput::create(&a.output, existing)?)?;
     let preview_dir = a.preview.as_deref().map(CreatedDir::create).transpose()?;
     let mut previews: Vec<AtomicOutput> = Vec::new();

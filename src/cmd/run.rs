@@ -101,7 +101,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         ..MergerNodeConfig::default()
     };
     let merger = SubrangeMergerNode::new(merger_cfg, model)?;
-    let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::ALL);
+    let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::RAW);
     let rt = coax_wire::process::runtime(1)?;
     let pubs = if a.no_publish { None } else { Some(rt.block_on(Publishers::open(&a.common))?) };
     if pubs.is_some() {

@@ -28,6 +28,9 @@ pub struct GrabberParams {
     pub lens_state_timeout_ms: f64,
     /// queue RawFrames for subscribers that block (lossless) rather than drop the oldest
     pub lossless: bool,
+    /// JPEG quality of `/coax/camera/color/image_raw/compressed` (1–100; encoded only while
+    /// subscribed)
+    pub jpeg_quality: u8,
 }
 
 impl Default for GrabberParams {
@@ -43,6 +46,7 @@ impl Default for GrabberParams {
             keep_unsettled: false,
             lens_state_timeout_ms: 200.0,
             lossless: true,
+            jpeg_quality: 80,
         }
     }
 }
@@ -63,6 +67,7 @@ impl Params for GrabberParams {
             }
         }
         check_range("bag_rate", self.bag_rate, 0.0..=1000.0)?;
+        check_range("jpeg_quality", f64::from(self.jpeg_quality), 1.0..=100.0)?;
         check_range("lens_state_timeout_ms", self.lens_state_timeout_ms, 1.0..=60_000.0)
     }
 }

@@ -1,6 +1,6 @@
 //! The camera_grabber's main, as a library function: the camera on a worker thread of its own
 //! (a render or a bag read never stalls the triggers), the trigger logic on the async side, and
-//! the products — RawFrame, NIR mono16 (only while subscribed), RGB and camera info — published
+//! the products — RawFrame, NIR mono16 and RGB JPEG (only while subscribed), RGB and camera info — published
 //! as they come, with `/diagnostics` once a second.
 
 use crate::{ColorPicker, GrabberParams, Skip, TriggerLogic};
@@ -9,7 +9,7 @@ use coax_camera::{BagSource, Camera, Exposure, SimCamera};
 use coax_msgs::coax_msgs::{LensState, PatternState, RawFrame};
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::mosaic::RawMosaic;
-use coax_msgs::sensor_msgs::{CameraInfo, Image};
+use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use coax_msgs::topics;
 use coax_wire::diag::{RateMeter, Status};
 use coax_wire::{History, Node, Qos, Reliability, Shutdown, system_time_ns};
@@ -30,7 +30,19 @@ struct Products {
     raw: RawFrame,
     nir: Option<Image>,
     color: Option<(Image, Option<CameraInfo>)>,
+    /// the colour image as JPEG, while subscribed (or why it could not be encoded)
+    jpeg: Option<Result<CompressedImage, String>>,
     capture_ms: f64,
+}
+
+/// What the worker builds besides the RawFrame: kept current from the publishers' matching
+/// status by the async side, read by the worker at each frame.
+#[derive(Debug, Default)]
+struct WantFlags {
+    nir: AtomicBool,
+    jpeg: AtomicBool,
+    /// JPEG quality 1–100 (from the parameters)
+    jpeg_quality: std::sync::atomic::AtomicU8,
 }
 
 /// From the worker to the async side.
@@ -51,8 +63,9 @@ fn products(
     camera: &dyn Camera,
     picker: &mut ColorPicker,
     raw: RawFrame,
-    want_nir: bool,
+    wants: &WantFlags,
 ) -> Result<Products, String> {
+    let want_nir = wants.nir.load(Ordering::Relaxed);
     let mosaic = RawMosaic::from_raw_frame(&raw).map_err(|e| e.to_string())?;
     let header = raw.header.clone();
     let nir = want_nir.then(|| {
@@ -75,15 +88,22 @@ fn products(
     // a camera that does not know its intrinsics (a bag source) sends no CameraInfo rather than
     // one made up; the merger keeps the contract's model then
     let info = camera.intrinsics().map(|i| i.camera_info(header));
+    // encoded here, on the camera's worker thread, so the async side never stalls on it
+    let jpeg = match &color {
+        Some(c) if wants.jpeg.load(Ordering::Relaxed) => {
+            Some(coax_compress::jpeg_rgb(c, wants.jpeg_quality.load(Ordering::Relaxed)).map_err(|e| e.to_string()))
+        }
+        _ => None,
+    };
     let color = color.map(|c| (c, info));
-    Ok(Products { raw, nir, color, capture_ms: 0.0 })
+    Ok(Products { raw, nir, color, jpeg, capture_ms: 0.0 })
 }
 
 /// Triggered capture (the simulated camera): one exposure per request; a request that finds the
 /// camera busy is refused by the bounded queue and counted as a missed trigger.
 fn triggered_worker(
     mut camera: Box<dyn Camera>,
-    want_nir: Arc<AtomicBool>,
+    wants: Arc<WantFlags>,
     out: mpsc::Sender<Event>,
 ) -> SyncSender<Exposure> {
     let (tx, rx) = sync_channel::<Exposure>(1);
@@ -93,7 +113,7 @@ fn triggered_worker(
             let t0 = Instant::now();
             let ev = match camera.capture(&e) {
                 Ok(Some(raw)) => {
-                    match products(camera.as_ref(), &mut picker, raw, want_nir.load(Ordering::Relaxed)) {
+                    match products(camera.as_ref(), &mut picker, raw, &wants) {
                         Ok(mut p) => {
                             p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
                             Event::Frame(Box::new(p))
@@ -114,7 +134,7 @@ fn triggered_worker(
 
 /// Free-running capture (the bag source): frames at their recorded spacing over `rate`, or as
 /// fast as the channel takes them (`rate` 0).
-fn free_worker(mut source: BagSource, rate: f64, want_nir: Arc<AtomicBool>, out: mpsc::Sender<Event>) {
+fn free_worker(mut source: BagSource, rate: f64, wants: Arc<WantFlags>, out: mpsc::Sender<Event>) {
     std::thread::spawn(move || {
         let mut picker = ColorPicker::default();
         let mut first: Option<(u64, Instant)> = None;
@@ -132,7 +152,7 @@ fn free_worker(mut source: BagSource, rate: f64, want_nir: Arc<AtomicBool>, out:
                             std::thread::sleep(wait);
                         }
                     }
-                    match products(&source, &mut picker, raw, want_nir.load(Ordering::Relaxed)) {
+                    match products(&source, &mut picker, raw, &wants) {
                         Ok(mut p) => {
                             p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
                             Event::Frame(Box::new(p))
@@ -161,8 +181,12 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     let nir_pub = node.publisher::<Image>(topics::CAMERA_NIR, Qos::sensor_data()).await?;
     let color_pub = node.publisher::<Image>(topics::CAMERA_COLOR, Qos::reliable(4)).await?;
     let info_pub = node.publisher::<CameraInfo>(topics::CAMERA_INFO, Qos::reliable(4)).await?;
+    // for a consumer on a thin link: the newest frame matters, so it drops under congestion
+    let jpeg_pub =
+        node.publisher::<CompressedImage>(topics::CAMERA_COLOR_COMPRESSED, Qos::sensor_data()).await?;
     let diag_pub = node.publisher::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::default()).await?;
-    let want_nir = Arc::new(AtomicBool::new(false));
+    let wants = Arc::new(WantFlags::default());
+    wants.jpeg_quality.store(params.jpeg_quality, Ordering::Relaxed);
     let (ev_tx, mut events) = mpsc::channel::<Event>(4);
     let (mut triggers, mut lens, mut logic, request, hardware_id) = match params.source.as_str() {
         "sim" => {
@@ -177,7 +201,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                 node.subscriber::<PatternState>(topics::PROJECTOR_STATE, Qos::reliable(100)).await?;
             let lens = node.subscriber::<LensState>(topics::LENS_STATE, Qos::reliable(100)).await?;
             let logic = TriggerLogic::new(n, params.keep_unsettled, params.lens_state_timeout_ms, epoch_ns);
-            let request = triggered_worker(Box::new(camera), want_nir.clone(), ev_tx);
+            let request = triggered_worker(Box::new(camera), wants.clone(), ev_tx);
             (Some(triggers), Some(lens), Some(logic), Some(request), id)
         }
         "bag" => {
@@ -193,7 +217,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             }
             let id = source.hardware_id();
             tracing::info!("{NODE}: {} RawFrames in {}", source.raw_frame_count(), params.bag.display());
-            free_worker(source, params.bag_rate, want_nir.clone(), ev_tx);
+            free_worker(source, params.bag_rate, wants.clone(), ev_tx);
             (None, None, None, None, id)
         }
         other => bail!(
@@ -205,6 +229,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     let (mut rate, mut missed, mut failed, mut last_failure) =
         (RateMeter::new(2.0), 0u64, 0u64, String::new());
     let mut capture_ms = coax_wire::diag::Latency::default();
+    let (mut jpeg_failed, mut last_jpeg_failure) = (0u64, String::new());
     let mut ended = false;
     loop {
         tokio::select! {
@@ -230,7 +255,8 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             }
             ev = events.recv() => match ev {
                 Some(Event::Frame(p)) => {
-                    want_nir.store(nir_pub.is_matched(), Ordering::Relaxed);
+                    wants.nir.store(nir_pub.is_matched(), Ordering::Relaxed);
+                    wants.jpeg.store(jpeg_pub.is_matched(), Ordering::Relaxed);
                     capture_ms.add((p.capture_ms * 1e6) as i64);
                     raw_pub.publish(&p.raw).await?;
                     rate.tick(system_time_ns());
@@ -242,6 +268,16 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                         if let Some(i) = i {
                             info_pub.publish(i).await?;
                         }
+                    }
+                    match &p.jpeg {
+                        Some(Ok(j)) => {
+                            jpeg_pub.publish(j).await?;
+                        }
+                        Some(Err(e)) => {
+                            jpeg_failed += 1;
+                            last_jpeg_failure.clone_from(e);
+                        }
+                        None => {}
                     }
                 }
                 Some(Event::Failed(e)) => {
@@ -276,6 +312,10 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                         s = s.warn("no triggers from the projector");
                     }
                 }
+                s = s.kv("jpeg_subscribed", jpeg_pub.is_matched());
+                if jpeg_failed > 0 {
+                    s = s.warn(format!("{jpeg_failed} JPEG encodes failed: {last_jpeg_failure}"));
+                }
                 if missed > 0 {
                     s = s.warn(format!("{missed} triggers found the camera busy"));
                 }
@@ -301,6 +341,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     nir_pub.close().await?;
     color_pub.close().await?;
     info_pub.close().await?;
+    jpeg_pub.close().await?;
     diag_pub.close().await?;
     node.close().await?;
     Ok(())

@@ -84,32 +84,63 @@ pub fn points_from_fused(
     build_cloud(header, rgb, l.width, l.height, model, |v, row| l.expand_row(&fused.depth_m, v, row))
 }
 
+/// Organized cloud of every `stride`-th pixel in both directions (`/coax/points/decimated`):
+/// point (i, j) is the full cloud's point at pixel (i·stride, j·stride), same ray, depth and
+/// colour, so a consumer that wants fewer points gets a subset of the full cloud, not a
+/// resampled one. `stride` 0 is taken as 1.
+pub fn points_from_fused_decimated(
+    header: Header,
+    fused: &FusedDepth,
+    rgb: &[u8],
+    model: &PinholeModel,
+    stride: usize,
+) -> PointCloud2 {
+    let l = fused.layout;
+    build_cloud_strided(header, rgb, l.width, l.height, model, stride.max(1), |v, row| {
+        l.expand_row(&fused.depth_m, v, row)
+    })
+}
+
 fn build_cloud(
     header: Header,
     rgb: &[u8],
     width: usize,
     height: usize,
     model: &PinholeModel,
+    depth_row: impl FnMut(usize, &mut [f32]),
+) -> PointCloud2 {
+    build_cloud_strided(header, rgb, width, height, model, 1, depth_row)
+}
+
+fn build_cloud_strided(
+    header: Header,
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    model: &PinholeModel,
+    stride: usize,
     mut depth_row: impl FnMut(usize, &mut [f32]),
 ) -> PointCloud2 {
     assert_eq!(rgb.len(), width * height * 3, "rgb size");
+    let (out_w, out_h) = (width.div_ceil(stride), height.div_ceil(stride));
     // Rows are built in a buffer that stays in cache and appended: a zeroed payload would be
     // written twice.
-    let mut data = Vec::with_capacity(width * height * POINT_STEP);
+    let mut data = Vec::with_capacity(out_w * out_h * POINT_STEP);
     let inv_fx = (1.0 / model.fx_px) as f32;
     let inv_fy = (1.0 / model.fy_px) as f32;
     // Per-column and per-row ray slopes, computed once.
-    let xs: Vec<f32> = (0..width).map(|u| ((u as f64 + 0.5 - model.cx_px) as f32) * inv_fx).collect();
+    let xs: Vec<f32> =
+        (0..width).step_by(stride).map(|u| ((u as f64 + 0.5 - model.cx_px) as f32) * inv_fx).collect();
     let ys: Vec<f32> = (0..height).map(|v| ((v as f64 + 0.5 - model.cy_px) as f32) * inv_fy).collect();
     let mut z_row = vec![0.0f32; width];
-    let mut row_out = vec![0u8; width * POINT_STEP];
+    let mut row_out = vec![0u8; out_w * POINT_STEP];
     if width > 0 {
-        for (v, row_rgb) in rgb.chunks_exact(width * 3).enumerate() {
+        for (v, row_rgb) in rgb.chunks_exact(width * 3).enumerate().step_by(stride) {
             depth_row(v, &mut z_row);
             let ry = ys[v];
-            for (p, ((&z, &rx), c)) in
-                row_out.chunks_exact_mut(POINT_STEP).zip(z_row.iter().zip(&xs).zip(row_rgb.chunks_exact(3)))
-            {
+            let zs = z_row.iter().step_by(stride);
+            let cs = row_rgb.chunks_exact(3).step_by(stride);
+            for (p, ((&z, &rx), c)) in row_out.chunks_exact_mut(POINT_STEP).zip(zs.zip(&xs).zip(cs)) {
                 // NaN depth propagates into x and y: no branch, "no point" is all-NaN.
                 let mut point = [0u8; POINT_STEP];
                 point[0..4].copy_from_slice(&(rx * z).to_le_bytes());
@@ -129,12 +160,12 @@ fn build_cloud(
     };
     PointCloud2 {
         header,
-        height: height as u32,
-        width: width as u32,
+        height: out_h as u32,
+        width: out_w as u32,
         fields: vec![field("x", 0), field("y", 4), field("z", 8), field("rgb", 12)],
         is_bigendian: false,
         point_step: POINT_STEP as u32,
-        row_step: (width * POINT_STEP) as u32,
+        row_step: (out_w * POINT_STEP) as u32,
         data,
         is_dense: false,
     }
@@ -181,5 +212,35 @@ mod tests {
         let a = points_from_fused(Header::new(0, "f"), &fused, &rgb, &m);
         let b = points_from_depth(Header::new(0, "f"), &fused.depth_image(), &rgb, 5, 3, &m);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn decimated_cloud_is_every_strideth_point_of_the_full_cloud() {
+        use crate::fuse::CellLayout;
+        let layout = CellLayout { width: 7, height: 5, stride_px: 2 };
+        let cells: Vec<f32> = (0..layout.cols() * layout.rows()).map(|i| 0.5 + i as f32 * 0.1).collect();
+        let fused = FusedDepth {
+            stamp_ns: 0,
+            layout,
+            depth_m: cells,
+            sigma_m: vec![0.01; layout.cols() * layout.rows()],
+            conflicts: 0,
+            valid_pixels: 0,
+            used_subranges: vec![0],
+        };
+        let rgb: Vec<u8> = (0..7 * 5 * 3).map(|i| (i * 5) as u8).collect();
+        let m = PinholeModel { fx_px: 10.0, fy_px: 12.0, cx_px: 3.5, cy_px: 2.5 };
+        let full = points_from_fused(Header::new(0, "f"), &fused, &rgb, &m);
+        for stride in [1, 2, 3, 8] {
+            let d = points_from_fused_decimated(Header::new(0, "f"), &fused, &rgb, &m, stride);
+            let (w, h) = (7usize.div_ceil(stride), 5usize.div_ceil(stride));
+            assert_eq!((d.width as usize, d.height as usize, d.row_step as usize), (w, h, w * 16));
+            for j in 0..h {
+                for i in 0..w {
+                    let src = ((j * stride) * 7 + i * stride) * 16;
+                    assert_eq!(&d.data[(j * w + i) * 16..][..16], &full.data[src..src + 16], "stride {stride} ({i},{j})");
+                }
+            }
+        }
     }
 }

@@ -11,7 +11,7 @@ pub mod node;
 pub mod preview;
 pub mod run;
 
-pub use cloud::{PinholeModel, points_from_depth, points_from_fused};
+pub use cloud::{PinholeModel, points_from_depth, points_from_fused, points_from_fused_decimated};
 pub use coverage::Coverage;
 pub use fuse::{CellLayout, FusedDepth, MergeError, Merger, MergerConfig};
 pub use node::{

@@ -8,11 +8,12 @@
 //! estimate failed or the lens skipped it). Each product is built once per cycle, and only the
 //! ones asked for ([`Wants`]): a cloud nobody subscribes to is never computed.
 
-use crate::cloud::{PinholeModel, points_from_fused};
+use crate::cloud::{PinholeModel, points_from_fused, points_from_fused_decimated};
 use crate::coverage::Coverage;
 use crate::fuse::{FusedDepth, MergeError, Merger, MergerConfig};
 use coax_msgs::coax_msgs::{SubrangeDepth, SubrangeSchedule};
-use coax_msgs::sensor_msgs::{CameraInfo, Image, PointCloud2};
+use coax_compress::DepthCodec;
+use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::topics::FRAME_OPTICAL;
 use serde::{Deserialize, Serialize};
@@ -37,6 +38,44 @@ impl Default for ScheduleConfig {
     }
 }
 
+/// Codec of `/coax/depth/image/compressedDepth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CompressedDepthCodec {
+    /// 16-bit PNG (what every compressed_depth_image_transport version decodes)
+    Png,
+    /// RVL: several times faster to encode and decode (compressed_depth_image_transport ≥ Humble)
+    Rvl,
+}
+
+/// The streams for consumers on a thin link, each built only while subscribed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StreamsConfig {
+    /// `/coax/depth/image/compressedDepth` codec: "png" or "rvl" (depth in millimetres, 16 bits)
+    pub compressed_depth_codec: CompressedDepthCodec,
+    /// zlib level of the PNG streams, 1 (fast, ROS's default) … 9 (small)
+    pub png_level: u8,
+    /// `/coax/points/decimated` keeps every this many pixels in both directions
+    pub decimation_stride: u32,
+}
+
+impl Default for StreamsConfig {
+    fn default() -> Self {
+        Self { compressed_depth_codec: CompressedDepthCodec::Png, png_level: 1, decimation_stride: 4 }
+    }
+}
+
+impl StreamsConfig {
+    /// The compressedDepth codec with its level.
+    pub fn depth_codec(&self) -> DepthCodec {
+        match self.compressed_depth_codec {
+            CompressedDepthCodec::Png => DepthCodec::Png { level: self.png_level },
+            CompressedDepthCodec::Rvl => DepthCodec::Rvl,
+        }
+    }
+}
+
 /// The merger node's parameters (`config/subrange_merger.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -51,6 +90,8 @@ pub struct MergerNodeConfig {
     pub coverage_bins: usize,
     /// coverage histogram upper edge, metres
     pub coverage_max_depth_m: f32,
+    /// compressed and decimated streams
+    pub streams: StreamsConfig,
 }
 
 impl Default for MergerNodeConfig {
@@ -61,6 +102,7 @@ impl Default for MergerNodeConfig {
             schedule: ScheduleConfig::default(),
             coverage_bins: 32,
             coverage_max_depth_m: 4.0,
+            streams: StreamsConfig::default(),
         }
     }
 }
@@ -84,6 +126,13 @@ impl MergerNodeConfig {
         let m = self.coverage_max_depth_m;
         if !(m.is_finite() && m > 0.0) {
             return Err(format!("coverage_max_depth_m must be finite and > 0, got {m}"));
+        }
+        let st = &self.streams;
+        if !(1..=9).contains(&st.png_level) {
+            return Err(format!("streams.png_level must be in 1..=9, got {}", st.png_level));
+        }
+        if !(1..=64).contains(&st.decimation_stride) {
+            return Err(format!("streams.decimation_stride must be in 1..=64, got {}", st.decimation_stride));
         }
         self.fusion.validate()
     }
@@ -109,11 +158,33 @@ pub struct Wants {
     pub sigma: bool,
     /// `/coax/points`
     pub points: bool,
+    /// `/coax/depth/image/compressedDepth`
+    pub compressed_depth: bool,
+    /// `/coax/depth/image/compressed` (16-bit PNG)
+    pub depth_png: bool,
+    /// `/coax/points/decimated`
+    pub points_decimated: bool,
 }
 
 impl Wants {
     /// Every product.
-    pub const ALL: Self = Self { depth: true, sigma: true, points: true };
+    pub const ALL: Self = Self {
+        depth: true,
+        sigma: true,
+        points: true,
+        compressed_depth: true,
+        depth_png: true,
+        points_decimated: true,
+    };
+    /// The full-rate products only (depth, σ, cloud): what `coax depth` and `coax run` use.
+    pub const RAW: Self = Self {
+        depth: true,
+        sigma: true,
+        points: true,
+        compressed_depth: false,
+        depth_png: false,
+        points_decimated: false,
+    };
 }
 
 /// The products of one merged cycle, each built once.
@@ -127,6 +198,12 @@ pub struct MergedCycle {
     pub sigma: Option<Image>,
     /// `/coax/points` (when wanted)
     pub points: Option<PointCloud2>,
+    /// `/coax/depth/image/compressedDepth` (when wanted)
+    pub compressed_depth: Option<CompressedImage>,
+    /// `/coax/depth/image/compressed` (when wanted)
+    pub depth_png: Option<CompressedImage>,
+    /// `/coax/points/decimated` (when wanted)
+    pub points_decimated: Option<PointCloud2>,
     /// occupancy per sub-range
     pub coverage: Coverage,
     /// which sub-ranges to visit next
@@ -155,6 +232,10 @@ pub struct MergerStats {
     pub cycles_out: u64,
     /// cycles that ended because a sub-range reported twice before the schedule was complete
     pub incomplete_cycles: u64,
+    /// compressed streams that could not be encoded (the last reason is in `last_stream_error`)
+    pub stream_errors: u64,
+    /// why the last stream failed to encode
+    pub last_stream_error: String,
 }
 
 /// The subrange_merger node's logic.
@@ -271,14 +352,56 @@ impl SubrangeMergerNode {
             .find(|i| i.header.stamp.as_nanos() <= fused.stamp_ns)
             .or_else(|| self.rgb.iter().rev().find(usable));
         let color = rgb.cloned();
-        let points = wants.points.then(|| match rgb {
-            Some(img) => points_from_fused(header.clone(), &fused, &img.data, &self.model),
-            None => points_from_fused(header.clone(), &fused, &vec![0; n_rgb], &self.model),
-        });
+        let black;
+        let rgb_bytes: &[u8] = match rgb {
+            Some(img) => &img.data,
+            None => {
+                black = vec![0; n_rgb];
+                &black
+            }
+        };
+        let points = wants.points.then(|| points_from_fused(header.clone(), &fused, rgb_bytes, &self.model));
+        let stride = self.cfg.streams.decimation_stride as usize;
+        let points_decimated = wants
+            .points_decimated
+            .then(|| points_from_fused_decimated(header.clone(), &fused, rgb_bytes, &self.model, stride));
+        let (mut compressed_depth, mut depth_png) = (None, None);
+        if wants.compressed_depth || wants.depth_png {
+            let (w, h) = (fused.width() as u32, fused.height() as u32);
+            let depth_m = fused.depth_image();
+            let mut note = |r: Result<CompressedImage, coax_compress::CompressError>| match r {
+                Ok(m) => Some(m),
+                Err(e) => {
+                    self.stats.stream_errors += 1;
+                    self.stats.last_stream_error = e.to_string();
+                    None
+                }
+            };
+            if wants.compressed_depth {
+                let codec = self.cfg.streams.depth_codec();
+                compressed_depth = note(coax_compress::compressed_depth(header.clone(), w, h, &depth_m, codec));
+            }
+            if wants.depth_png {
+                let level = self.cfg.streams.png_level;
+                depth_png = note(coax_compress::png16_depth(header.clone(), w, h, &depth_m, level));
+            }
+        }
         let coverage = self.merger.coverage(self.cfg.coverage_bins, self.cfg.coverage_max_depth_m);
         let schedule = self.next_schedule(&coverage, header);
         self.stats.cycles_out += 1;
-        Some(MergedCycle { fused, depth, sigma, points, coverage, schedule, sequences, color })
+        Some(MergedCycle {
+            fused,
+            depth,
+            sigma,
+            points,
+            compressed_depth,
+            depth_png,
+            points_decimated,
+            coverage,
+            schedule,
+            sequences,
+            color,
+        })
     }
 
     /// The sub-ranges the scene needs, plus each unneeded one every `revisit_cycles` cycles.
@@ -323,5 +446,54 @@ impl SubrangeMergerNode {
             signal_without_depth: frac(&coverage.signal_without_depth),
             reason,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn one_cycle(wants: Wants, codec: CompressedDepthCodec) -> MergedCycle {
+        let cfg = MergerNodeConfig {
+            subrange_count: 1,
+            streams: StreamsConfig { compressed_depth_codec: codec, png_level: 1, decimation_stride: 3 },
+            ..MergerNodeConfig::default()
+        };
+        let mut node = SubrangeMergerNode::new(cfg, PinholeModel::CONTRACT_V1).unwrap();
+        let (w, h, stride) = (40u32, 20u32, 4u16);
+        let cells = (w / 4 * (h / 4)) as usize;
+        let depth: Vec<f32> = (0..cells).map(|i| if i % 7 == 0 { f32::NAN } else { 0.5 + i as f32 * 0.01 }).collect();
+        let d = SubrangeDepth::from_cells(Header::new(9, FRAME_OPTICAL), 0, (w, h, stride), &depth, &vec![0.002; cells]);
+        node.step(MergerInput::Depth(d), wants).unwrap().unwrap()
+    }
+
+    #[test]
+    fn streams_are_built_only_when_wanted() {
+        let m = one_cycle(Wants::RAW, CompressedDepthCodec::Png);
+        assert!(m.depth.is_some() && m.points.is_some());
+        assert!(m.compressed_depth.is_none() && m.depth_png.is_none() && m.points_decimated.is_none());
+        let none = Wants { depth: false, sigma: false, points: false, ..Wants::RAW };
+        let m = one_cycle(none, CompressedDepthCodec::Png);
+        assert!(m.depth.is_none() && m.sigma.is_none() && m.points.is_none());
+    }
+
+    #[test]
+    fn wanted_streams_carry_the_depth_in_millimetres() {
+        let m = one_cycle(Wants::ALL, CompressedDepthCodec::Rvl);
+        let c = m.compressed_depth.unwrap();
+        assert_eq!(c.format, "16UC1; compressedDepth rvl");
+        let depth = coax_msgs::image::float32_values(m.depth.as_ref().unwrap()).unwrap();
+        let mm = coax_compress::rvl::decode(&c.data[20..], depth.len()).unwrap();
+        for (z, q) in depth.iter().zip(&mm) {
+            let want = if z.is_nan() { 0 } else { (z * 1000.0).round() as u16 };
+            assert_eq!(*q, want);
+        }
+        assert_eq!(m.depth_png.unwrap().format, "16UC1; png compressed");
+        let p = m.points_decimated.unwrap();
+        assert_eq!((p.width, p.height), (14, 7));
+        let png = one_cycle(Wants::ALL, CompressedDepthCodec::Png).compressed_depth.unwrap();
+        assert_eq!(png.format, "16UC1; compressedDepth png");
+        assert_eq!(m.stamp_ns(), 9);
     }
 }

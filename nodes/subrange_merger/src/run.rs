@@ -8,7 +8,7 @@ use anyhow::Result;
 use coax_msgs::coax_msgs::{SubrangeDepth, SubrangeSchedule};
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::geometry_msgs::{Quaternion, Transform, TransformStamped, Vector3};
-use coax_msgs::sensor_msgs::{CameraInfo, Image, PointCloud2};
+use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::tf2_msgs::TFMessage;
 use coax_msgs::topics;
@@ -69,6 +69,12 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
     let depth_pub = node.publisher::<Image>(topics::DEPTH_IMAGE, q).await?;
     let sigma_pub = node.publisher::<Image>(topics::DEPTH_SIGMA, q).await?;
     let points_pub = node.publisher::<PointCloud2>(topics::POINTS, q).await?;
+    // the thin-link streams: a consumer on Wi-Fi wants the newest frame, not every frame, so
+    // these drop under congestion instead of blocking the merger
+    let lossy = Qos::sensor_data();
+    let cdepth_pub = node.publisher::<CompressedImage>(topics::DEPTH_COMPRESSED_DEPTH, lossy).await?;
+    let depth_png_pub = node.publisher::<CompressedImage>(topics::DEPTH_COMPRESSED, lossy).await?;
+    let decimated_pub = node.publisher::<PointCloud2>(topics::POINTS_DECIMATED, lossy).await?;
     let schedule_pub = node.publisher::<SubrangeSchedule>(topics::SCHEDULE, Qos::reliable(10)).await?;
     let tf_pub = node.publisher::<TFMessage>(topics::TF_STATIC, Qos::reliable(1)).await?;
     let diag_pub = node.publisher::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::default()).await?;
@@ -99,7 +105,11 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                     .kv("refused", st.refused)
                     .kv("schedule", format!("{:?}", logic.schedule()))
                     .kv("depth_subscribed", depth_pub.is_matched())
-                    .kv("points_subscribed", points_pub.is_matched());
+                    .kv("points_subscribed", points_pub.is_matched())
+                    .kv("compressed_depth_subscribed", cdepth_pub.is_matched())
+                    .kv("depth_png_subscribed", depth_png_pub.is_matched())
+                    .kv("points_decimated_subscribed", decimated_pub.is_matched())
+                    .kv("stream_errors", st.stream_errors);
                 latency.clear();
                 if let Some(c) = &last_coverage {
                     let c: &crate::Coverage = c;
@@ -107,6 +117,9 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                         s = s.kv(&format!("subrange_{sub}_occupancy"), format!("{:.4}", c.occupancy[i]));
                         s = s.kv(&format!("subrange_{sub}_signal_without_depth"), format!("{:.4}", c.signal_without_depth[i]));
                     }
+                }
+                if st.stream_errors > 0 {
+                    s = s.warn(format!("{} streams not encoded: {}", st.stream_errors, st.last_stream_error));
                 }
                 if refused > 0 {
                     s = s.warn(format!("{refused} estimates refused: {last_refusal}"));
@@ -119,6 +132,9 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
             depth: depth_pub.is_matched(),
             sigma: sigma_pub.is_matched(),
             points: points_pub.is_matched(),
+            compressed_depth: cdepth_pub.is_matched(),
+            depth_png: depth_png_pub.is_matched(),
+            points_decimated: decimated_pub.is_matched(),
         };
         match logic.step(input, wants) {
             Ok(None) => {}
@@ -131,6 +147,15 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                 }
                 if let Some(p) = &m.points {
                     points_pub.publish(p).await?;
+                }
+                if let Some(c) = &m.compressed_depth {
+                    cdepth_pub.publish(c).await?;
+                }
+                if let Some(c) = &m.depth_png {
+                    depth_png_pub.publish(c).await?;
+                }
+                if let Some(p) = &m.points_decimated {
+                    decimated_pub.publish(p).await?;
                 }
                 schedule_pub.publish(&m.schedule).await?;
                 let now = system_time_ns();
@@ -152,6 +177,10 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
         p.close().await?;
     }
     points_pub.close().await?;
+    for p in [cdepth_pub, depth_png_pub] {
+        p.close().await?;
+    }
+    decimated_pub.close().await?;
     schedule_pub.close().await?;
     tf_pub.close().await?;
     diag_pub.close().await?;
