@@ -13,8 +13,9 @@ the published algorithm (Wilson 2017, as compressed_depth_image_transport's RvlC
 32-bit little-endian words filled with 4-bit nibbles from the top, 3 value bits + a continuation
 bit, least significant group first; runs of zeros / non-zeros, zig-zag deltas).
 
-Expected depth in millimetres is computed here from the 32FC1 image: round(d * 1000), 0 where
-d is NaN, <= 0 or the result exceeds 65535. JPEG must be within 30 dB PSNR of the rgb8 image.
+Expected depth in millimetres is computed here from the 32FC1 image: d * 1000 in float64 (exact
+for a float32 d), rounded half away from zero, 0 where d is NaN, <= 0 or the result exceeds
+65535. JPEG must be within 30 dB PSNR of the rgb8 image.
 Exit status 0 = all checks passed.
 """
 import io
@@ -86,7 +87,7 @@ def main():
     h, w = depth.height, depth.width
     z = np.frombuffer(bytes(depth.data), "<f4").reshape(h, w)
     with np.errstate(invalid="ignore"):
-        mm = np.round(z.astype(np.float64) * 1000.0)
+        mm = np.floor(z.astype(np.float64) * 1000.0 + 0.5)
         ok = np.isfinite(mm) & (mm >= 1) & (mm <= 65535)
     want = np.where(ok, mm, 0).astype(np.uint16)
     print(f"depth {w}x{h}: {ok.sum()} pixels with depth, {want[ok].min()}..{want[ok].max()} mm")

@@ -25,8 +25,6 @@ use image::ImageEncoder;
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 
-/// Depth quantum of the 16-bit streams: 1 mm.
-pub const DEPTH_UNIT_M: f32 = 0.001;
 /// Largest depth a 16-bit millimetre value holds, metres.
 pub const DEPTH_MAX_M: f32 = 65.535;
 /// Bytes of compressed_depth_image_transport's `ConfigHeader` before the PNG/RVL bytes.
@@ -102,14 +100,16 @@ impl DepthCodec {
     }
 }
 
-/// Depth in metres → millimetres in 16 bits (round to nearest; NaN, ≤ 0 and ≥ 65.535 m → 0).
+/// Depth in metres → millimetres in 16 bits: round to nearest, halves away from zero; NaN, ≤ 0
+/// and anything that rounds above 65535 mm → 0. The product is taken in f64, where an f32 times
+/// 1000 is exact, so the result is the same on every platform and in any other language.
 pub fn depth_mm_from_m(depth_m: &[f32]) -> Vec<u16> {
     depth_m
         .iter()
         .map(|&d| {
-            let mm = (d / DEPTH_UNIT_M).round();
+            let mm = (f64::from(d) * 1000.0).round();
             // the comparison is false for NaN, which therefore maps to 0 as well
-            if mm >= 1.0 && mm <= f32::from(u16::MAX) { mm as u16 } else { 0 }
+            if (1.0..=f64::from(u16::MAX)).contains(&mm) { mm as u16 } else { 0 }
         })
         .collect()
 }

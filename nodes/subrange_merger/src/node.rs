@@ -481,6 +481,7 @@ mod tests {
     #[test]
     fn wanted_streams_carry_the_depth_in_millimetres() {
         let m = one_cycle(Wants::ALL, CompressedDepthCodec::Rvl);
+        assert_eq!(m.stamp_ns(), 9);
         let c = m.compressed_depth.unwrap();
         assert_eq!(c.format, "16UC1; compressedDepth rvl");
         let depth = coax_msgs::image::float32_values(m.depth.as_ref().unwrap()).unwrap();
@@ -494,6 +495,5 @@ mod tests {
         assert_eq!((p.width, p.height), (14, 7));
         let png = one_cycle(Wants::ALL, CompressedDepthCodec::Png).compressed_depth.unwrap();
         assert_eq!(png.format, "16UC1; compressedDepth png");
-        assert_eq!(m.stamp_ns(), 9);
     }
 }
