@@ -55,8 +55,10 @@ fn benches(c: &mut Criterion) {
             None => png16_depth(header(), W as u32, H as u32, black_box(&depth), 1),
         };
         let bytes = run().map(|m| m.data.len()).unwrap_or(0);
-        println!("{name}: {bytes} bytes per frame (32FC1 image: {raw_depth_bytes} bytes, ratio {:.1})",
-            raw_depth_bytes as f64 / bytes.max(1) as f64);
+        println!(
+            "{name}: {bytes} bytes per frame (32FC1 image: {raw_depth_bytes} bytes, ratio {:.1})",
+            raw_depth_bytes as f64 / bytes.max(1) as f64
+        );
         c.bench_function(name, |b| b.iter(run));
     }
     let rgb: Vec<u8> = (0..W * H * 3)

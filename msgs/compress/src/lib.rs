@@ -114,7 +114,13 @@ pub fn depth_mm_from_m(depth_m: &[f32]) -> Vec<u16> {
         .collect()
 }
 
-fn check_len(what: &'static str, width: u32, height: u32, bytes_per_px: usize, got: usize) -> Result<(), CompressError> {
+fn check_len(
+    what: &'static str,
+    width: u32,
+    height: u32,
+    bytes_per_px: usize,
+    got: usize,
+) -> Result<(), CompressError> {
     let expected = width as usize * height as usize * bytes_per_px;
     if expected != got {
         return Err(CompressError::Size { what, width, height, expected, got });
@@ -126,7 +132,11 @@ fn check_len(what: &'static str, width: u32, height: u32, bytes_per_px: usize, g
 pub fn png16(samples: &[u16], width: u32, height: u32, level: u8) -> Result<Vec<u8>, CompressError> {
     check_len("png16 samples", width, height, 1, samples.len())?;
     if !(1..=9).contains(&level) {
-        return Err(CompressError::Option { name: "png_level", value: i64::from(level), reason: "must be 1..=9" });
+        return Err(CompressError::Option {
+            name: "png_level",
+            value: i64::from(level),
+            reason: "must be 1..=9",
+        });
     }
     // PngEncoder takes 16-bit samples in native byte order and writes them big endian.
     let bytes: Vec<u8> = samples.iter().flat_map(|s| s.to_ne_bytes()).collect();
@@ -181,15 +191,29 @@ pub fn png16_depth(
 /// `/coax/camera/color/image_raw/compressed`: JPEG of an `rgb8` image at `quality` 1–100.
 pub fn jpeg_rgb(img: &Image, quality: u8) -> Result<CompressedImage, CompressError> {
     if img.encoding != "rgb8" {
-        return Err(CompressError::Encoding { what: "color image", got: img.encoding.clone(), expected: "rgb8" });
+        return Err(CompressError::Encoding {
+            what: "color image",
+            got: img.encoding.clone(),
+            expected: "rgb8",
+        });
     }
     if !(1..=100).contains(&quality) {
-        return Err(CompressError::Option { name: "jpeg_quality", value: i64::from(quality), reason: "must be 1..=100" });
+        return Err(CompressError::Option {
+            name: "jpeg_quality",
+            value: i64::from(quality),
+            reason: "must be 1..=100",
+        });
     }
     let (w, h) = (img.width, img.height);
     let row = w as usize * 3;
     if img.step as usize != row {
-        return Err(CompressError::Size { what: "color image step", width: w, height: h, expected: row, got: img.step as usize });
+        return Err(CompressError::Size {
+            what: "color image step",
+            width: w,
+            height: h,
+            expected: row,
+            got: img.step as usize,
+        });
     }
     check_len("color image", w, h, 3, img.data.len())?;
     let mut out = Vec::with_capacity(img.data.len() / 8);

@@ -178,7 +178,10 @@ mod tests {
     fn errors_name_the_problem() {
         assert_eq!(decode(&[], 3), Err(RvlError::Truncated { decoded: 0, pixels: 3 }));
         // zeros run of 2 for a 1-pixel image
-        assert_eq!(decode(&0x2000_0000u32.to_le_bytes(), 1), Err(RvlError::Overrun { run: 2, at: 0, pixels: 1 }));
+        assert_eq!(
+            decode(&0x2000_0000u32.to_le_bytes(), 1),
+            Err(RvlError::Overrun { run: 2, at: 0, pixels: 1 })
+        );
         assert!(matches!(decode(&[0xff; 8], 4), Err(RvlError::Overlong { .. })));
     }
 

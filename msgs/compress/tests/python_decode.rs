@@ -45,12 +45,19 @@ fn python_decoders_read_every_stream_back() {
         .collect();
     let header = Header::new(1_700_000_000_123_456_789, "coax_optical_frame");
     let dir = tempfile::tempdir().unwrap();
-    let put = |name: &str, bytes: Vec<u8>| std::fs::write(dir.path().join(format!("{name}.cdr")), bytes).unwrap();
+    let put =
+        |name: &str, bytes: Vec<u8>| std::fs::write(dir.path().join(format!("{name}.cdr")), bytes).unwrap();
     put("depth", encode(&float32(header.clone(), w, h, &depth)));
     let color = rgb8(header.clone(), w, h, rgb);
     put("color", encode(&color));
-    put("compressed_depth_png", encode(&compressed_depth(header.clone(), w, h, &depth, DepthCodec::Png { level: 1 }).unwrap()));
-    put("compressed_depth_rvl", encode(&compressed_depth(header.clone(), w, h, &depth, DepthCodec::Rvl).unwrap()));
+    put(
+        "compressed_depth_png",
+        encode(&compressed_depth(header.clone(), w, h, &depth, DepthCodec::Png { level: 1 }).unwrap()),
+    );
+    put(
+        "compressed_depth_rvl",
+        encode(&compressed_depth(header.clone(), w, h, &depth, DepthCodec::Rvl).unwrap()),
+    );
     put("depth_png", encode(&png16_depth(header.clone(), w, h, &depth, 6).unwrap()));
     put("color_jpeg", encode(&jpeg_rgb(&color, 90).unwrap()));
     let out = Command::new(python())

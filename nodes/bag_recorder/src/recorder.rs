@@ -90,19 +90,19 @@ impl<W: Write + Seek> Recorder<W> {
         {
             Some(i) => i,
             None => {
-                    let qos = self.qos.get(s.topic).cloned().unwrap_or_else(|| self.default_qos.clone());
-                    let id = self.writer.add_channel(&ChannelSpec {
-                        topic: s.topic.to_string(),
-                        type_name: s.type_name.to_string(),
-                        schema_text: s.schema_text.to_string(),
-                        type_hash: s.type_hash.map(str::to_string),
-                        qos: vec![qos.clone()],
-                    })?;
-                    self.channels.push((s.topic.to_string(), s.type_name.to_string(), hash.to_string(), id));
-                    self.channel_info.push((qos, 0));
-                    self.channels.len() - 1
-                }
-            };
+                let qos = self.qos.get(s.topic).cloned().unwrap_or_else(|| self.default_qos.clone());
+                let id = self.writer.add_channel(&ChannelSpec {
+                    topic: s.topic.to_string(),
+                    type_name: s.type_name.to_string(),
+                    schema_text: s.schema_text.to_string(),
+                    type_hash: s.type_hash.map(str::to_string),
+                    qos: vec![qos.clone()],
+                })?;
+                self.channels.push((s.topic.to_string(), s.type_name.to_string(), hash.to_string(), id));
+                self.channel_info.push((qos, 0));
+                self.channels.len() - 1
+            }
+        };
         let id = self.channels[index].3;
         // MCAP sequence is u32; rmw sequence numbers are i64 from 1. Keep the low 32 bits so
         // gaps stay visible (a wrap after 4e9 messages is harmless).

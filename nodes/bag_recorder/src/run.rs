@@ -126,7 +126,10 @@ impl Output {
     fn prepare(path: &std::path::Path, rosbag2: bool, force: bool) -> Result<Self> {
         if !rosbag2 {
             if path.is_dir() {
-                bail!("{} is a directory; pass --rosbag2 to record a rosbag2 directory there", path.display());
+                bail!(
+                    "{} is a directory; pass --rosbag2 to record a rosbag2 directory there",
+                    path.display()
+                );
             }
             if path.exists() && !force {
                 bail!("{} exists; pass --force to overwrite it", path.display());
@@ -145,7 +148,8 @@ impl Output {
                 bail!("--rosbag2: directory {} is not empty; pass --force to write into it", path.display());
             }
         } else {
-            std::fs::create_dir_all(path).with_context(|| format!("cannot create directory {}", path.display()))?;
+            std::fs::create_dir_all(path)
+                .with_context(|| format!("cannot create directory {}", path.display()))?;
         }
         let name = coax_bag::rosbag2::bag_file_name(path);
         Ok(Self { mcap: path.join(&name), rosbag2: Some((path.to_path_buf(), name)) })

@@ -90,9 +90,9 @@ fn products(
     let info = camera.intrinsics().map(|i| i.camera_info(header));
     // encoded here, on the camera's worker thread, so the async side never stalls on it
     let jpeg = match &color {
-        Some(c) if wants.jpeg.load(Ordering::Relaxed) => {
-            Some(coax_compress::jpeg_rgb(c, wants.jpeg_quality.load(Ordering::Relaxed)).map_err(|e| e.to_string()))
-        }
+        Some(c) if wants.jpeg.load(Ordering::Relaxed) => Some(
+            coax_compress::jpeg_rgb(c, wants.jpeg_quality.load(Ordering::Relaxed)).map_err(|e| e.to_string()),
+        ),
         _ => None,
     };
     let color = color.map(|c| (c, info));
@@ -112,15 +112,13 @@ fn triggered_worker(
         while let Ok(e) = rx.recv() {
             let t0 = Instant::now();
             let ev = match camera.capture(&e) {
-                Ok(Some(raw)) => {
-                    match products(camera.as_ref(), &mut picker, raw, &wants) {
-                        Ok(mut p) => {
-                            p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
-                            Event::Frame(Box::new(p))
-                        }
-                        Err(e) => Event::Failed(e),
+                Ok(Some(raw)) => match products(camera.as_ref(), &mut picker, raw, &wants) {
+                    Ok(mut p) => {
+                        p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
+                        Event::Frame(Box::new(p))
                     }
-                }
+                    Err(e) => Event::Failed(e),
+                },
                 Ok(None) => Event::Ended,
                 Err(e) => Event::Failed(e.to_string()),
             };

@@ -238,7 +238,11 @@ mod tests {
             for j in 0..h {
                 for i in 0..w {
                     let src = ((j * stride) * 7 + i * stride) * 16;
-                    assert_eq!(&d.data[(j * w + i) * 16..][..16], &full.data[src..src + 16], "stride {stride} ({i},{j})");
+                    assert_eq!(
+                        &d.data[(j * w + i) * 16..][..16],
+                        &full.data[src..src + 16],
+                        "stride {stride} ({i},{j})"
+                    );
                 }
             }
         }

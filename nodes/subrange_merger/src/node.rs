@@ -11,8 +11,8 @@
 use crate::cloud::{PinholeModel, points_from_fused, points_from_fused_decimated};
 use crate::coverage::Coverage;
 use crate::fuse::{FusedDepth, MergeError, Merger, MergerConfig};
-use coax_msgs::coax_msgs::{SubrangeDepth, SubrangeSchedule};
 use coax_compress::DepthCodec;
+use coax_msgs::coax_msgs::{SubrangeDepth, SubrangeSchedule};
 use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::topics::FRAME_OPTICAL;
@@ -379,7 +379,8 @@ impl SubrangeMergerNode {
             };
             if wants.compressed_depth {
                 let codec = self.cfg.streams.depth_codec();
-                compressed_depth = note(coax_compress::compressed_depth(header.clone(), w, h, &depth_m, codec));
+                compressed_depth =
+                    note(coax_compress::compressed_depth(header.clone(), w, h, &depth_m, codec));
             }
             if wants.depth_png {
                 let level = self.cfg.streams.png_level;
@@ -463,8 +464,15 @@ mod tests {
         let mut node = SubrangeMergerNode::new(cfg, PinholeModel::CONTRACT_V1).unwrap();
         let (w, h, stride) = (40u32, 20u32, 4u16);
         let cells = (w / 4 * (h / 4)) as usize;
-        let depth: Vec<f32> = (0..cells).map(|i| if i % 7 == 0 { f32::NAN } else { 0.5 + i as f32 * 0.01 }).collect();
-        let d = SubrangeDepth::from_cells(Header::new(9, FRAME_OPTICAL), 0, (w, h, stride), &depth, &vec![0.002; cells]);
+        let depth: Vec<f32> =
+            (0..cells).map(|i| if i % 7 == 0 { f32::NAN } else { 0.5 + i as f32 * 0.01 }).collect();
+        let d = SubrangeDepth::from_cells(
+            Header::new(9, FRAME_OPTICAL),
+            0,
+            (w, h, stride),
+            &depth,
+            &vec![0.002; cells],
+        );
         node.step(MergerInput::Depth(d), wants).unwrap().unwrap()
     }
 
