@@ -130,6 +130,36 @@ fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
     (n, rel.get(n / 2).copied().unwrap_or(f64::NAN))
 }
 
+/// The thin-link streams of a running sim launch, decoded by an independent Python consumer
+/// (eclipse-zenoh, rosbags, Pillow) and compared with the uncompressed products of the same stamp.
+#[test]
+fn sim_launch_serves_compressed_and_decimated_streams() {
+    calibration();
+    let endpoint = "tcp/127.0.0.1:7483";
+    let out = tempfile::tempdir().unwrap();
+    let launch = Launch::start(&[
+        "launch/sim.toml",
+        "--endpoint",
+        endpoint,
+        "--quiet",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
+    let check = Command::new(python())
+        .args([ws().join("tests/python/zenoh_streams_check.py").to_str().unwrap(), "--connect", endpoint])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success() && stdout.contains("all checks passed"),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&check.stderr),
+        launch.text()
+    );
+    println!("{stdout}");
+}
+
 #[test]
 fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_sigint() {
     calibration();
