@@ -100,6 +100,12 @@ pub struct RunArgs {
     /// Skip the projector-dark frame (pattern_id 65535) before each sub-range's shifts.
     #[arg(long)]
     pub no_dark: bool,
+    /// Take only shift 0 of each sub-range's pattern (a single-shift capture).
+    #[arg(long)]
+    pub single_shift: bool,
+    /// Frames per (sub-range, shift) and cycle.
+    #[arg(long = "frames-per-shift", value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub frames_per_shift: u32,
     /// Stamp of simulation time 0, ns since the Unix epoch [default: now]. Fix it for
     /// byte-reproducible bags.
     #[arg(long = "epoch-ns", value_name = "NS")]
@@ -231,7 +237,13 @@ fn resolve_pattern(cfg: &SensorConfig, sensor_path: &Path, arg: &str) -> Result<
 
 fn plan_options(run: &RunArgs) -> Result<PlanOptions> {
     ensure!(run.rate_hz.is_finite() && run.rate_hz > 0.0, "--rate-hz must be > 0, got {}", run.rate_hz);
-    Ok(PlanOptions { frame_rate_hz: run.rate_hz, dark_frame: !run.no_dark, start_time_s: 0.0 })
+    Ok(PlanOptions {
+        frame_rate_hz: run.rate_hz,
+        dark_frame: !run.no_dark,
+        start_time_s: 0.0,
+        single_shift: run.single_shift,
+        frames_per_shift: run.frames_per_shift,
+    })
 }
 
 fn epoch_ns(run: &RunArgs) -> u64 {

@@ -225,6 +225,12 @@ pub struct CameraConfig {
     pub noise_enabled: bool,
     /// Shot noise is drawn exactly (Poisson) below this mean and by the normal approximation above.
     pub poisson_exact_below_e: f64,
+    /// Pixel response non-uniformity: rms of a fixed per-pixel gain around 1 (0 disables). A
+    /// property of the unit, so it is drawn from `prnu_seed`, not from the simulator's seed:
+    /// every simulator of the same config sees the same pixels.
+    pub prnu_rms: f64,
+    /// Seed of the PRNU map.
+    pub prnu_seed: u64,
 }
 
 impl Default for CameraConfig {
@@ -244,6 +250,8 @@ impl Default for CameraConfig {
             read_noise_e: 10.0,
             noise_enabled: true,
             poisson_exact_below_e: 16.0,
+            prnu_rms: 0.0,
+            prnu_seed: 1,
         }
     }
 }
@@ -288,6 +296,11 @@ pub struct IlluminationConfig {
     pub falloff_reference_m: f64,
     /// Co-axial illumination of a Lambertian surface: projector signal × cos(incidence).
     pub lambert_cosine: bool,
+    /// Projector illumination at the sensor corner relative to the centre, falling as
+    /// `1 − (1 − c)·r²` (r = 1 at the corner) on top of the camera's vignetting (1 = uniform).
+    pub projector_corner_relative: f64,
+    /// Frame-to-frame jitter of the projector power: rms of a per-frame gain around 1 (0 = none).
+    pub projector_jitter_rms: f64,
 }
 
 impl Default for IlluminationConfig {
@@ -300,6 +313,8 @@ impl Default for IlluminationConfig {
             falloff_enabled: false,
             falloff_reference_m: 1.0,
             lambert_cosine: true,
+            projector_corner_relative: 1.0,
+            projector_jitter_rms: 0.0,
         }
     }
 }
@@ -549,6 +564,8 @@ impl SensorConfig {
         check("sensor.full_well_e", s.full_well_e, Positive)?;
         check("sensor.read_noise_e", s.read_noise_e, AtLeast(0.0))?;
         check("sensor.poisson_exact_below_e", s.poisson_exact_below_e, AtLeast(0.0))?;
+        // a gain that goes negative at 5σ is no longer a pixel response
+        check("sensor.prnu_rms", s.prnu_rms, Within(0.0, 0.2))?;
 
         let il = &self.illumination;
         check("illumination.projector_mean_e", il.projector_mean_e, AtLeast(0.0))?;
@@ -558,6 +575,8 @@ impl SensorConfig {
             check(&format!("illumination.visible_rgb_e[{i}]"), *v, AtLeast(0.0))?;
         }
         check("illumination.falloff_reference_m", il.falloff_reference_m, Positive)?;
+        check("illumination.projector_corner_relative", il.projector_corner_relative, Within(0.0, 1.0))?;
+        check("illumination.projector_jitter_rms", il.projector_jitter_rms, Within(0.0, 0.2))?;
 
         let ni = &self.nonideal;
         check("nonideal.anamorphic_factor", ni.anamorphic_factor, AtLeast(0.0))?;

@@ -33,11 +33,29 @@ pub struct PlanOptions {
     pub dark_frame: bool,
     /// Time of the first frame (s).
     pub start_time_s: f64,
+    /// Only shift 0 of each sub-range's pattern (a single-shift capture: the pattern then does
+    /// not cancel in any average over the frames).
+    pub single_shift: bool,
+    /// Frames taken per (sub-range, shift) and cycle (≥ 1).
+    pub frames_per_shift: u32,
 }
 
 impl Default for PlanOptions {
     fn default() -> Self {
-        Self { frame_rate_hz: 170.0, dark_frame: true, start_time_s: 0.0 }
+        Self {
+            frame_rate_hz: 170.0,
+            dark_frame: true,
+            start_time_s: 0.0,
+            single_shift: false,
+            frames_per_shift: 1,
+        }
+    }
+}
+
+impl PlanOptions {
+    /// The single-shift calibration capture: shift 0 only, two frames per sub-range.
+    pub fn single_shift() -> Self {
+        Self { single_shift: true, frames_per_shift: 2, ..Self::default() }
     }
 }
 
@@ -46,11 +64,18 @@ pub fn capture_plan(cfg: &SensorConfig, cycles: u32, opts: PlanOptions) -> Resul
     if !(opts.frame_rate_hz.is_finite() && opts.frame_rate_hz > 0.0) {
         return Err(SimError::Request(format!("frame_rate_hz = {}", opts.frame_rate_hz)));
     }
+    if opts.frames_per_shift == 0 {
+        return Err(SimError::Request("frames_per_shift must be ≥ 1".into()));
+    }
     let dt = 1.0 / opts.frame_rate_hz;
     let mut out = Vec::new();
     for cycle in 0..cycles {
         for (s, sr) in cfg.subranges.iter().enumerate() {
-            let shifts = cfg.patterns.get(usize::from(sr.pattern_id)).map_or(1, |p| p.shift_count);
+            let shifts = if opts.single_shift {
+                1
+            } else {
+                cfg.patterns.get(usize::from(sr.pattern_id)).map_or(1, |p| p.shift_count)
+            };
             let mut push = |pattern_id: u16, pattern_shift: u8| {
                 let time_s = opts.start_time_s + out.len() as f64 * dt;
                 out.push(PlannedFrame { cycle, subrange_index: s, pattern_id, pattern_shift, time_s });
@@ -59,7 +84,9 @@ pub fn capture_plan(cfg: &SensorConfig, cycles: u32, opts: PlanOptions) -> Resul
                 push(PATTERN_DARK, 0);
             }
             for k in 0..shifts {
-                push(sr.pattern_id, k);
+                for _ in 0..opts.frames_per_shift {
+                    push(sr.pattern_id, k);
+                }
             }
         }
     }
@@ -141,6 +168,18 @@ mod tests {
         assert_eq!((plan[1].subrange_index, plan[1].pattern_id, plan[1].pattern_shift), (0, 0, 0));
         assert_eq!((plan[17].subrange_index, plan[17].pattern_id, plan[17].pattern_shift), (2, 2, 4));
         assert!((plan[35].time_s - 35.0 / 170.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn single_shift_plan_takes_shift_zero_twice_per_subrange() {
+        let cfg = SensorConfig::paper_default();
+        let plan = capture_plan(&cfg, 1, PlanOptions { dark_frame: false, ..PlanOptions::single_shift() })
+            .expect("plan");
+        let got: Vec<(usize, u16, u8)> =
+            plan.iter().map(|f| (f.subrange_index, f.pattern_id, f.pattern_shift)).collect();
+        assert_eq!(got, vec![(0, 0, 0), (0, 0, 0), (1, 1, 0), (1, 1, 0), (2, 2, 0), (2, 2, 0)]);
+        let zero = PlanOptions { frames_per_shift: 0, ..PlanOptions::default() };
+        assert!(capture_plan(&cfg, 1, zero).is_err());
     }
 
     #[test]

@@ -184,9 +184,9 @@ struct SceneCache {
 struct PixelGeometry {
     /// Field-curvature focus shift δ(r) per pixel (D).
     field_shift_dpt: Vec<f32>,
-    /// Vignetting gain per pixel.
+    /// Vignetting × pixel response (PRNU) per pixel: every channel's signal.
     vignetting: Vec<f32>,
-    /// 1 inside the projected DMD field, 0 outside.
+    /// Projector illumination relative to the centre inside the projected DMD field, 0 outside.
     dmd_mask: Vec<f32>,
     /// x − cx of each column centre (NIR px).
     x_px: Vec<f64>,
@@ -526,7 +526,15 @@ impl Simulator {
 
         let il = self.cfg.illumination;
         let k_exp = (exposure_us / il.nominal_exposure_us) as f32;
-        let proj_scale = if dark { 0.0 } else { k_exp * il.projector_mean_e as f32 };
+        // The projector's power wanders from frame to frame; its own stream, so the sensor noise
+        // of a frame is the same with and without jitter.
+        let jitter = if il.projector_jitter_rms > 0.0 {
+            let z = NoiseStream::new(self.seed ^ 0x6a09_e667_f3bc_c909, sequence).normal();
+            (1.0 + il.projector_jitter_rms * f64::from(z)).max(0.0)
+        } else {
+            1.0
+        };
+        let proj_scale = if dark { 0.0 } else { (f64::from(k_exp) * il.projector_mean_e * jitter) as f32 };
         let amb_scale = k_exp * il.ambient_nir_e as f32;
 
         let n_comp = if dark {
@@ -778,6 +786,10 @@ impl PixelGeometry {
         let mut field_shift_dpt = Vec::with_capacity(w * h);
         let mut vignetting = Vec::with_capacity(w * h);
         let mut dmd_mask = Vec::with_capacity(w * h);
+        let corner = cfg.illumination.projector_corner_relative;
+        let prnu = cam.prnu_rms;
+        // Its own stream (counter past any frame's), seeded by the unit, not by the simulator.
+        let mut prnu_stream = NoiseStream::new(cam.prnu_seed, u64::MAX);
         for &y in &y_px {
             for &x in &x_px {
                 let r2 = (x * x + y * y) / r2_corner;
@@ -786,9 +798,12 @@ impl PixelGeometry {
                 let cos_t = 1.0 / (1.0 + xn * xn + yn * yn).sqrt();
                 let vig =
                     cos_t.powf(ni.vignetting_cos_power) * (1.0 - ni.vignetting_extra_at_corner * r2).max(0.0);
-                vignetting.push(vig as f32);
+                let response =
+                    if prnu > 0.0 { (1.0 + prnu * f64::from(prnu_stream.normal())).max(0.0) } else { 1.0 };
+                vignetting.push((vig * response) as f32);
                 let inside = !ni.dmd_field_mask || (x.abs() <= half_x && y.abs() <= half_y);
-                dmd_mask.push(if inside { 1.0 } else { 0.0 });
+                let projector = 1.0 - (1.0 - corner) * r2.min(1.0);
+                dmd_mask.push(if inside { projector as f32 } else { 0.0 });
             }
         }
         Self { field_shift_dpt, vignetting, dmd_mask, x_px, y_px }

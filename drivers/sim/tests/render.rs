@@ -491,3 +491,105 @@ fn anamorphic_magnification_without_precompensation_lowers_the_e_frequency() {
     let best = (200..800).map(|i| i as f64 * 1e-4).max_by(|a, b| power(*a).total_cmp(&power(*b))).unwrap();
     assert!((best - f_cpp / 1.117).abs() < 0.0006, "E peak {best} vs {}", f_cpp / 1.117);
 }
+
+/// Noise-free NIR of a flat albedo-1 target at 1 m, black level removed (DN).
+fn noise_free_nir(cfg: &SensorConfig, seed: u64, pattern: u16, time_s: f64) -> Vec<f64> {
+    let mut cfg = cfg.clone();
+    cfg.sensor.noise_enabled = false;
+    let mut sim = Simulator::new(cfg, Scene::flat_target(1.0, 1.0), seed).unwrap();
+    nir_minus_black(&sim.render_raw_frame(1, pattern, 0, time_s).unwrap())
+}
+
+/// r² of NIR pixel (u, v) with r = 1 at the sensor corner (principal point at the centre).
+fn field_radius2(u: usize, v: usize) -> f64 {
+    let (x, y) = (u as f64 + 0.5 - 512.0, v as f64 + 0.5 - 272.0);
+    (x * x + y * y) / (512.0f64.powi(2) + 272.0f64.powi(2))
+}
+
+#[test]
+fn projector_fall_off_reaches_its_corner_value() {
+    let mut cfg = clean_config();
+    let uniform = noise_free_nir(&cfg, 0, 1, 0.0);
+    cfg.illumination.projector_corner_relative = 0.5;
+    let falling = noise_free_nir(&cfg, 0, 1, 0.0);
+    // Without ambient the whole signal is projector light: the ratio is the profile 1 − 0.5·r²,
+    // grating and all; checked where the signal is well above the 1-DN quantisation.
+    for &(u, v) in &[(512, 272), (300, 100), (40, 20), (1000, 530), (20, 272)] {
+        let i = v * 1024 + u;
+        if uniform[i] < 200.0 {
+            continue;
+        }
+        let expect = 1.0 - 0.5 * field_radius2(u, v);
+        let got = falling[i] / uniform[i];
+        assert!((got - expect).abs() < 0.01, "({u}, {v}): ratio {got:.4}, expected {expect:.4}");
+    }
+    // the dark frame is ambient only: no projector, no fall-off
+    cfg.illumination.ambient_nir_e = 100.0;
+    let mut c0 = cfg.clone();
+    c0.illumination.projector_corner_relative = 1.0;
+    assert_eq!(noise_free_nir(&cfg, 0, PATTERN_DARK, 0.0), noise_free_nir(&c0, 0, PATTERN_DARK, 0.0));
+}
+
+#[test]
+fn prnu_is_a_fixed_gain_map_of_the_unit() {
+    let mut cfg = clean_config();
+    cfg.illumination.ambient_nir_e = 0.0;
+    let flat = noise_free_nir(&cfg, 0, PATTERN_DARK, 0.0);
+    // a dark frame without ambient is all zeros; use the lit frame and the ratio instead
+    assert!(flat.iter().all(|&v| v.abs() <= 0.5));
+    let clean = noise_free_nir(&cfg, 0, 1, 0.0);
+    cfg.sensor.prnu_rms = 0.02;
+    let a = noise_free_nir(&cfg, 0, 1, 0.0);
+    let b = noise_free_nir(&cfg, 7, 1, 0.0);
+    // the same map whatever the simulator's seed
+    assert_eq!(a, b);
+    let ratios: Vec<f64> =
+        clean.iter().zip(&a).filter(|(c, _)| **c > 1000.0).map(|(c, p)| p / c - 1.0).collect();
+    let n = ratios.len() as f64;
+    let mean = ratios.iter().sum::<f64>() / n;
+    let rms = (ratios.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    // quantisation adds ≤ 0.29 DN / 1000 DN of rms
+    assert!(ratios.len() > 100_000, "{}", ratios.len());
+    assert!(mean.abs() < 0.001, "mean gain error {mean}");
+    assert!((rms - 0.02).abs() < 0.001, "rms gain error {rms}");
+    // and another unit has another map
+    cfg.sensor.prnu_seed = 2;
+    assert_ne!(noise_free_nir(&cfg, 0, 1, 0.0), a);
+}
+
+#[test]
+fn projector_jitter_scales_whole_frames() {
+    let mut cfg = clean_config();
+    cfg.illumination.projector_jitter_rms = 0.01;
+    cfg.sensor.noise_enabled = false;
+    let mut sim = Simulator::new(cfg.clone(), Scene::flat_target(1.0, 1.0), 3).unwrap();
+    let reference = noise_free_nir(
+        &{
+            let mut c = cfg.clone();
+            c.illumination.projector_jitter_rms = 0.0;
+            c
+        },
+        3,
+        1,
+        0.0,
+    );
+    let total_ref: f64 = reference.iter().sum();
+    let mut gains = Vec::new();
+    for k in 0..24 {
+        let f = nir_minus_black(&sim.render_raw_frame(1, 1, 0, 0.01 * k as f64).unwrap());
+        let g = f.iter().sum::<f64>() / total_ref;
+        // one gain for the whole frame: every bright pixel moves by it
+        let i = 272 * 1024 + 512;
+        assert!(
+            (f[i] / reference[i] - g).abs() < 2e-3,
+            "pixel ratio {} vs frame gain {g}",
+            f[i] / reference[i]
+        );
+        gains.push(g - 1.0);
+    }
+    let n = gains.len() as f64;
+    let rms = (gains.iter().map(|g| g * g).sum::<f64>() / n).sqrt();
+    // 24 draws of a 1 % rms: the sample rms lies within ±40 % of it (χ² with 24 dof, > 99.9 %)
+    assert!((0.006..0.014).contains(&rms), "jitter rms {rms}");
+    assert!(gains.iter().any(|g| g.abs() > 1e-4), "no jitter at all");
+}
