@@ -62,19 +62,24 @@ impl SensorGeometry {
     }
 }
 
-/// Sample variance as a function of the mean level: var = offset + slope·mean (DN², DN).
+/// Sample variance as a function of the mean level: var = offset + slope·mean + square·mean²
+/// (DN², DN, 1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NoiseModel {
     /// variance at zero signal (read noise, quantisation, less slope·black level), DN²
     pub var_offset_dn2: f64,
     /// variance per DN of mean (the conversion gain, DN/e⁻), DN
     pub var_per_dn: f64,
+    /// variance per DN² of mean: the pixels' response non-uniformity (rms gain error squared);
+    /// 0 in files written before it was fitted
+    #[serde(default)]
+    pub var_per_dn2: f64,
 }
 
 impl NoiseModel {
     /// Variance of a sample whose expected value is `mean_dn`.
     pub fn variance(&self, mean_dn: f64) -> f64 {
-        (self.var_offset_dn2 + self.var_per_dn * mean_dn).max(0.25)
+        (self.var_offset_dn2 + (self.var_per_dn + self.var_per_dn2 * mean_dn) * mean_dn).max(0.25)
     }
 }
 

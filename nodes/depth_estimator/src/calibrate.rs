@@ -7,9 +7,12 @@
 //! 1. `observe_pattern`: per (sub-range, pattern, shift) keep the frame with the strongest
 //!    x grating and the one with the strongest y grating (near each grating's focus, where its
 //!    transfer function is positive); `measure_patterns` then measures both phase maps.
-//! 2. `observe_curve`: fit every window of every frame with those phase maps; aggregate q and the
-//!    modulation per field zone and distance, and residual variance against level for the noise
-//!    model. `finish` fits monotone curves and refuses when the captures cannot support them.
+//! 2. `observe_curve`: fit every window of every frame with those phase maps and keep the fits
+//!    per window (a few MB per sub-range). `finish` fits the noise model to residual variance
+//!    against level, finds the projected field from the fits under that model (where the
+//!    pattern carries signal and the model explains the window), aggregates q and the modulation
+//!    of the windows in the field per zone and distance, fits monotone curves, and refuses when
+//!    the captures cannot support them.
 
 use crate::calib::{
     Calibration, FORMAT, NoiseModel, PatternCalibration, SensorGeometry, ShiftCalibration,
@@ -21,7 +24,7 @@ use crate::error::DepthError;
 use crate::estimate::{Estimator, EstimatorConfig, FitBasis};
 use crate::mosaic::RawMosaic;
 use crate::phase::{Axis, find_grating, measure_pair};
-use crate::window::Precision;
+use crate::window::{Grid, Precision};
 use coax_msgs::coax_msgs::RawFrame;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -44,8 +47,6 @@ pub struct CalibrationConfig {
     pub max_period_px: f64,
     /// phase-correction tile, pixels
     pub tile_px: usize,
-    /// pixels trimmed from each side of the projected field (its edge is blurred by defocus)
-    pub field_edge_margin_px: usize,
     /// fewest distances a monotone run must span
     pub min_monotone_points: usize,
     /// smallest q span a curve must cover
@@ -60,6 +61,12 @@ pub struct CalibrationConfig {
     pub min_zone_fraction: f64,
     /// cells below this SNR are not used for curves
     pub min_snr: f64,
+    /// projected field: a window is in it when, on some target, the pattern's modulation
+    /// A_x + A_y stands this many noise σ above zero (outside only ambient light falls)
+    pub field_min_snr: f64,
+    /// projected field: and when its residual variance, median over the targets, stays within
+    /// this multiple of the noise model (a window across the field's edge mixes two levels)
+    pub field_max_residual_ratio: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -72,7 +79,6 @@ impl Default for CalibrationConfig {
             min_period_px: 6.0,
             max_period_px: 80.0,
             tile_px: 32,
-            field_edge_margin_px: 16,
             min_monotone_points: 5,
             min_q_span: 0.2,
             monotone_tolerance: 0.02,
@@ -80,6 +86,8 @@ impl Default for CalibrationConfig {
             min_relative_slope: 0.2,
             min_zone_fraction: 0.75,
             min_snr: 10.0,
+            field_min_snr: 20.0,
+            field_max_residual_ratio: 1.5,
         }
     }
 }
@@ -96,12 +104,11 @@ struct PatternCandidates {
     best_y: Option<Best>,
 }
 
-/// Running sum of tile means normalised by the frame mean, per (sub-range, pattern): summed over
-/// all shifts of a phase-shift set, the pattern cancels and the flat field remains.
+/// Running sum of the per-pixel level relative to the frame mean, per (sub-range, pattern):
+/// smoothed over one pattern period it is the flat field (vignetting × projector illumination),
+/// whether or not the shifts of a set cancel the pattern.
 #[derive(Debug, Default)]
 struct FlatAccumulator {
-    sum: Vec<f64>,
-    /// per-pixel level relative to the frame mean (for the extent of the projected field)
     full: Vec<f32>,
     frames: usize,
 }
@@ -114,6 +121,62 @@ struct ZoneSamples {
     var_q: Vec<f64>,
 }
 
+/// One window fit of pass 2, kept until `finish` knows the noise model and so the field.
+#[derive(Debug, Clone, Copy)]
+struct CellObservation {
+    /// target distance, µm (the zone-data key)
+    distance_um: u64,
+    mean: f32,
+    residual_var: f32,
+    /// A_x + A_y, DN
+    sum: f32,
+    /// variance of A_x + A_y under the provisional noise model, DN²
+    var_sum: f32,
+    q: f32,
+    /// (A_x + A_y) / DC
+    contrast: f32,
+    var_q: f32,
+    dc: f32,
+}
+
+/// Every window fit of one (sub-range, pattern), per cell of the calibration grid.
+#[derive(Debug)]
+struct CellStore {
+    grid: Grid,
+    cells: Vec<Vec<CellObservation>>,
+}
+
+/// Where one (sub-range, pattern)'s pattern carries signal the model explains.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldReport {
+    /// sub-range index
+    pub subrange: u8,
+    /// pattern id
+    pub pattern_id: u16,
+    /// calibration windows whose pattern carries signal on some target
+    pub signal_cells: usize,
+    /// of those, windows the model explains (the projected field)
+    pub field_cells: usize,
+    /// calibration windows in all
+    pub cells: usize,
+    /// fraction of the sensor's pixels inside the field's row spans
+    pub area_fraction: f64,
+}
+
+/// How the noise model was fitted.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NoiseFitReport {
+    /// the unconstrained least-squares fit (var = a + b·m + c·m²)
+    pub unconstrained: [f64; 3],
+    /// lowest window level seen, DN
+    pub min_level_dn: f64,
+    /// highest window level seen, DN
+    pub max_level_dn: f64,
+    /// what the unconstrained fit broke (negative variance at the darkest level seen, falling
+    /// with level, …); empty when it was physical as it stood
+    pub violations: Vec<String>,
+}
+
 /// What a calibration saw and fitted, for `coax calibrate --report`.
 #[derive(Debug, Clone, Default)]
 pub struct CalibrationReport {
@@ -121,6 +184,13 @@ pub struct CalibrationReport {
     pub noise_points: Vec<(f64, f64)>,
     /// per (sub-range, pattern, zone)
     pub curves: Vec<CurveReport>,
+    /// the projected field per (sub-range, pattern)
+    pub fields: Vec<FieldReport>,
+    /// the noise fit
+    pub noise_fit: NoiseFitReport,
+    /// what a user should look at: an empty or shrunken field, zones without a monotone curve,
+    /// a noise fit that had to be held to physical values
+    pub warnings: Vec<String>,
 }
 
 /// The samples and fit of one field zone.
@@ -147,8 +217,8 @@ pub struct CalibrationBuilder {
     flats: BTreeMap<(u8, u16), FlatAccumulator>,
     measured: Option<Arc<Calibration>>,
     estimator: Option<Estimator>,
-    /// (subrange, pattern, distance in µm) → per zone samples
-    zone_data: BTreeMap<(u8, u16, u64), Vec<ZoneSamples>>,
+    /// (subrange, pattern) → every window fit of pass 2
+    cell_data: BTreeMap<(u8, u16), CellStore>,
     noise_points: Vec<(f64, f64)>,
     lens_power: BTreeMap<u8, Vec<f64>>,
     distances: Vec<f64>,
@@ -178,7 +248,7 @@ impl CalibrationBuilder {
             flats: BTreeMap::new(),
             measured: None,
             estimator: None,
-            zone_data: BTreeMap::new(),
+            cell_data: BTreeMap::new(),
             noise_points: Vec::new(),
             lens_power: BTreeMap::new(),
             distances: Vec::new(),
@@ -238,24 +308,7 @@ impl CalibrationBuilder {
         // Normalised by the mean level so exposure and reflectance do not pick the frame.
         let sx = profile_energy(&col) / (h as f64 * mean.max(1.0)).powi(2);
         let sy = profile_energy(&row) / (w as f64 * mean.max(1.0)).powi(2);
-        // Flat field: tile means relative to the frame mean, over targets and shifts.
-        let t = self.cfg.tile_px;
-        let (tx, ty) = (w.div_ceil(t), h.div_ceil(t));
         let acc = self.flats.entry((frame.subrange, frame.pattern_id)).or_default();
-        if acc.sum.is_empty() {
-            acc.sum = vec![0.0; tx * ty];
-        }
-        let mut tiles = vec![(0.0f64, 0usize); tx * ty];
-        for (y, r) in plane.chunks_exact(w).enumerate() {
-            for (x, &v) in r.iter().enumerate() {
-                let e = &mut tiles[(y / t) * tx + x / t];
-                e.0 += f64::from(v);
-                e.1 += 1;
-            }
-        }
-        for (a, (s, n)) in acc.sum.iter_mut().zip(&tiles) {
-            *a += s / (*n).max(1) as f64 / mean.max(1e-9);
-        }
         if acc.full.is_empty() {
             acc.full = vec![0.0; w * h];
         }
@@ -274,46 +327,30 @@ impl CalibrationBuilder {
         Ok(())
     }
 
-    fn flat_field(&self, s: u8, p: u16, w: usize, h: usize) -> FlatField {
+    /// The flat field of (sub-range, pattern): the mean relative level over all its frames,
+    /// smoothed over one period of each grating (`period_px`: along x, along y), which removes
+    /// the pattern even from a single-shift capture, then averaged per tile.
+    fn flat_field(&self, s: u8, p: u16, w: usize, h: usize, period_px: (f64, f64)) -> FlatField {
         let t = self.cfg.tile_px;
         let (tx, ty) = (w.div_ceil(t), h.div_ceil(t));
-        match self.flats.get(&(s, p)) {
-            Some(acc) if acc.frames > 0 && acc.sum.len() == tx * ty => {
-                let mut gain: Vec<f64> = acc.sum.iter().map(|v| v / acc.frames as f64).collect();
-                let mean = gain.iter().sum::<f64>() / gain.len() as f64;
-                // Tiles outside the projected field are ambient-only; keep them positive so the
-                // basis stays well-posed there (those windows fail the SNR test anyway).
-                gain.iter_mut().for_each(|g| *g = (*g / mean).max(0.05));
-                FlatField { tile_px: t, tiles_x: tx, tiles_y: ty, gain }
-            }
-            _ => FlatField::uniform(),
-        }
-    }
-
-    /// The projected field per row: pixels whose level, averaged over all targets and shifts,
-    /// reaches half the median level. Outside it only ambient light falls, and windows that
-    /// straddle its edge mix two DC levels no flat field can describe at every albedo.
-    fn illuminated(&self, s: u8, p: u16, w: usize, h: usize) -> Illuminated {
-        let Some(acc) = self.flats.get(&(s, p)).filter(|a| a.full.len() == w * h) else {
-            return Illuminated::full(w, h);
+        let Some(acc) = self.flats.get(&(s, p)).filter(|a| a.frames > 0 && a.full.len() == w * h) else {
+            return FlatField::uniform();
         };
-        let mut sorted = acc.full.clone();
-        sorted.sort_by(f32::total_cmp);
-        // Vignetting leaves the corners above ~0.8 of the median; the blurred edge of the
-        // projected field falls through this level within a blur radius, which the erosion
-        // below then removes.
-        let threshold = 0.7 * sorted[sorted.len() / 2];
-        let lit: Vec<bool> = acc.full.iter().map(|&v| v >= threshold).collect();
-        let m = self.cfg.field_edge_margin_px;
-        let lit = erode(&erode_rows(&lit, w, h, m), w, h, m);
-        let row_spans = lit
-            .chunks_exact(w)
-            .map(|row| match (row.iter().position(|&v| v), row.iter().rposition(|&v| v)) {
-                (Some(a), Some(b)) => (a as u32, b as u32 + 1),
-                _ => (0, 0),
-            })
-            .collect();
-        Illuminated { row_spans }
+        let level = period_smoothed(&acc.full, w, h, period_px);
+        let mut tiles = vec![(0.0f64, 0usize); tx * ty];
+        for (y, row) in level.chunks_exact(w).enumerate() {
+            for (x, &v) in row.iter().enumerate() {
+                let e = &mut tiles[(y / t) * tx + x / t];
+                e.0 += v;
+                e.1 += 1;
+            }
+        }
+        let mut gain: Vec<f64> = tiles.iter().map(|&(sum, n)| sum / n.max(1) as f64).collect();
+        let mean = gain.iter().sum::<f64>() / gain.len() as f64;
+        // Tiles outside the projected field are ambient-only; keep them positive so the basis
+        // stays well-posed there (those windows are outside the field anyway).
+        gain.iter_mut().for_each(|g| *g = (*g / mean.max(1e-12)).max(0.05));
+        FlatField { tile_px: t, tiles_x: tx, tiles_y: ty, gain }
     }
 
     /// Between the passes: measure both gratings of every (sub-range, pattern, shift).
@@ -365,8 +402,9 @@ impl CalibrationBuilder {
                         depth_range_m: (f64::NAN, f64::NAN),
                         window_px: self.cfg.window_px,
                         ordinary_grating: String::new(),
-                        flat_field: self.flat_field(s, p, w, h),
-                        illuminated: self.illuminated(s, p, w, h),
+                        flat_field: self.flat_field(s, p, w, h, (period(ax, bxv), period(ay, byv))),
+                        // measured in `finish`, from how the windows fit (pass 2 fits them all)
+                        illuminated: Illuminated::full(w, h),
                     });
                     let n = sub.patterns.len();
                     &mut sub.patterns[n - 1]
@@ -381,7 +419,7 @@ impl CalibrationBuilder {
             source: self.source.clone(),
             sensor: geometry,
             // Provisional, replaced after pass 2; only used for σ there, not for q.
-            noise: NoiseModel { var_offset_dn2: 1.0, var_per_dn: 1.0 },
+            noise: NoiseModel { var_offset_dn2: 1.0, var_per_dn: 1.0, var_per_dn2: 0.0 },
             target_distances_m: distances,
             subranges: subranges.into_values().collect(),
         };
@@ -404,39 +442,101 @@ impl CalibrationBuilder {
         if frame.pattern_id == RawFrame::PATTERN_DARK || !frame.lens_settled {
             return Ok(());
         }
-        let (Some(est), Some(cal)) = (self.estimator.as_mut(), self.measured.as_ref()) else {
+        let Some(est) = self.estimator.as_mut() else {
             return Err(DepthError::Calibration("observe_curve called before measure_patterns".into()));
         };
-        let (zx, zy) = (self.cfg.zones_x, self.cfg.zones_y);
-        let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
         let (grid, fits) = est.cell_fits(frame, self.cfg.window_px)?;
-        let key = (frame.subrange, frame.pattern_id, (distance_m * 1e6).round() as u64);
-        let zones = self.zone_data.entry(key).or_insert_with(|| vec![ZoneSamples::default(); zx * zy]);
-        for j in 0..grid.rows() {
-            for i in 0..grid.cols() {
-                let Some(f) = fits[j * grid.cols() + i] else {
-                    continue;
-                };
-                if f.saturated > 0.0 {
-                    continue;
-                }
-                // Residual variance against level: on a flat matte target the sinusoid model is
-                // complete, so what is left is sensor noise.
-                if f.mean > 0.0 {
-                    self.noise_points.push((f.mean, f.residual_var));
-                }
-                let (x, y) = grid.centre(i, j);
-                let z = ((y / h as f64 * zy as f64) as usize).min(zy - 1) * zx
-                    + ((x / w as f64 * zx as f64) as usize).min(zx - 1);
-                let sum = f.a_x + f.a_y;
-                if f.dc > 0.0 && sum.abs() > 0.0 {
-                    zones[z].q.push(f.q());
-                    zones[z].contrast.push(sum / f.dc);
-                    zones[z].var_q.push(f.var_q);
-                }
+        let distance_um = (distance_m * 1e6).round() as u64;
+        let store = self
+            .cell_data
+            .entry((frame.subrange, frame.pattern_id))
+            .or_insert_with(|| CellStore { grid, cells: vec![Vec::new(); grid.cells()] });
+        if store.grid != grid {
+            return Err(DepthError::Calibration(format!(
+                "sub-range {} pattern {}: the calibration grid changed between frames",
+                frame.subrange, frame.pattern_id
+            )));
+        }
+        for (cell, f) in fits.iter().enumerate() {
+            let Some(f) = f else { continue };
+            if f.saturated > 0.0 {
+                continue;
             }
+            // Residual variance against level: on a flat matte target the sinusoid model is
+            // complete, so what is left is sensor noise.
+            if f.mean > 0.0 {
+                self.noise_points.push((f.mean, f.residual_var));
+            }
+            let sum = f.a_x + f.a_y;
+            store.cells[cell].push(CellObservation {
+                distance_um,
+                mean: f.mean as f32,
+                residual_var: f.residual_var as f32,
+                sum: sum as f32,
+                var_sum: f.var_sum as f32,
+                q: f.q() as f32,
+                contrast: if f.dc > 0.0 { (sum / f.dc) as f32 } else { f32::NAN },
+                var_q: f.var_q as f32,
+                dc: f.dc as f32,
+            });
         }
         Ok(())
+    }
+
+    /// The projected field of one (sub-range, pattern) from its window fits under the fitted
+    /// `noise` model: per calibration cell, whether it is in the field, and the report.
+    ///
+    /// A window is in the field when (1) on some target its modulation A_x + A_y stands
+    /// `field_min_snr` σ above zero — outside the field only ambient light falls and the fitted
+    /// modulation is noise, whatever the vignetting or projector fall-off inside it — and (2)
+    /// its residual variance, median over the targets, is within `field_max_residual_ratio` of
+    /// the noise model: a window across the field's (defocus-blurred) edge holds two DC levels
+    /// the flat field cannot describe, and its residual is far above the noise. Neither test is
+    /// a fraction of the image's level, so the field survives vignetting, a projector whose
+    /// light falls off toward the corners, and a single-shift capture.
+    fn field(
+        &self,
+        key: (u8, u16),
+        noise: &NoiseModel,
+        provisional: &NoiseModel,
+    ) -> (Vec<bool>, FieldReport) {
+        let mut report = FieldReport {
+            subrange: key.0,
+            pattern_id: key.1,
+            signal_cells: 0,
+            field_cells: 0,
+            cells: 0,
+            area_fraction: 0.0,
+        };
+        let Some(store) = self.cell_data.get(&key) else {
+            return (Vec::new(), report);
+        };
+        report.cells = store.cells.len();
+        let mut in_field = vec![false; store.cells.len()];
+        let mut ratios = Vec::new();
+        for (obs, keep) in store.cells.iter().zip(in_field.iter_mut()) {
+            // The fits ran under the provisional model; σ of A_x + A_y scales with the noise
+            // variance of the window's level.
+            let snr = obs
+                .iter()
+                .map(|o| {
+                    let m = f64::from(o.mean);
+                    let var = f64::from(o.var_sum) * noise.variance(m) / provisional.variance(m);
+                    f64::from(o.sum) / var.max(1e-12).sqrt()
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
+            if !(snr >= self.cfg.field_min_snr) {
+                continue;
+            }
+            report.signal_cells += 1;
+            ratios.clear();
+            ratios.extend(obs.iter().map(|o| f64::from(o.residual_var) / noise.variance(f64::from(o.mean))));
+            if median(&ratios).is_some_and(|r| r <= self.cfg.field_max_residual_ratio) {
+                *keep = true;
+                report.field_cells += 1;
+            }
+        }
+        (in_field, report)
     }
 
     /// Fit the noise model and the curves; refuse when they cannot be supported.
@@ -447,20 +547,54 @@ impl CalibrationBuilder {
     /// [`CalibrationBuilder::finish`], also returning the samples and fits for a report.
     pub fn finish_with_report(self) -> Result<(Calibration, CalibrationReport), DepthError> {
         let mut report = CalibrationReport::default();
-        let Some(cal) = self.measured else {
+        let Some(cal) = self.measured.clone() else {
             return Err(DepthError::Calibration("finish called before measure_patterns".into()));
         };
         let mut cal = Arc::unwrap_or_clone(cal);
-        cal.noise = fit_noise(&self.noise_points)?;
+        let provisional = cal.noise;
+        let (noise, noise_fit) = fit_noise(&self.noise_points)?;
+        cal.noise = noise;
+        for v in &noise_fit.violations {
+            report.warnings.push(format!("noise model held to physical values: {v}"));
+        }
+        report.noise_fit = noise_fit;
         let (zx, zy) = (self.cfg.zones_x, self.cfg.zones_y);
+        let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
         let mut problems = Vec::new();
         for sub in &mut cal.subranges {
             for pat in &mut sub.patterns {
-                let mut per_zone: Vec<Vec<Sample>> = vec![Vec::new(); zx * zy];
-                for (&(s, p, d_um), zones) in &self.zone_data {
-                    if s != sub.subrange || p != pat.pattern_id {
-                        continue;
+                let key = (sub.subrange, pat.pattern_id);
+                let (in_field, field) = self.field(key, &cal.noise, &provisional);
+                let zone_data = match self.cell_data.get(&key) {
+                    Some(store) => {
+                        pat.illuminated = illuminated_from_cells(&store.grid, &in_field, w, h);
+                        zone_samples(store, &in_field, zx, zy, w, h)
                     }
+                    None => BTreeMap::new(),
+                };
+                let area = pat
+                    .illuminated
+                    .row_spans
+                    .iter()
+                    .map(|&(a, b)| u64::from(b.saturating_sub(a)))
+                    .sum::<u64>();
+                let field = FieldReport { area_fraction: area as f64 / (w * h).max(1) as f64, ..field };
+                if field.field_cells == 0 {
+                    report.warnings.push(format!(
+                        "sub-range {} pattern {}: the projected field is empty ({} of {} calibration windows carry the pattern, none of them fits the model within {}× the noise) — every cell of this sub-range will be rejected as outside the field",
+                        sub.subrange, pat.pattern_id, field.signal_cells, field.cells, self.cfg.field_max_residual_ratio
+                    ));
+                } else if field.area_fraction < 0.5
+                    || (field.field_cells as f64) < 0.8 * field.signal_cells as f64
+                {
+                    report.warnings.push(format!(
+                        "sub-range {} pattern {}: the projected field is shrunken: {:.0} % of the sensor; {} of the {} windows that carry the pattern fit the model within {}× the noise",
+                        sub.subrange, pat.pattern_id, 100.0 * field.area_fraction, field.field_cells, field.signal_cells, self.cfg.field_max_residual_ratio
+                    ));
+                }
+                report.fields.push(field);
+                let mut per_zone: Vec<Vec<Sample>> = vec![Vec::new(); zx * zy];
+                for (&d_um, zones) in &zone_data {
                     let v = 1.0 / (d_um as f64 * 1e-6);
                     for (z, zs) in zones.iter().enumerate() {
                         if let (Some(q), Some(c)) = (median(&zs.q), median(&zs.contrast)) {
@@ -484,11 +618,9 @@ impl CalibrationBuilder {
                 let mut dir_sum = 0.0;
                 for (z, samples) in per_zone.iter().enumerate() {
                     // Per distance: the zone's q and the median one-window σ_q (for the report).
-                    let mut seen: Vec<(f64, f64, f64)> = self
-                        .zone_data
+                    let mut seen: Vec<(f64, f64, f64)> = zone_data
                         .iter()
-                        .filter(|((s, p, _), _)| *s == sub.subrange && *p == pat.pattern_id)
-                        .filter_map(|((_, _, d_um), zs)| {
+                        .filter_map(|(d_um, zs)| {
                             let q = median(&zs[z].q)?;
                             let sq = median(&zs[z].var_q).unwrap_or(f64::NAN).max(0.0).sqrt();
                             Some((1.0 / (*d_um as f64 * 1e-6), q, sq))
@@ -524,15 +656,48 @@ impl CalibrationBuilder {
                         curve: pat.curves[z].clone(),
                     });
                 }
-                let needed = (self.cfg.min_zone_fraction * (zx * zy) as f64).ceil() as usize;
+                // Zones the projected field does not reach have no samples: they are not
+                // counted against the curves (cells there are rejected as outside the field).
+                let lit_zones: Vec<usize> =
+                    (0..zx * zy).filter(|&z| zone_has_samples(&zone_data, z)).collect();
+                if lit_zones.is_empty() {
+                    problems.push(if field.signal_cells == 0 {
+                        format!(
+                            "sub-range {} pattern {}: the projected field is empty: in none of the {} calibration windows does the pattern stand {} σ above the noise on any target (projector off, or targets outside the sub-range?)",
+                            sub.subrange, pat.pattern_id, field.cells, self.cfg.field_min_snr
+                        )
+                    } else {
+                        format!(
+                            "sub-range {} pattern {}: the projected field is empty: the pattern model (two gratings at the measured frequencies and phases) explains none of the {} windows that carry the pattern (residual variance above {}× the noise model in all of them) — the pattern is not two gratings the NIR grid resolves (it aliases, or is not sinusoidal), or the targets are not flat",
+                            sub.subrange, pat.pattern_id, field.signal_cells, self.cfg.field_max_residual_ratio
+                        )
+                    });
+                    continue;
+                }
+                let failed: Vec<String> = lit_zones
+                    .iter()
+                    .filter(|&&z| pat.curves[z].is_none())
+                    .map(|&z| format!("({},{})", z % zx, z / zx))
+                    .collect();
+                if !failed.is_empty() {
+                    report.warnings.push(format!(
+                        "sub-range {} pattern {}: {} of {} zones in the field have no monotone curve (zones {}); cells there take the neighbouring zones' curves",
+                        sub.subrange,
+                        pat.pattern_id,
+                        failed.len(),
+                        lit_zones.len(),
+                        failed.join(" ")
+                    ));
+                }
+                let needed = (self.cfg.min_zone_fraction * lit_zones.len() as f64).ceil() as usize;
                 if ok < needed {
                     problems.push(format!(
-                        "sub-range {} pattern {}: q is monotone over ≥ {} distances with a span ≥ {} in only {ok} of {} field zones (need {needed}; longest monotone run {longest} of {} distances) — the pattern frequency does not suit this sub-range's astigmatic interval (π·D·ΔA·f must stay below ≈3.8), or the captures are too sparse",
+                        "sub-range {} pattern {}: q is monotone over ≥ {} distances with a span ≥ {} in only {ok} of the {} field zones the projected field reaches (need {needed}; longest monotone run {longest} of {} distances) — the pattern frequency does not suit this sub-range's astigmatic interval (π·D·ΔA·f must stay below ≈3.8), or the captures are too sparse",
                         sub.subrange,
                         pat.pattern_id,
                         self.cfg.min_monotone_points,
                         self.cfg.min_q_span,
-                        zx * zy,
+                        lit_zones.len(),
                         cal.target_distances_m.len()
                     ));
                     continue;
@@ -551,25 +716,111 @@ impl CalibrationBuilder {
     }
 }
 
-/// Keep a pixel only if every pixel within ±m along its row is kept.
-fn erode_rows(mask: &[bool], w: usize, _h: usize, m: usize) -> Vec<bool> {
-    let mut out = vec![false; mask.len()];
-    for (row_in, row_out) in mask.chunks_exact(w).zip(out.chunks_exact_mut(w)) {
-        for (x, out) in row_out.iter_mut().enumerate() {
-            let (a, b) = (x.saturating_sub(m), (x + m + 1).min(w));
-            *out = x >= m && x + m < w && row_in[a..b].iter().all(|&v| v);
+/// Per target distance (µm) and field zone, the q, contrast and σ_q² of the calibration
+/// windows in the projected field (a zone's sample is the cell at its centre's position).
+fn zone_samples(
+    store: &CellStore,
+    in_field: &[bool],
+    zx: usize,
+    zy: usize,
+    w: usize,
+    h: usize,
+) -> BTreeMap<u64, Vec<ZoneSamples>> {
+    let grid = &store.grid;
+    let mut out: BTreeMap<u64, Vec<ZoneSamples>> = BTreeMap::new();
+    for (cell, obs) in store.cells.iter().enumerate() {
+        if !in_field.get(cell).copied().unwrap_or(false) {
+            continue;
+        }
+        let (x, y) = grid.centre(cell % grid.cols(), cell / grid.cols());
+        let z = ((y / h as f64 * zy as f64) as usize).min(zy - 1) * zx
+            + ((x / w as f64 * zx as f64) as usize).min(zx - 1);
+        for o in obs {
+            if !(o.dc > 0.0 && o.sum.abs() > 0.0) {
+                continue;
+            }
+            let zones = out.entry(o.distance_um).or_insert_with(|| vec![ZoneSamples::default(); zx * zy]);
+            zones[z].q.push(f64::from(o.q));
+            zones[z].contrast.push(f64::from(o.contrast));
+            zones[z].var_q.push(f64::from(o.var_q));
         }
     }
     out
 }
 
-/// Keep a pixel only if every pixel within ±m along its column is kept.
-fn erode(mask: &[bool], w: usize, h: usize, m: usize) -> Vec<bool> {
-    let mut out = vec![false; mask.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let (a, b) = (y.saturating_sub(m), (y + m + 1).min(h));
-            out[y * w + x] = (a..b).all(|yy| mask[yy * w + x]);
+fn zone_has_samples(zone_data: &BTreeMap<u64, Vec<ZoneSamples>>, z: usize) -> bool {
+    zone_data.values().any(|zones| zones.get(z).is_some_and(|s| !s.q.is_empty()))
+}
+
+/// The field's extent per row: the union of the windows of the cells in the field, as the span
+/// from its first to its last column (a window inside the span of every row it covers is then
+/// inside windows that fitted the model).
+fn illuminated_from_cells(grid: &Grid, in_field: &[bool], w: usize, h: usize) -> Illuminated {
+    let mut spans: Vec<(u32, u32)> = vec![(u32::MAX, 0); h];
+    for j in 0..grid.rows() {
+        for i in 0..grid.cols() {
+            if !in_field.get(j * grid.cols() + i).copied().unwrap_or(false) {
+                continue;
+            }
+            let (x0, y0) = (grid.x0(i), grid.y0(j));
+            let (x1, y1) = ((x0 + grid.window).min(w), (y0 + grid.window).min(h));
+            for span in &mut spans[y0..y1] {
+                span.0 = span.0.min(x0 as u32);
+                span.1 = span.1.max(x1 as u32);
+            }
+        }
+    }
+    Illuminated { row_spans: spans.into_iter().map(|(a, b)| if a < b { (a, b) } else { (0, 0) }).collect() }
+}
+
+/// Period of a grating of frequency (α, β) cycles/pixel, pixels (the widest the search allows
+/// when no grating was found).
+fn period(alpha_cpp: f64, beta_cpp: f64) -> f64 {
+    let f = alpha_cpp.hypot(beta_cpp);
+    if f > 0.0 && f.is_finite() { 1.0 / f } else { 1.0 }
+}
+
+/// `plane` averaged over a box of one period along x and one along y (`period_px`), each
+/// fractional (the ends weighted by the part of a pixel they cover) so that a grating of that
+/// period averages out whatever its phase; the box shrinks at the image border.
+fn period_smoothed(plane: &[f32], w: usize, h: usize, period_px: (f64, f64)) -> Vec<f64> {
+    fn box_line(line: &[f64], out: &mut [f64], half: f64, prefix: &mut Vec<f64>) {
+        let n = line.len();
+        prefix.clear();
+        prefix.push(0.0);
+        for &v in line {
+            let last = prefix[prefix.len() - 1];
+            prefix.push(last + v);
+        }
+        // ∫ of the piecewise-constant line from 0 to t (sample j covers [j, j + 1))
+        let integral = |t: f64| {
+            let t = t.clamp(0.0, n as f64);
+            let k = (t.floor() as usize).min(n);
+            prefix[k] + if k < n { (t - k as f64) * line[k] } else { 0.0 }
+        };
+        for (i, o) in out.iter_mut().enumerate() {
+            let c = i as f64 + 0.5;
+            let (a, b) = ((c - half).max(0.0), (c + half).min(n as f64));
+            *o = (integral(b) - integral(a)) / (b - a).max(1e-12);
+        }
+    }
+    let (hx, hy) = (0.5 * period_px.0.clamp(1.0, w as f64), 0.5 * period_px.1.clamp(1.0, h as f64));
+    let mut rows: Vec<f64> = vec![0.0; w * h];
+    let mut prefix = Vec::with_capacity(w.max(h) + 1);
+    let mut line = vec![0.0; w.max(h)];
+    for (src, dst) in plane.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+        line[..w].iter_mut().zip(src).for_each(|(l, &v)| *l = f64::from(v));
+        box_line(&line[..w], dst, hx, &mut prefix);
+    }
+    let mut out = vec![0.0; w * h];
+    let mut col_out = vec![0.0; h];
+    for x in 0..w {
+        for y in 0..h {
+            line[y] = rows[y * w + x];
+        }
+        box_line(&line[..h], &mut col_out, hy, &mut prefix);
+        for y in 0..h {
+            out[y * w + x] = col_out[y];
         }
     }
     out
@@ -585,11 +836,20 @@ fn median(v: &[f64]) -> Option<f64> {
     Some(if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) })
 }
 
-/// var = offset + slope·mean by weighted least squares over level bins. Windows that straddle the
-/// edge of the projected field or of the target hold structure the model does not explain; they
-/// are removed by fitting first to each bin's lower quartile, then refitting to bin medians of the
-/// windows within 2× of that first model (pure-noise residual variances scatter by only a few %).
-fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
+/// var = a + b·mean + c·mean² over level bins: read noise and quantisation (a, less b × the
+/// black level, which the calibration does not know), shot noise (b, the conversion gain) and
+/// the pixels' fixed response non-uniformity (c: a gain error of rms p adds (p·signal)²; on a
+/// flat target a window's residual holds it like noise, and a window's depth error does too).
+/// Windows that straddle the edge of the projected field or of the target hold structure the
+/// model does not explain; they are removed by fitting first to each bin's lower quartile, then
+/// refitting to bin medians of the windows within 2× of that first model (pure-noise residual
+/// variances scatter by only a few %).
+///
+/// The fit is held to physical values (finding 3 of issue 13): b ≥ 0 and c ≥ 0 (variance
+/// cannot fall as the signal grows), and at the darkest level seen the variance is at least the
+/// quantisation noise of 1/12 DN² (a variance below it there would mean a negative read noise).
+/// The unconstrained fit and what it broke are reported.
+fn fit_noise(points: &[(f64, f64)]) -> Result<(NoiseModel, NoiseFitReport), DepthError> {
     if points.len() < 16 {
         return Err(DepthError::Calibration(format!(
             "only {} usable windows for the noise model; captures look empty or saturated",
@@ -600,9 +860,12 @@ fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseModel, DepthError> {
         DepthError::Calibration("noise model: the captures span no range of signal levels".into())
     })?;
     let kept: Vec<(f64, f64)> =
-        points.iter().copied().filter(|&(m, v)| v <= 2.0 * first.variance(m)).collect();
+        points.iter().copied().filter(|&(m, v)| v <= 2.0 * first.0.variance(m)).collect();
     Ok(fit_binned(&kept, 0.5).unwrap_or(first))
 }
+
+/// Variance at least this at the darkest level seen: the quantisation noise of one DN step.
+const MIN_VARIANCE_DN2: f64 = 1.0 / 12.0;
 
 /// (α, β) of the x grating and of the y grating, cycles/pixel.
 type GratingFrequencies = ((f64, f64), (f64, f64));
@@ -636,7 +899,9 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-fn fit_binned(points: &[(f64, f64)], q: f64) -> Option<NoiseModel> {
+/// The constrained noise fit to the bins' `q`-quantile of the residual variance, weighted by
+/// the windows per bin.
+fn fit_binned(points: &[(f64, f64)], q: f64) -> Option<(NoiseModel, NoiseFitReport)> {
     let lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
     let hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
     let bins = 24usize;
@@ -655,14 +920,232 @@ fn fit_binned(points: &[(f64, f64)], q: f64) -> Option<NoiseModel> {
     if xs.is_empty() {
         return None;
     }
-    if xs.len() < 2 {
-        return Some(NoiseModel { var_offset_dn2: ys[0], var_per_dn: 0.0 });
+    let x_min = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    let x_max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (model, report) = constrained_quadratic(&xs, &ys, &ws);
+    Some((model, NoiseFitReport { min_level_dn: x_min, max_level_dn: x_max, ..report }))
+}
+
+/// Weighted least squares of y = v0 + b·(x − x0) + c·(x − x0)² (x0 the smallest x) with
+/// v0 ≥ 1/12, b ≥ 0, c ≥ 0: every combination of the bounds held active, the feasible fit with
+/// the least weighted squared error (three unknowns: eight small solves). Centred on x0, the
+/// constraints are boxes and the model's slope is b + 2c·(x − x0) ≥ 0 over the data.
+fn constrained_quadratic(xs: &[f64], ys: &[f64], ws: &[f64]) -> (NoiseModel, NoiseFitReport) {
+    let x0 = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    // scale x so that the normal equations stay well conditioned
+    let scale = xs.iter().map(|x| (x - x0).abs()).fold(0.0, f64::max).max(1.0);
+    let t: Vec<f64> = xs.iter().map(|x| (x - x0) / scale).collect();
+    let lower = [MIN_VARIANCE_DN2, 0.0, 0.0];
+    let sse = |p: &[f64; 3]| -> f64 {
+        t.iter().zip(ys).zip(ws).map(|((t, y), w)| w * (y - (p[0] + p[1] * t + p[2] * t * t)).powi(2)).sum()
+    };
+    let mut best: Option<([f64; 3], f64)> = None;
+    let mut unconstrained = None;
+    for active in 0u8..8 {
+        // parameters held at their bound where `active` has their bit; the rest fitted
+        let free: Vec<usize> = (0..3).filter(|k| active & (1 << k) == 0).collect();
+        if free.len() > t.len() {
+            continue;
+        }
+        let mut p = [0.0; 3];
+        for k in 0..3 {
+            if active & (1 << k) != 0 {
+                p[k] = lower[k];
+            }
+        }
+        let basis = |k: usize, t: f64| t.powi(k as i32);
+        let n = free.len();
+        let mut a = [[0.0f64; 3]; 3];
+        let mut rhs = [0.0f64; 3];
+        for ((&ti, &yi), &wi) in t.iter().zip(ys).zip(ws) {
+            let fixed: f64 = (0..3).filter(|k| active & (1 << k) != 0).map(|k| p[k] * basis(k, ti)).sum();
+            for (r, &kr) in free.iter().enumerate() {
+                rhs[r] += wi * basis(kr, ti) * (yi - fixed);
+                for (c, &kc) in free.iter().enumerate() {
+                    a[r][c] += wi * basis(kr, ti) * basis(kc, ti);
+                }
+            }
+        }
+        let Some(sol) = solve_small(a, rhs, n) else { continue };
+        for (r, &k) in free.iter().enumerate() {
+            p[k] = sol[r];
+        }
+        if active == 0 {
+            unconstrained = Some(p);
+        }
+        if p.iter().zip(&lower).all(|(v, lo)| *v >= *lo - 1e-12) {
+            let e = sse(&p);
+            if best.is_none_or(|(_, b)| e < b) {
+                best = Some((p, e));
+            }
+        }
     }
-    let sw: f64 = ws.iter().sum();
-    let mx = xs.iter().zip(&ws).map(|(x, w)| x * w).sum::<f64>() / sw;
-    let my = ys.iter().zip(&ws).map(|(y, w)| y * w).sum::<f64>() / sw;
-    let sxx: f64 = xs.iter().zip(&ws).map(|(x, w)| w * (x - mx).powi(2)).sum();
-    let sxy: f64 = xs.iter().zip(&ys).zip(&ws).map(|((x, y), w)| w * (x - mx) * (y - my)).sum();
-    let slope = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
-    Some(NoiseModel { var_offset_dn2: my - slope * mx, var_per_dn: slope })
+    // (all bounds active is always feasible, so `best` is set)
+    let p = best.map_or(lower, |(p, _)| p);
+    // back to var = a + b·m + c·m²
+    let (v0, b, c) = (p[0], p[1] / scale, p[2] / (scale * scale));
+    let model = NoiseModel {
+        var_offset_dn2: v0 - b * x0 + c * x0 * x0,
+        var_per_dn: b - 2.0 * c * x0,
+        var_per_dn2: c,
+    };
+    let mut violations = Vec::new();
+    let raw = unconstrained.map(|u| {
+        let (v0, b, c) = (u[0], u[1] / scale, u[2] / (scale * scale));
+        if v0 < MIN_VARIANCE_DN2 {
+            violations.push(format!(
+                "the least-squares fit gives a variance of {v0:.2} DN² at the darkest level seen ({x0:.0} DN), below the quantisation noise (negative read variance)"
+            ));
+        }
+        if b < 0.0 {
+            violations.push(format!("the least-squares fit's variance falls with the level at {x0:.0} DN ({b:.4} DN²/DN)"));
+        }
+        if c < 0.0 {
+            violations.push(format!("the least-squares fit has a negative square term ({c:.3e} DN²/DN²)"));
+        }
+        [v0 - b * x0 + c * x0 * x0, b - 2.0 * c * x0, c]
+    });
+    (
+        model,
+        NoiseFitReport {
+            unconstrained: raw.unwrap_or([f64::NAN; 3]),
+            violations,
+            ..NoiseFitReport::default()
+        },
+    )
+}
+
+/// Solve the leading `n × n` block of `a·x = b` by Gaussian elimination with partial pivoting;
+/// `None` when singular.
+fn solve_small(mut a: [[f64; 3]; 3], mut b: [f64; 3], n: usize) -> Option<[f64; 3]> {
+    if n == 0 {
+        return Some([0.0; 3]);
+    }
+    for col in 0..n {
+        let pivot = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if !(a[pivot][col].abs() > 1e-12) {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for r in col + 1..n {
+            let f = a[r][col] / a[col][col];
+            for c in col..n {
+                a[r][c] -= f * a[col][c];
+            }
+            b[r] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 3];
+    for r in (0..n).rev() {
+        let s: f64 = (r + 1..n).map(|c| a[r][c] * x[c]).sum();
+        x[r] = (b[r] - s) / a[r][r];
+    }
+    Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn levels() -> Vec<f64> {
+        (0..24).map(|k| 100.0 + 80.0 * f64::from(k)).collect()
+    }
+
+    #[test]
+    fn noise_fit_recovers_read_shot_and_prnu_terms() {
+        // read 4 DN rms, black 64 DN, gain 0.4 DN/e⁻, PRNU 2 % of the signal above black
+        let truth = |m: f64| 16.0 + 0.4 * (m - 64.0) + (0.02 * (m - 64.0)).powi(2);
+        let xs = levels();
+        let ys: Vec<f64> = xs.iter().map(|&m| truth(m)).collect();
+        let (model, report) = constrained_quadratic(&xs, &ys, &vec![1.0; xs.len()]);
+        assert!(report.violations.is_empty(), "{:?}", report.violations);
+        for &m in &xs {
+            assert!(
+                (model.variance(m) - truth(m)).abs() < 1e-6 * truth(m),
+                "{m}: {} vs {}",
+                model.variance(m),
+                truth(m)
+            );
+        }
+        assert!((model.var_per_dn2 - 4e-4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn unphysical_noise_fit_is_held_and_reported() {
+        // residuals that fall below zero toward the darkest level (finding 3: −30.5 DN²)
+        let xs = levels();
+        let ys: Vec<f64> = xs.iter().map(|&m| -60.0 + 0.4 * m).collect();
+        let (model, report) = constrained_quadratic(&xs, &ys, &vec![1.0; xs.len()]);
+        assert!(
+            report.violations.iter().any(|v| v.contains("negative read variance")),
+            "{:?}",
+            report.violations
+        );
+        assert!((report.unconstrained[0] + 60.0).abs() < 1e-6, "{:?}", report.unconstrained);
+        let darkest = xs[0];
+        assert!(model.variance(darkest) >= MIN_VARIANCE_DN2 - 1e-12);
+        assert!(model.var_per_dn >= 0.0 && model.var_per_dn2 >= 0.0, "{model:?}");
+        // the held fit still follows the data where the data is physical
+        let m = xs[xs.len() - 1];
+        assert!((model.variance(m) - (-60.0 + 0.4 * m)).abs() < 0.1 * (-60.0 + 0.4 * m), "{model:?}");
+        // a variance falling with the level is refused too
+        let falling: Vec<f64> = xs.iter().map(|&m| 500.0 - 0.1 * m).collect();
+        let (model, report) = constrained_quadratic(&xs, &falling, &vec![1.0; xs.len()]);
+        assert!(!report.violations.is_empty());
+        assert!(model.variance(xs[xs.len() - 1]) >= model.variance(xs[0]) - 1e-9, "{model:?}");
+    }
+
+    #[test]
+    fn period_smoothing_removes_a_grating_of_any_phase() {
+        let (w, h) = (200, 60);
+        let (px, py) = (23.7, 19.3);
+        for phase in [0.0, 1.0, 2.5] {
+            let plane: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+                    let v = 1000.0
+                        + 400.0 * (std::f64::consts::TAU * x / px + phase).cos()
+                        + 300.0 * (std::f64::consts::TAU * y / py - phase).cos();
+                    v as f32
+                })
+                .collect();
+            let s = period_smoothed(&plane, w, h, (px, py));
+            // away from the borders, where the box is whole, the gratings average to < 1 %
+            for y in 12..h - 12 {
+                for x in 14..w - 14 {
+                    let v = s[y * w + x];
+                    assert!((v - 1000.0).abs() < 10.0, "({x}, {y}) phase {phase}: {v}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn field_spans_are_the_union_of_the_windows_in_the_field() {
+        let (w, h) = (64, 48);
+        let grid = Grid::new(w, h, 16, 8);
+        let mut in_field = vec![false; grid.cells()];
+        // two cells in one grid row, one in the next
+        let (c, r) = (grid.cols(), 2);
+        in_field[r * c + 2] = true;
+        in_field[r * c + 4] = true;
+        in_field[(r + 1) * c + 3] = true;
+        let ill = illuminated_from_cells(&grid, &in_field, w, h);
+        let (x_a, x_b, x_m) = (grid.x0(2), grid.x0(4), grid.x0(3));
+        let (y0, y1) = (grid.y0(r), grid.y0(r + 1));
+        for (y, &(a, b)) in ill.row_spans.iter().enumerate() {
+            let in_r = y >= y0 && y < y0 + 16;
+            let in_r1 = y >= y1 && y < y1 + 16;
+            let expect = match (in_r, in_r1) {
+                (false, false) => (0, 0),
+                (true, false) => (x_a, x_b + 16),
+                (false, true) => (x_m, x_m + 16),
+                (true, true) => (x_a.min(x_m), (x_b + 16).max(x_m + 16)),
+            };
+            assert_eq!((a as usize, b as usize), expect, "row {y}");
+        }
+        assert!(ill.contains_window(x_a, y0, 16));
+        assert!(!ill.contains_window(x_a, y0.saturating_sub(1), 16));
+    }
 }

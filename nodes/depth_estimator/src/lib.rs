@@ -90,7 +90,9 @@ mod rowfit;
 pub mod window;
 
 pub use calib::Calibration;
-pub use calibrate::{CalibrationBuilder, CalibrationConfig, CalibrationReport, CurveReport};
+pub use calibrate::{
+    CalibrationBuilder, CalibrationConfig, CalibrationReport, CurveReport, FieldReport, NoiseFitReport,
+};
 pub use error::DepthError;
 pub use estimate::{Estimator, EstimatorConfig, FitBasis, RejectCounts};
 pub use node::{DepthEstimatorNode, EstimatorStats, EstimatorStep, Mode, SubrangeEstimate};

@@ -663,7 +663,7 @@ mod tests {
             let half = (0.02, 0.03);
             let centre = WindowCentre { x: &centre_x, y: centre_y, half_x: half.0, half_y: half.1 };
             let m = unknowns + 3;
-            let noise = NoiseModel { var_offset_dn2: 4.0, var_per_dn: 0.8 };
+            let noise = NoiseModel { var_offset_dn2: 4.0, var_per_dn: 0.8, var_per_dn2: 0.0 };
             let k = WindowConsts::new(256);
             let mut ginv5 = vec![0.0; inverse_row_len(cols, 15)];
             let mut ginv5_centred = vec![0.0; inverse_row_len(cols, 15)];

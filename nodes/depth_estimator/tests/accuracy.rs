@@ -159,7 +159,9 @@ fn paper_20cpd_pattern_is_refused() {
     let text = err.to_string();
     eprintln!("{text}");
     assert!(matches!(err, DepthError::Calibration(_)), "{text}");
-    assert!(text.contains("monotone"), "{text}");
+    // refused because q is not monotone, or (issue 13) because the aliased pattern is not two
+    // gratings the model can fit, so no window of it counts as inside the projected field
+    assert!(text.contains("monotone") || text.contains("explains none"), "{text}");
     // Frames of that pattern under the default calibration: no depth, a clear error.
     let default = support::sensor();
     let mut sim = Simulator::new(default.clone(), Scene::flat_target(1.0, 0.8), 3).unwrap();
