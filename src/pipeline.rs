@@ -5,7 +5,7 @@
 //! node's outputs to the next one.
 
 use coax_camera_grabber::ColorPicker;
-use coax_depth_estimator::{DepthEstimatorNode, EstimatorStep};
+use coax_depth_estimator::{DepthEstimatorNode, EstimatorStep, RejectCounts, SubrangeEstimate};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::mosaic::ColorScale;
 use coax_subrange_merger::{MergedCycle, MergerInput, SubrangeMergerNode, Wants};
@@ -22,6 +22,58 @@ pub struct CycleOutput {
     pub estimate_time: Duration,
     /// raw frames estimated (dark frames excluded)
     pub frames_estimated: usize,
+    /// what the estimator made of each sub-range visit of this cycle, in arrival order
+    pub estimates: Vec<EstimateSummary>,
+}
+
+/// One sub-range estimate of a cycle: how much of it is depth, and why the rest is not.
+#[derive(Debug, Clone)]
+pub struct EstimateSummary {
+    /// sub-range index
+    pub subrange: u8,
+    /// frames behind it (1 single-shot, K multi-shot)
+    pub shots: u8,
+    /// valid pixels / pixels
+    pub valid_fraction: f64,
+    /// pixels with pattern signal / pixels
+    pub signal_fraction: f64,
+    /// cells in the estimate (output grid)
+    pub cells: u64,
+    /// rejected cells by reason
+    pub rejects: RejectCounts,
+}
+
+impl EstimateSummary {
+    fn of(e: &SubrangeEstimate) -> Self {
+        let d = &e.depth;
+        let px = (f64::from(d.image_width) * f64::from(d.image_height)).max(1.0);
+        let cell = u64::from(d.cell_px.max(1));
+        Self {
+            subrange: d.subrange,
+            shots: d.shot_count,
+            valid_fraction: f64::from(d.valid_pixels) / px,
+            signal_fraction: f64::from(d.signal_pixels) / px,
+            cells: u64::from(d.image_width).div_ceil(cell) * u64::from(d.image_height).div_ceil(cell),
+            rejects: e.rejects,
+        }
+    }
+}
+
+impl std::fmt::Display for EstimateSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "sub-range {}: {:.1} % valid, {:.1} % with pattern signal ({} shot{}); rejected {} of {} cells: {}",
+            self.subrange,
+            100.0 * self.valid_fraction,
+            100.0 * self.signal_fraction,
+            self.shots,
+            if self.shots == 1 { "" } else { "s" },
+            self.rejects.total(),
+            self.cells,
+            self.rejects.describe()
+        )
+    }
 }
 
 impl CycleOutput {
@@ -60,7 +112,14 @@ impl Pipeline {
             skipped: Vec::new(),
             estimate_time: Duration::ZERO,
             frames_estimated: 0,
+            estimates: Vec::new(),
         }
+    }
+
+    /// Frames that failed since the last cycle, with the reason (what a run that never completed
+    /// a cycle has to say).
+    pub fn take_skipped(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.skipped)
     }
 
     /// Feed one raw frame (its RGB under `scale` when the grabber rule picks it); returns the
@@ -96,6 +155,7 @@ impl Pipeline {
         self.frames_estimated += step.frames_estimated;
         self.skipped.extend(step.errors.iter().map(ToString::to_string));
         for e in step.estimates {
+            self.estimates.push(EstimateSummary::of(&e));
             self.merge(MergerInput::Depth(e.depth), out);
         }
     }
@@ -114,6 +174,7 @@ impl Pipeline {
             skipped: std::mem::take(&mut self.skipped),
             estimate_time: std::mem::take(&mut self.estimate_time),
             frames_estimated: std::mem::take(&mut self.frames_estimated),
+            estimates: std::mem::take(&mut self.estimates),
         }
     }
 }

@@ -55,6 +55,8 @@ fn calibrate_then_depth_through_bags() {
     c.args(["calibrate", "--input"]).arg(&cal_bag).arg("--output").arg(&cal).arg("--report").arg(&report);
     let text = run_ok(c);
     assert!(text.contains("sub-range 0") && text.contains("sub-range 2"), "{text}");
+    // issue 13: the report names each sub-range's projected field and the noise fit
+    assert!(text.contains("projected field") && text.contains("noise model over"), "{text}");
     for f in ["noise.png", "sub0_pattern0_q.png", "sub1_pattern1_residual.png", "sub2_pattern2_sigma.png"] {
         assert!(report.join(f).exists(), "report misses {f}");
     }
@@ -372,4 +374,47 @@ fn issue14_calibrate_outputs_are_safe() {
     run_ok(c);
     assert!(std::fs::read_to_string(&out).unwrap().contains("\"format\": \"coax-calibration\""));
     assert_eq!(names(d), ["cal.json", "cal.mcap", "report"]);
+}
+
+/// Issue 13, finding 2: `coax depth` says per sub-range and cycle how much is depth and why the
+/// rest is not, and a bag whose pattern the calibration does not hold names the pattern and
+/// what the calibration holds instead of ending with only "no cycle produced depth".
+#[test]
+fn issue13_depth_reports_rejections_and_names_an_uncalibrated_pattern() {
+    let f = inputs();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = run_ok(depth_cmd(&f.scene, &f.cal, &d.join("depth.mcap")));
+    for sub in 0..3 {
+        let line = text
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("sub-range {sub}:")))
+            .unwrap_or_else(|| panic!("no line for sub-range {sub}:\n{text}"));
+        assert!(line.contains("% valid") && line.contains("rejected") && line.contains("cells"), "{line}");
+    }
+
+    // The same crop sensor projecting the checkerboard (pattern 5) in every sub-range.
+    let sensor = d.join("checker_sensor.toml");
+    let mut toml =
+        String::from("[sensor]\nraw_width_px = 1024\nraw_height_px = 544\ncx_px = 256.0\ncy_px = 136.0\n");
+    for (name, tl) in [("near", 0.5), ("middle", 0.0), ("far", -0.35)] {
+        toml += &format!(
+            "[[subranges]]\nname = \"{name}\"\ntl_power_dpt = {tl}\npattern_id = 5\nexposure_us = 2000.0\n"
+        );
+    }
+    std::fs::write(&sensor, toml).unwrap();
+    let scene = d.join("checker.mcap");
+    let mut c = coax();
+    c.args(["sim", "capture", "--scene", "config/scenes/flat_1m.toml", "--sensor"])
+        .arg(&sensor)
+        .arg("--output")
+        .arg(&scene);
+    run_ok(c);
+    let text = run_err(depth_cmd(&scene, &f.cal, &d.join("checker_depth.mcap")));
+    assert!(text.contains("no cycle produced depth"), "{text}");
+    assert!(text.contains("pattern 5"), "the pattern is not named: {text}");
+    assert!(
+        text.contains("calibrated: sub-range 0: patterns [0"),
+        "the calibrated patterns are not named: {text}"
+    );
 }

@@ -210,6 +210,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         }
     }
     let (cal, report) = builder.finish_with_report()?;
+    print_report(&cal, &report);
     // Declared before the outputs, so that on failure their temporary files are gone before
     // the directory (if this run created it) is removed.
     let report_dir = a.report.as_deref().map(CreatedDir::create).transpose()?;
@@ -250,11 +251,50 @@ fn summary(cal: &Calibration) -> String {
         })
         .collect();
     format!(
-        "noise var = {:.2} + {:.4}·DN; {}",
+        "noise var = {:.2} + {:.4}·DN + {:.2e}·DN²; {}",
         cal.noise.var_offset_dn2,
         cal.noise.var_per_dn,
+        cal.noise.var_per_dn2,
         subs.join("; ")
     )
+}
+
+/// The calibration report on stdout: the projected field and the curves per sub-range, the
+/// noise fit, and a warning for what should be looked at (issue 13, finding 2): an empty or
+/// shrunken field, zones without a monotone curve, a noise fit held to physical values.
+fn print_report(cal: &Calibration, report: &CalibrationReport) {
+    for f in &report.fields {
+        let zones = cal
+            .pattern(f.subrange, f.pattern_id)
+            .map_or((0, 0), |p| (p.curves.iter().filter(|c| c.is_some()).count(), p.curves.len()));
+        println!(
+            "sub-range {} pattern {}: projected field {:.1} % of the sensor ({} of {} calibration windows; {} carry the pattern), monotone curves in {}/{} zones",
+            f.subrange,
+            f.pattern_id,
+            100.0 * f.area_fraction,
+            f.field_cells,
+            f.cells,
+            f.signal_cells,
+            zones.0,
+            zones.1
+        );
+    }
+    let n = &report.noise_fit;
+    let u = n.unconstrained;
+    println!(
+        "noise model over {:.0}–{:.0} DN: var = {:.2} + {:.4}·DN + {:.2e}·DN² (least squares alone: {:.2} + {:.4}·DN + {:.2e}·DN²)",
+        n.min_level_dn,
+        n.max_level_dn,
+        cal.noise.var_offset_dn2,
+        cal.noise.var_per_dn,
+        cal.noise.var_per_dn2,
+        u[0],
+        u[1],
+        u[2]
+    );
+    for w in &report.warnings {
+        println!("warning: {w}");
+    }
 }
 
 /// The report plots, written to temporary files (moved into place by the caller).
@@ -398,6 +438,24 @@ fn write_report(
     Ok(outputs)
 }
 
+/// The distinct reasons frames failed, with how many frames each (the per-frame prefix
+/// `raw frame N: ` dropped), for a run that produced nothing.
+fn failure_summary(skipped: &[String]) -> String {
+    let mut reasons: Vec<(String, usize)> = Vec::new();
+    for s in skipped {
+        let reason = s
+            .strip_prefix("raw frame ")
+            .and_then(|r| r.split_once(": "))
+            .filter(|(n, _)| n.bytes().all(|b| b.is_ascii_digit()))
+            .map_or(s.as_str(), |(_, r)| r);
+        match reasons.iter_mut().find(|(r, _)| r == reason) {
+            Some((_, n)) => *n += 1,
+            None => reasons.push((reason.to_owned(), 1)),
+        }
+    }
+    reasons.iter().map(|(r, n)| format!("; {n} frame{}: {r}", if *n == 1 { "" } else { "s" })).collect()
+}
+
 /// Run `coax depth`: the bag source feeds the grabber's colour rule, the estimator and the
 /// merger ([`Pipeline`]), and every merged cycle is written to the output bag.
 pub fn depth(a: DepthArgs) -> Result<()> {
@@ -453,6 +511,10 @@ pub fn depth(a: DepthArgs) -> Result<()> {
             c.merged.fused.conflicts,
             c.estimate_time.as_secs_f64() * 1e3 / c.frames_estimated.max(1) as f64
         );
+        // why the rest is not depth, per sub-range (issue 13, finding 2)
+        for e in &c.estimates {
+            println!("  {e}");
+        }
         cycles += 1;
         last = Some(c);
         Ok(())
@@ -482,7 +544,10 @@ pub fn depth(a: DepthArgs) -> Result<()> {
     }
     if cycles == 0 {
         // `out` and the previews are dropped here: nothing is left at the output paths
-        bail!("no cycle produced depth ({frames} frames read, {bad} undecodable)");
+        bail!(
+            "no cycle produced depth ({frames} frames read, {bad} undecodable){}",
+            failure_summary(&pipe.take_skipped())
+        );
     }
     let bag = out.finish_staged()?;
     if let (Some(dir), Some(cloud)) = (&a.preview, last.as_ref().and_then(|c| c.merged.points.as_ref())) {

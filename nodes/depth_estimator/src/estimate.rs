@@ -638,6 +638,21 @@ impl RejectCounts {
             ("outside_field", self.outside_field),
         ]
     }
+
+    /// Cells rejected, all reasons.
+    pub fn total(&self) -> u64 {
+        self.by_reason().iter().map(|&(_, n)| u64::from(n)).sum()
+    }
+
+    /// "outside_field 1200, low_snr 31" (non-zero reasons, most first), or "none".
+    pub fn describe(&self) -> String {
+        let mut reasons: Vec<(&str, u32)> = self.by_reason().into_iter().filter(|&(_, n)| n > 0).collect();
+        reasons.sort_by(|a, b| b.1.cmp(&a.1));
+        if reasons.is_empty() {
+            return "none".into();
+        }
+        reasons.iter().map(|(r, n)| format!("{r} {n}")).collect::<Vec<_>>().join(", ")
+    }
 }
 
 fn pattern_calibration<'a>(

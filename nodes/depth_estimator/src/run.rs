@@ -176,6 +176,12 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                         s = s.kv(&format!("subrange_{sub}_rejected_{reason}"), n);
                     }
                 }
+                // a sub-range that gives nothing says why (issue 13, finding 2)
+                for (sub, frac) in &stats.valid_fraction {
+                    if *frac == 0.0 && let Some(r) = stats.rejects.get(sub) {
+                        s = s.warn(format!("sub-range {sub}: no valid depth; rejected cells: {}", r.describe()));
+                    }
+                }
                 if errors > 0 {
                     s = s.warn(format!("estimation failed: {last_error}"));
                 }
