@@ -229,3 +229,39 @@ pub fn error_stats(depth: &[f32], sigma: &[f32], truth: &[f32], mask: impl Fn(us
         count: errs.len(),
     }
 }
+
+/// Render the calibration captures of `sensor` with plan options `opts` (e.g. a single-shift
+/// capture) at `distances` placements and run both builder passes, keeping the report.
+pub fn calibrate_captures(
+    sensor: &SensorConfig,
+    cfg: CalibrationConfig,
+    seed: u64,
+    distances: usize,
+    opts: coax_sim::PlanOptions,
+) -> Result<(Calibration, coax_depth_estimator::CalibrationReport), coax_depth_estimator::DepthError> {
+    let plan = coax_sim::calibration_plan(sensor, distances, 0.30, 2.2, &[0.8, 0.5], 1, opts).unwrap();
+    let mut builder = CalibrationBuilder::new(cfg, "simulated flat targets");
+    for pass in 0..2 {
+        let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(1.0, 0.8), seed + pass).unwrap();
+        let mut seq = 0;
+        for step in &plan {
+            sim.set_scene(step.target.scene());
+            for pf in &step.frames {
+                let f = sim
+                    .render_raw_frame(pf.subrange_index, pf.pattern_id, pf.pattern_shift, pf.time_s)
+                    .unwrap();
+                let raw = to_raw_frame(&f, pf.subrange_index as u8, seq);
+                seq += 1;
+                if pass == 0 {
+                    builder.observe_pattern(step.target.distance_m, &raw)?;
+                } else {
+                    builder.observe_curve(step.target.distance_m, &raw)?;
+                }
+            }
+        }
+        if pass == 0 {
+            builder.measure_patterns()?;
+        }
+    }
+    builder.finish_with_report()
+}
