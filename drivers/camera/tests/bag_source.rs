@@ -1,6 +1,8 @@
 //! The bag source against a bag written here: in order once, or looped from memory with fresh
 //! stamps and sequence numbers.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use coax_bag::{BagWriter, WriterOptions};
 use coax_camera::BagSource;
 use coax_camera::bag_source::restamp;
