@@ -647,7 +647,7 @@ impl RejectCounts {
     /// "outside_field 1200, low_snr 31" (non-zero reasons, most first), or "none".
     pub fn describe(&self) -> String {
         let mut reasons: Vec<(&str, u32)> = self.by_reason().into_iter().filter(|&(_, n)| n > 0).collect();
-        reasons.sort_by(|a, b| b.1.cmp(&a.1));
+        reasons.sort_by_key(|&(_, n)| std::cmp::Reverse(n));
         if reasons.is_empty() {
             return "none".into();
         }

@@ -290,7 +290,7 @@ fn failures(r: &CellResult, limits: Limits) -> Vec<String> {
         return out;
     }
     for (k, s) in r.subranges.iter().enumerate() {
-        if !(s.coverage >= limits.coverage) {
+        if s.coverage.is_nan() || s.coverage < limits.coverage {
             out.push(format!(
                 "{} sub-range {k}: coverage {:.1} % < {:.0} %",
                 r.name,
@@ -298,19 +298,19 @@ fn failures(r: &CellResult, limits: Limits) -> Vec<String> {
                 100.0 * limits.coverage
             ));
         }
-        if !(s.sigma_over_bound <= limits.sigma_over_bound) {
+        if s.sigma_over_bound.is_nan() || s.sigma_over_bound > limits.sigma_over_bound {
             out.push(format!(
                 "{} sub-range {k}: σ/bound {:.2} > {}",
                 r.name, s.sigma_over_bound, limits.sigma_over_bound
             ));
         }
-        if !(s.bias_over_sigma <= limits.bias_over_sigma) {
+        if s.bias_over_sigma.is_nan() || s.bias_over_sigma > limits.bias_over_sigma {
             out.push(format!(
                 "{} sub-range {k}: |bias|/σ {:.2} > {:.2}",
                 r.name, s.bias_over_sigma, limits.bias_over_sigma
             ));
         }
-        if !(s.confident_wrong <= limits.confident_wrong) {
+        if s.confident_wrong.is_nan() || s.confident_wrong > limits.confident_wrong {
             out.push(format!(
                 "{} sub-range {k}: {:.3} % wrong by > 5 % (limit {:.1} %)",
                 r.name,
