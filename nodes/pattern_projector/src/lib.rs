@@ -7,11 +7,13 @@
 //! [`PatternProjectorNode`] is the logic; [`run`] is the node's main as a library function.
 #![forbid(unsafe_code)]
 
+pub mod dlpc350;
 pub mod logic;
 pub mod params;
 pub mod projector;
 pub mod run;
 
+pub use dlpc350::{Dlpc350Params, Dlpc350Projector};
 pub use logic::{PatternProjectorNode, ProjectorInput, ProjectorStats, SubrangePatterns};
 pub use params::ProjectorParams;
 pub use projector::{Projector, ProjectorError, SimProjector};

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 pub struct ProjectorParams {
     /// sensor config the patterns, their shift counts and the sub-ranges' exposures come from
     pub sensor_config: PathBuf,
-    /// `sim` or `dlpc350` (a DLPC350 over USB HID; not built yet)
+    /// `sim` or `dlpc350` (a TI DLPC350 over USB HID, VID:PID 0451:6401)
     pub device: String,
     /// frame slots per second: the camera's frame rate, Hz
     pub frame_rate_hz: f64,
@@ -20,6 +20,8 @@ pub struct ProjectorParams {
     pub repeat_after_ms: f64,
     /// a lens state older than this is not trusted to start a visit, ms
     pub lens_state_timeout_ms: f64,
+    /// the DLPC350 (with `device = "dlpc350"`)
+    pub dlpc350: crate::Dlpc350Params,
 }
 
 impl Default for ProjectorParams {
@@ -31,6 +33,7 @@ impl Default for ProjectorParams {
             dark_frame: true,
             repeat_after_ms: 50.0,
             lens_state_timeout_ms: 200.0,
+            dlpc350: crate::Dlpc350Params::default(),
         }
     }
 }
@@ -42,6 +45,9 @@ impl Params for ProjectorParams {
                 "device",
                 format!("{:?} is not one of \"sim\", \"dlpc350\"", self.device),
             ));
+        }
+        if let Err(e) = self.dlpc350.led_select() {
+            return Err(ParamError::new("dlpc350.led", e));
         }
         check_range("frame_rate_hz", self.frame_rate_hz, 0.1..=4000.0)?;
         check_range("repeat_after_ms", self.repeat_after_ms, 0.0..=60_000.0)?;
