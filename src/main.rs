@@ -52,6 +52,13 @@ enum Command {
     /// Sweep the estimator's knobs on simulated scenes: error against run time (Pareto front)
     /// and against the shot-noise bound; CSV + PNG.
     Bench(cmd::bench::BenchArgs),
+    /// The DLPC350 projector (USB 0451:6401, or `--sim`): `info`, `status`, `pattern NAME`.
+    Projector(cmd::device::ProjectorArgs),
+    /// The Optotune lens (`--port PATH`, or `--sim`): `info`, `get-power`, `set-power DPT`,
+    /// `get-current`, `set-current MA`, `temperature`.
+    Lens(cmd::device::LensArgs),
+    /// What is attached: serial ports, USB devices, and what Coax would use.
+    Devices,
 }
 
 fn main() -> ExitCode {
@@ -67,6 +74,9 @@ fn main() -> ExitCode {
         Command::Launch(a) => cmd::launch::launch(a),
         Command::Node(c) => cmd::launch::node(c),
         Command::Topic(c) => cmd::topic::run(c),
+        Command::Projector(a) => cmd::device::projector(a),
+        Command::Lens(a) => cmd::device::lens(a),
+        Command::Devices => cmd::device::devices(),
     };
     if let Some(code) = out::quiet_exit(&result) {
         return code; // stdout's reader went away (`| head`): quiet, status 141

@@ -3,6 +3,7 @@
 pub mod bag;
 pub mod bench;
 pub mod depth;
+pub mod device;
 pub mod launch;
 pub mod run;
 pub mod sim;

@@ -8,7 +8,7 @@
 use std::time::Duration;
 
 use coax_projector_protocol::{REPORT_LEN, Report, USB_INTERFACE, USB_PID, USB_VID};
-use rusb::{Direction, GlobalContext, TransferType, UsbContext};
+use rusb::{Context, Direction, TransferType, UsbContext};
 
 use crate::error::{Error, Result};
 use crate::transport::{Connector, Transport};
@@ -32,7 +32,7 @@ pub struct UsbDeviceInfo {
 
 /// Every USB device on the bus (strings only where the device can be opened).
 pub fn list_usb_devices() -> Result<Vec<UsbDeviceInfo>> {
-    let devices = rusb::devices().map_err(|source| Error::Usb { what: "listing devices".into(), source })?;
+    let devices = context()?.devices().map_err(|source| Error::Usb { what: "listing devices".into(), source })?;
     let mut out = Vec::new();
     for d in devices.iter() {
         let Ok(desc) = d.device_descriptor() else { continue };
@@ -52,6 +52,12 @@ pub fn list_usb_devices() -> Result<Vec<UsbDeviceInfo>> {
     Ok(out)
 }
 
+/// A libusb context: rusb's global one panics when libusb cannot start (no USB in a container),
+/// an owned one reports it.
+fn context() -> Result<Context> {
+    Context::new().map_err(|source| Error::NoDevice { what: format!("libusb cannot start ({source}): no USB access") })
+}
+
 /// Opens the first DLPC350 (VID:PID 0451:6401) on the bus.
 #[derive(Debug, Clone, Default)]
 pub struct UsbConnector {
@@ -67,7 +73,7 @@ impl UsbConnector {
 
 /// An open DLPC350 HID interface.
 pub struct UsbTransport {
-    handle: rusb::DeviceHandle<GlobalContext>,
+    handle: rusb::DeviceHandle<Context>,
     ep_in: u8,
     ep_out: u8,
     name: String,
@@ -87,7 +93,7 @@ impl Connector for UsbConnector {
     type Transport = UsbTransport;
 
     fn connect(&mut self) -> Result<UsbTransport> {
-        let devices = GlobalContext::default().devices().map_err(usb("listing devices"))?;
+        let devices = context()?.devices().map_err(usb("listing devices"))?;
         let device = devices
             .iter()
             .find(|d| {
