@@ -11,7 +11,12 @@ const BIN: &str = env!("CARGO_BIN_EXE_coax");
 const WORKSPACE: &str = env!("CARGO_MANIFEST_DIR");
 
 fn coax(args: &[&str]) -> Result<String> {
-    let out = Command::new(BIN).current_dir(WORKSPACE).args(args).env("RUST_LOG", "warn").output().context("run coax")?;
+    let out = Command::new(BIN)
+        .current_dir(WORKSPACE)
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .context("run coax")?;
     let stderr = String::from_utf8_lossy(&out.stderr);
     ensure!(!stderr.contains("panicked"), "coax panicked: {stderr}");
     ensure!(out.status.success(), "coax {args:?} failed: {}\n{stderr}", out.status);
@@ -32,7 +37,16 @@ fn projector_info_status_and_pattern_on_the_simulated_dlpc350() -> Result<()> {
     // A controller fresh from power-on: video mode, stopped.
     assert_eq!(value_after(&status, "display mode:"), "Video", "{status}");
     assert_eq!(value_after(&status, "sequence:"), "Stop", "{status}");
-    let out = coax(&["projector", "--sim", "pattern", "sine_middle", "--exposure-us", "4000", "--first-image", "2"])?;
+    let out = coax(&[
+        "projector",
+        "--sim",
+        "pattern",
+        "sine_middle",
+        "--exposure-us",
+        "4000",
+        "--first-image",
+        "2",
+    ])?;
     // sine_middle is pattern 1: pattern 0's five shifts take images 2 and 3, so it is on 4 and 5.
     assert!(out.contains("5 shifts from flash images [4, 5], 4000 µs each"), "{out}");
     assert!(value_after(&out, "validation:").starts_with("passed"), "{out}");
@@ -40,7 +54,8 @@ fn projector_info_status_and_pattern_on_the_simulated_dlpc350() -> Result<()> {
     assert_eq!(value_after(&out, "sequence:"), "Start", "{out}");
     assert_eq!(value_after(&out, "sequencer running:"), "true", "{out}");
     assert_eq!(value_after(&out, "exposure:"), "4000 µs, frame period: 4000 µs", "{out}");
-    let bad = Command::new(BIN).current_dir(WORKSPACE).args(["projector", "--sim", "pattern", "nope"]).output()?;
+    let bad =
+        Command::new(BIN).current_dir(WORKSPACE).args(["projector", "--sim", "pattern", "nope"]).output()?;
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no pattern \"nope\""));
     let rule = Command::new(BIN)

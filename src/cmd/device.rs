@@ -147,7 +147,10 @@ fn run_projector<C: ProjectorConnector>(mut p: Dlpc350<C>, a: &ProjectorArgs) ->
                 program.images
             );
             let warnings = v.describe();
-            println!("validation: passed{}", if warnings.is_empty() { String::new() } else { format!(" ({})", warnings.join("; ")) });
+            println!(
+                "validation: passed{}",
+                if warnings.is_empty() { String::new() } else { format!(" ({})", warnings.join("; ")) }
+            );
             print_status(&mut p)?;
         }
     }
@@ -162,12 +165,20 @@ fn print_status<C: ProjectorConnector>(p: &mut Dlpc350<C>) -> Result<()> {
     println!("sequencer running: {}", s.main.sequencer_running());
     println!("exposure: {} µs, frame period: {} µs", s.exposure.exposure_us, s.exposure.period_us);
     let errors = s.hw.errors();
-    println!("hardware status: {:#04x} ({})", s.hw.0, if errors.is_empty() { "ok".into() } else { errors.join(", ") });
+    println!(
+        "hardware status: {:#04x} ({})",
+        s.hw.0,
+        if errors.is_empty() { "ok".into() } else { errors.join(", ") }
+    );
     println!("memory test: {}", if s.sys.memory_ok() { "ok" } else { "FAILED" });
     Ok(())
 }
 
-fn write_flash_images(sensor: &SensorConfig, pattern: &coax_projector::patterns::BankPattern, dir: &std::path::Path) -> Result<()> {
+fn write_flash_images(
+    sensor: &SensorConfig,
+    pattern: &coax_projector::patterns::BankPattern,
+    dir: &std::path::Path,
+) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let map = DmdMapping::from_sensor(sensor)?;
     for (index, img) in render_images(sensor, &map, pattern)? {
@@ -192,7 +203,10 @@ pub fn lens(a: LensArgs) -> Result<()> {
         } else {
             PortTarget::Path(a.port.clone())
         };
-        run_lens(LensDriver::new(SerialConnector::new(target), coax_lens::DriverConfig::default(), clock)?, &a.command)
+        run_lens(
+            LensDriver::new(SerialConnector::new(target), coax_lens::DriverConfig::default(), clock)?,
+            &a.command,
+        )
     }
 }
 
@@ -211,7 +225,9 @@ fn run_lens<C: LensConnector>(mut lens: LensDriver<C>, c: &LensCommand) -> Resul
             println!("focal power: {:+.3} dpt (read back, {} attempt(s))", set.read_back_dpt, set.attempts);
         }
         LensCommand::GetCurrent => println!("current: {:.2} mA", lens.current_ma()?),
-        LensCommand::SetCurrent { ma } => println!("current: {:.2} mA (read back)", lens.set_current_ma(*ma)?),
+        LensCommand::SetCurrent { ma } => {
+            println!("current: {:.2} mA (read back)", lens.set_current_ma(*ma)?)
+        }
         LensCommand::Temperature => println!("temperature: {:.2} °C", lens.temperature_c()?),
     }
     Ok(())
@@ -239,8 +255,16 @@ pub fn devices() -> Result<()> {
         Ok(list) if list.is_empty() => println!("  (none)"),
         Ok(list) => {
             for d in list {
-                let text: Vec<&str> = [d.manufacturer.as_deref(), d.product.as_deref()].into_iter().flatten().collect();
-                println!("  {:04x}:{:04x} bus {:03} device {:03} {}", d.vid, d.pid, d.bus, d.address, text.join(" "));
+                let text: Vec<&str> =
+                    [d.manufacturer.as_deref(), d.product.as_deref()].into_iter().flatten().collect();
+                println!(
+                    "  {:04x}:{:04x} bus {:03} device {:03} {}",
+                    d.vid,
+                    d.pid,
+                    d.bus,
+                    d.address,
+                    text.join(" ")
+                );
             }
         }
         Err(e) => println!("  (cannot list: {e})"),

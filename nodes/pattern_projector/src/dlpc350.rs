@@ -191,7 +191,8 @@ mod tests {
     use std::time::Duration;
 
     fn sensor() -> SensorConfig {
-        SensorConfig::from_toml_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/sensor.toml")).unwrap()
+        SensorConfig::from_toml_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/sensor.toml"))
+            .unwrap()
     }
 
     fn quick() -> DriverConfig {
@@ -217,7 +218,11 @@ mod tests {
         for (shift, image, plane) in [(0u8, 6u8, 0u8), (2, 6, 2), (4, 7, 1)] {
             p.show(1, shift, 2000.0).unwrap();
             let sh = device.showing().unwrap();
-            assert_eq!((sh.image, sh.lut.pattern, sh.lut.leds), (image, plane, LedSelect::RED), "shift {shift}");
+            assert_eq!(
+                (sh.image, sh.lut.pattern, sh.lut.leds),
+                (image, plane, LedSelect::RED),
+                "shift {shift}"
+            );
             assert_eq!(device.with_controller(|c| c.exposure().period_us), 2000);
         }
         p.dark().unwrap();
@@ -237,8 +242,10 @@ mod tests {
     #[test]
     fn too_few_flash_images_and_a_bad_led_are_refused_by_name() {
         let s = sensor();
-        let device = SimDlpc350::new(SimConfig { flash_images: 3, ..SimConfig::default() }, ManualClock::new());
-        let err = Dlpc350Projector::connect(device.connector(), quick(), &Dlpc350Params::default(), &s).unwrap_err();
+        let device =
+            SimDlpc350::new(SimConfig { flash_images: 3, ..SimConfig::default() }, ManualClock::new());
+        let err = Dlpc350Projector::connect(device.connector(), quick(), &Dlpc350Params::default(), &s)
+            .unwrap_err();
         assert!(err.to_string().contains("need flash images 0–"), "{err}");
         let bad = Dlpc350Params { led: "nir".into(), ..Dlpc350Params::default() };
         let err = Dlpc350Projector::connect(device.connector(), quick(), &bad, &s).unwrap_err();

@@ -50,9 +50,10 @@ pub fn subrange_patterns(sensor: &SensorConfig) -> Result<Vec<SubrangePatterns>>
 pub fn open_projector(p: &ProjectorParams, sensor: &SensorConfig) -> Result<Box<dyn Projector>> {
     match p.device.as_str() {
         "sim" => Ok(Box::new(SimProjector::new(sensor.patterns.iter().map(|p| p.shift_count).collect()))),
-        "dlpc350" => Ok(Box::new(crate::Dlpc350Projector::open(&p.dlpc350, sensor).context(
-            "projector device \"dlpc350\": the TI DLPC350 over USB (VID:PID 0451:6401)",
-        )?)),
+        "dlpc350" => Ok(Box::new(
+            crate::Dlpc350Projector::open(&p.dlpc350, sensor)
+                .context("projector device \"dlpc350\": the TI DLPC350 over USB (VID:PID 0451:6401)")?,
+        )),
         other => bail!("projector device {other:?}: not one of sim, dlpc350"),
     }
 }

@@ -32,7 +32,8 @@ pub struct UsbDeviceInfo {
 
 /// Every USB device on the bus (strings only where the device can be opened).
 pub fn list_usb_devices() -> Result<Vec<UsbDeviceInfo>> {
-    let devices = context()?.devices().map_err(|source| Error::Usb { what: "listing devices".into(), source })?;
+    let devices =
+        context()?.devices().map_err(|source| Error::Usb { what: "listing devices".into(), source })?;
     let mut out = Vec::new();
     for d in devices.iter() {
         let Ok(desc) = d.device_descriptor() else { continue };
@@ -55,7 +56,8 @@ pub fn list_usb_devices() -> Result<Vec<UsbDeviceInfo>> {
 /// A libusb context: rusb's global one panics when libusb cannot start (no USB in a container),
 /// an owned one reports it.
 fn context() -> Result<Context> {
-    Context::new().map_err(|source| Error::NoDevice { what: format!("libusb cannot start ({source}): no USB access") })
+    Context::new()
+        .map_err(|source| Error::NoDevice { what: format!("libusb cannot start ({source}): no USB access") })
 }
 
 /// Opens the first DLPC350 (VID:PID 0451:6401) on the bus.
