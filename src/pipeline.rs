@@ -99,6 +99,7 @@ pub struct Pipeline {
     skipped: Vec<String>,
     estimate_time: Duration,
     frames_estimated: usize,
+    estimates: Vec<EstimateSummary>,
 }
 
 impl Pipeline {

@@ -422,7 +422,7 @@ impl<C: Connector> Dlpc350<C> {
     /// Checks a program before any I/O; the error names what is wrong.
     pub fn check_program(&self, p: &SequenceProgram) -> Result<()> {
         let bad = |what: String| Err(Error::InvalidInput { what });
-        p.exposure.check().or_else(|e| bad(e))?;
+        p.exposure.check().map_err(|what| Error::InvalidInput { what })?;
         if p.lut.is_empty() || p.lut.len() > coax_projector_protocol::MAX_PATTERN_LUT_ENTRIES {
             return bad(format!("a pattern LUT of {} entries (1–128 allowed)", p.lut.len()));
         }
