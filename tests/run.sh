@@ -30,3 +30,6 @@ cargo clippy --release --workspace --all-targets -- -D warnings
 
 step "cargo test --workspace (release profile, the project's one build profile)"
 cargo test --release --workspace --no-fail-fast
+
+step "bounded fuzzing of every parser (tests/fuzz.sh, ${FUZZ_SECONDS:-15} s per target)"
+tests/fuzz.sh

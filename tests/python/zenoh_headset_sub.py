@@ -29,8 +29,10 @@ def main() -> int:
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
     out = {"clouds": 0, "images": 0}
     with zenoh.open(conf) as z:
-        clouds = z.declare_subscriber(f"{a.domain}/coax/points/**")
-        images = z.declare_subscriber(f"{a.domain}/coax/camera/color/image_raw/**")
+        # `<domain>/<topic>/<type>/<hash>`: exactly two chunks after the topic, so the topics
+        # below it (/coax/points/decimated, .../image_raw/compressed) are not taken for it
+        clouds = z.declare_subscriber(f"{a.domain}/coax/points/*/*")
+        images = z.declare_subscriber(f"{a.domain}/coax/camera/color/image_raw/*/*")
         print("READY", flush=True)
         deadline = time.monotonic() + a.timeout
         while out["clouds"] < a.clouds and time.monotonic() < deadline:
