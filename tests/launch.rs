@@ -369,3 +369,60 @@ params = ["source=bag", "bag={cap}", "bag_rate=0"]
         assert!(g == w, "depth image {i} differs between the replay launch and coax depth");
     }
 }
+
+/// Issue 14, finding 6: Ctrl-C on `coax run` ends the capture early but still finishes its
+/// outputs (a bag with its summary, the cloud's PLY) and exits 0.
+#[test]
+fn coax_run_finishes_its_outputs_on_sigint() {
+    let cal = calibration();
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = coax()
+        .args(["run", "--cycles", "40", "--no-publish", "--calibration"])
+        .arg(&cal)
+        .arg("--out")
+        .arg(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for l in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let mut text = String::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(180) && !text.contains("cycle 0:") {
+        if let Ok(l) = rx.recv_timeout(Duration::from_millis(200)) {
+            text.push_str(&l);
+            text.push('\n');
+        }
+    }
+    assert!(text.contains("cycle 0:"), "no cycle within 180 s:\n{text}");
+    let s = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(s.success());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "coax run did not stop within 60 s of SIGINT:\n{text}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    while let Ok(l) = rx.recv_timeout(Duration::from_secs(2)) {
+        text.push_str(&l);
+        text.push('\n');
+    }
+    assert!(status.success(), "{status}:\n{text}");
+    assert!(text.contains("SIGINT: stopping after"), "{text}");
+    assert!(text.contains("done:"), "{text}");
+    // the strict reader needs the summary a finished bag has
+    let bag = coax_bag::BagReader::open(dir.path().join("run.mcap")).unwrap();
+    assert!(bag.info().message_count > 0);
+    assert!(std::fs::metadata(dir.path().join("points.ply")).unwrap().len() > 1000);
+}

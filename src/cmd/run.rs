@@ -24,6 +24,7 @@ use coax_subrange_merger::preview::{depth_colormap, write_ply};
 use coax_subrange_merger::{MergerNodeConfig, PinholeModel, SubrangeMergerNode, Wants};
 use coax_wire::{CommonArgs, Node, Qos};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// `coax run`.
@@ -103,6 +104,20 @@ pub fn run(a: RunArgs) -> Result<()> {
     let merger = SubrangeMergerNode::new(merger_cfg, model)?;
     let mut pipe = Pipeline::new(DepthEstimatorNode::new(est, a.mode), merger, Wants::RAW);
     let rt = coax_wire::process::runtime(1)?;
+    // SIGINT/SIGTERM end the capture early; the bag, the last cycle's PNG and the PLY are still
+    // finished (a background `coax run` from a script inherits an ignored SIGINT: handled too)
+    let stop_signal: Arc<Mutex<Option<&'static str>>> = Arc::new(Mutex::new(None));
+    {
+        let _in_runtime = rt.enter();
+        let mut signals = coax_wire::StopSignals::install().context("cannot handle SIGINT/SIGTERM")?;
+        let slot = stop_signal.clone();
+        rt.spawn(async move {
+            let name = signals.recv().await;
+            if let Ok(mut s) = slot.lock() {
+                *s = Some(name);
+            }
+        });
+    }
     let pubs = if a.no_publish { None } else { Some(rt.block_on(Publishers::open(&a.common))?) };
     if pubs.is_some() {
         println!(
@@ -189,6 +204,10 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     let mut last_time = 0.0;
     for (seq, pf) in plan.iter().enumerate() {
+        if let Some(name) = stop_signal.lock().ok().and_then(|s| *s) {
+            println!("{name}: stopping after {seq} of {} raw frames; finishing the outputs", plan.len());
+            break;
+        }
         let exposure = Exposure {
             sequence: seq as u64,
             stamp_ns: coax_camera::frames::stamp_ns(epoch_ns, pf.time_s),
