@@ -25,10 +25,10 @@ use coax_lens_protocol::{
     RangeReport, Reply, ReplyKind, ReplyParseError, ReplyParser, Request, Status, VersionForm, encoding,
 };
 
-use crate::clock::{Clock, MonotonicClock};
 use crate::error::{Error, ErrorKind, ProtocolDetail, Result};
 use crate::serial::{PortTarget, SerialConnector};
 use crate::transport::{Connector, Transport};
+use coax_clock::{Clock, MonotonicClock};
 
 /// Which firmware-version request to send at start-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -17,14 +17,13 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
-mod clock;
 mod driver;
 mod error;
 pub mod serial;
 pub mod sim;
 mod transport;
 
-pub use clock::{Clock, ManualClock, MonotonicClock};
+pub use coax_clock::{Clock, ManualClock, MonotonicClock};
 pub use coax_lens_protocol as protocol;
 pub use driver::{
     DeviceInfo, DriverConfig, DriverStats, HardwareId, LensDriver, LensState, LinkState, PowerRange,

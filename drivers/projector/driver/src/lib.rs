@@ -11,7 +11,6 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
-mod clock;
 mod driver;
 mod error;
 pub mod patterns;
@@ -19,7 +18,7 @@ pub mod sim;
 mod transport;
 pub mod usb;
 
-pub use clock::{Clock, ManualClock, MonotonicClock};
+pub use coax_clock::{Clock, ManualClock, MonotonicClock};
 pub use coax_projector_protocol as protocol;
 pub use driver::{DeviceInfo, Dlpc350, DriverConfig, DriverStats, SequenceProgram, Status, UsbDlpc350};
 pub use error::{Error, ErrorKind, Result};

@@ -10,9 +10,9 @@ use coax_lens_protocol::{OperatingMode, Request};
 
 use super::model::SimLensConfig;
 use super::wire::{Fault, SimWire, WireStats};
-use crate::clock::Clock;
 use crate::error::{Error, Result};
 use crate::transport::{Connector, Transport};
+use coax_clock::Clock;
 
 #[derive(Debug)]
 struct Shared {

@@ -23,9 +23,9 @@ use coax_projector_protocol::{REPORT_LEN, Report};
 
 pub use controller::{Showing, SimConfig, SimController};
 
-use crate::clock::Clock;
 use crate::error::{Error, Result};
 use crate::transport::{Connector, Transport};
+use coax_clock::Clock;
 
 /// A fault to inject.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1,8 +1,9 @@
-//! Time as the driver and the simulated device see it, injectable so tests are deterministic.
+//! Time as a device driver and its simulated device see it, injectable so tests are
+//! deterministic (the lens and projector drivers share it).
 //!
-//! The clock drives what is *modelled* in time: the lens's settling, its temperature, the
-//! reconnect backoff. I/O timeouts (how long to wait for a reply) are the operating system's
-//! and always run in real time.
+//! The clock drives what is *modelled* in time: the lens's settling and temperature, which
+//! pattern a started projector sequence shows, the reconnect backoff. I/O timeouts (how long to
+//! wait for a reply) are the operating system's and always run in real time.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
