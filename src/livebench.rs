@@ -470,7 +470,7 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
     );
     let _ = writeln!(
         s,
-        "| variant | raw Hz | estimator in Hz | clouds Hz | exposure→cloud p50 ms | p99 ms | raw frames lost | estimator ms/frame | CPU % of one core (per process) | cores idle % |"
+        "| variant | raw Hz | estimator in Hz | clouds Hz | exposure→cloud p50 ms | p99 ms | raw frames lost | estimator ms per step, median | CPU % of one core (per process) | cores idle % |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {

@@ -105,33 +105,29 @@ pub fn restamp(frame: &mut RawFrame, now_ns: u64, sequence: u64) {
 }
 
 fn loop_frames(reader: &BagReader, path: &Path, tx: &SyncSender<Item>) {
-    let mut items = Vec::new();
-    for_each_frame(reader, path, |item| {
-        let last = item.is_err();
-        items.push(item);
-        !last
-    });
-    let mut frames = Vec::new();
-    let mut bytes = 0u64;
-    for item in items {
-        match item {
-            Ok(f) => {
-                bytes += f.image.data.len() as u64;
-                if bytes > MAX_LOOP_BYTES {
-                    let _ = tx.send(Err(CameraError::Request(format!(
-                        "{}: its RawFrames exceed {} MiB, too many to loop from memory; use a shorter bag",
-                        path.display(),
-                        MAX_LOOP_BYTES >> 20
-                    ))));
-                    return;
-                }
-                frames.push(f);
-            }
-            Err(e) => {
-                let _ = tx.send(Err(e));
-                return;
-            }
+    let (mut frames, mut bytes, mut failure) = (Vec::new(), 0u64, None);
+    // the size is checked as the frames load, so an oversized bag is refused before it fills memory
+    for_each_frame(reader, path, |item| match item {
+        Ok(f) => {
+            bytes += f.image.data.len() as u64;
+            frames.push(f);
+            bytes <= MAX_LOOP_BYTES
         }
+        Err(e) => {
+            failure = Some(e);
+            false
+        }
+    });
+    if bytes > MAX_LOOP_BYTES {
+        failure = Some(CameraError::Request(format!(
+            "{}: its RawFrames exceed {} MiB, too many to loop from memory; use a shorter bag",
+            path.display(),
+            MAX_LOOP_BYTES >> 20
+        )));
+    }
+    if let Some(e) = failure {
+        let _ = tx.send(Err(e));
+        return;
     }
     loop {
         for f in &frames {

@@ -131,9 +131,8 @@ fn triggered_worker(
 }
 
 /// Free-running capture (the bag source): frames at their recorded spacing over `rate`, or as
-/// fast as the channel takes them (`rate` 0).
-/// A looping source with `loop_rate_hz` > 0 publishes at that fixed rate, each frame restamped
-/// as a fresh exposure at the moment it is due.
+/// fast as the channel takes them (`rate` 0); a looping source (`loop_rate_hz`) at that fixed
+/// rate instead, each frame restamped as a fresh exposure at the moment it is due.
 fn free_worker(
     mut source: BagSource,
     rate: f64,
@@ -145,38 +144,42 @@ fn free_worker(
         let mut picker = ColorPicker::default();
         let mut first: Option<(u64, Instant)> = None;
         let (started, mut sequence) = (Instant::now(), 0u64);
+        let sleep_until = |due: Instant| {
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        };
         loop {
             let ev = match source.next_frame() {
                 None => Event::Ended,
                 Some(Err(e)) => Event::Failed(e.to_string()),
-                Some(Ok(mut raw)) if loop_rate_hz.is_some() => {
-                    let period_s = 1.0 / loop_rate_hz.unwrap_or(1.0).max(1e-6);
-                    let due = started + Duration::from_secs_f64(sequence as f64 * period_s);
-                    if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                        std::thread::sleep(wait);
-                    }
-                    // the exposure happens now: latency downstream is measured from this stamp
-                    let t0 = Instant::now();
-                    coax_camera::bag_source::restamp(&mut raw, system_time_ns().max(0) as u64, sequence);
-                    sequence += 1;
-                    match products(&source, &mut picker, raw, &wants) {
-                        Ok(mut p) => {
-                            p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
-                            Event::Frame(Box::new(p))
+                Some(Ok(mut raw)) => {
+                    let t0 = match loop_rate_hz {
+                        Some(hz) => {
+                            sleep_until(started + Duration::from_secs_f64(sequence as f64 / hz));
+                            // the exposure happens now: latency downstream is measured from this stamp
+                            coax_camera::bag_source::restamp(
+                                &mut raw,
+                                system_time_ns().max(0) as u64,
+                                sequence,
+                            );
+                            sequence += 1;
+                            Instant::now()
                         }
-                        Err(e) => Event::Failed(e),
-                    }
-                }
-                Some(Ok(raw)) => {
-                    let t0 = Instant::now();
-                    let stamp = raw.header.stamp.as_nanos();
-                    if rate > 0.0 {
-                        let (s0, t) = *first.get_or_insert((stamp, Instant::now()));
-                        let due = t + Duration::from_secs_f64(stamp.saturating_sub(s0) as f64 * 1e-9 / rate);
-                        if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                            std::thread::sleep(wait);
+                        None => {
+                            let t0 = Instant::now();
+                            let stamp = raw.header.stamp.as_nanos();
+                            if rate > 0.0 {
+                                let (s0, t) = *first.get_or_insert((stamp, Instant::now()));
+                                sleep_until(
+                                    t + Duration::from_secs_f64(
+                                        stamp.saturating_sub(s0) as f64 * 1e-9 / rate,
+                                    ),
+                                );
+                            }
+                            t0
                         }
-                    }
+                    };
                     match products(&source, &mut picker, raw, &wants) {
                         Ok(mut p) => {
                             p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
