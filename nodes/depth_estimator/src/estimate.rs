@@ -12,11 +12,12 @@ use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
+use crate::multishot::{self, SetInputs, SetInverses, ShotBasis};
 use crate::rowfit::{
     CellFit, InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, contrast_measure, fit_row,
     inverse_index, inverse_row_len, sd_q,
 };
-use crate::window::{Grid, Precision, box_sums};
+use crate::window::{Grid, Precision, box_sums, box_sums_reference};
 use coax_msgs::coax_msgs::{RawFrame, SubrangeDepth};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -596,12 +597,81 @@ impl RejectCounts {
     }
 }
 
-/// Packed 3 × 3 inverse per pixel.
-type PixelInverses = Vec<[f64; 6]>;
-
 /// Multi-shot shift sets whose per-pixel inverses are kept (one per sub-range and pattern in
 /// normal operation).
 const MULTISHOT_CACHE_SETS: usize = 8;
+
+/// A checked multi-shot set: its frames in shift order, their mosaics and bases.
+struct MultishotSetup<'f> {
+    frames: Vec<&'f RawFrame>,
+    raws: Vec<RawMosaic<'f>>,
+    bases: Vec<Arc<Prepared>>,
+    /// the ADC maximum (saturated samples sit there)
+    max: f32,
+    /// the frame with the highest sequence number (the result's header)
+    last: &'f RawFrame,
+}
+
+/// Buffers of the multi-shot fast path, kept from set to set.
+#[derive(Debug, Default)]
+struct MultishotScratch {
+    kernel: multishot::Scratch,
+    fits: RowFits,
+}
+
+/// The pooled fit of a multi-shot window from the window sums of its per-pixel channels
+/// (`multishot::ch` order; the first 11 are all it reads).
+struct PoolConsts {
+    /// pixels per window
+    n: f64,
+    /// residual degrees of freedom of the window's per-pixel fits
+    dof: f64,
+    /// shots
+    k: f64,
+    spatial_test: bool,
+}
+
+impl PoolConsts {
+    fn new(grid: &Grid, shots: usize) -> Self {
+        let n = (grid.window * grid.window) as f64;
+        Self { n, dof: (shots as f64 - 3.0) * n, k: shots as f64, spatial_test: grid.window > 1 }
+    }
+
+    fn fit(&self, s: &[f64]) -> CellFit {
+        let n = self.n;
+        // Pooling assumes one (A_x : A_y) direction across the window, scaled by albedo.
+        // Across a depth edge the per-pixel pairs point two ways: their spread
+        // orthogonal to the pooled direction, against its noise, exposes the mixture
+        // that the per-pixel temporal residual cannot see.
+        let norm = s[0].hypot(s[1]);
+        let spatial_ratio = if self.spatial_test && norm > 0.0 {
+            let (ux, uy) = (s[0] / norm, s[1] / norm);
+            let spread = uy * uy * s[8] + ux * ux * s[9] - 2.0 * ux * uy * s[10];
+            let expected = uy * uy * s[3] + ux * ux * s[4] - 2.0 * ux * uy * s[5];
+            spread / (expected * (n - 1.0) / n).max(1e-300)
+        } else {
+            0.0
+        };
+        let (ax, ay, dc) = (s[0] / n, s[1] / n, s[2] / n);
+        let (v11, v22, v12) = (s[3] / (n * n), s[4] / (n * n), s[5] / (n * n));
+        let sum = ax + ay;
+        let (dqx, dqy) = (2.0 * ay / (sum * sum), -2.0 * ax / (sum * sum));
+        CellFit {
+            dc,
+            a_x: ax,
+            a_y: ay,
+            var_sum: v11 + v22 + 2.0 * v12,
+            var_q: dqx * dqx * v11 + dqy * dqy * v22 + 2.0 * dqx * dqy * v12,
+            // With K = 3 the per-pixel fit is exact and carries no residual information.
+            residual_ratio: spatial_ratio.max(if self.dof > 0.0 { s[6] / self.dof } else { 0.0 }),
+            saturated: s[7] / (n * self.k),
+            mean: dc,
+            residual_var: f64::NAN,
+            // per-pixel fits: no gradient terms
+            level_variation: 0.0,
+        }
+    }
+}
 
 /// Counts of why cells were rejected (diagnostics).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -677,12 +747,11 @@ pub struct Estimator {
     /// the zone curves per (sub-range, pattern), shared by its shifts and windows
     zone_curves: HashMap<(u8, u16), Arc<ZoneCurves>>,
     /// multi-shot: per-pixel packed 3 × 3 Gram inverses of a set of shifts (sub-range,
-    /// pattern, sorted shifts), NaN where singular. They depend on the basis only, not on the
-    /// frames, and building them was 40 % of a multi-shot set.
-    multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<PixelInverses>>,
-    /// multi-shot: the per-pixel planes of the last set, kept for the next (11 planes of f64 at
-    /// NIR resolution: allocating and zeroing them cost ≈ 10 % of a set)
-    multishot_planes: Vec<Vec<f64>>,
+    /// pattern, sorted shifts). They depend on the calibration and the set only, not on the
+    /// frames, and building them costs several sets' worth of estimation.
+    multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<SetInverses>>,
+    /// multi-shot: the fast path's row buffers, kept from set to set
+    multishot_scratch: MultishotScratch,
     /// rejection counts of the last frame
     pub last_rejects: RejectCounts,
 }
@@ -697,7 +766,7 @@ impl Estimator {
             prepared: HashMap::new(),
             zone_curves: HashMap::new(),
             multishot_inverses: HashMap::new(),
-            multishot_planes: Vec::new(),
+            multishot_scratch: MultishotScratch::default(),
             last_rejects: RejectCounts::default(),
         })
     }
@@ -886,11 +955,9 @@ impl Estimator {
         prep.window_sums(raw, self.cfg.precision, active, prep.active_cols.clone(), emit);
     }
 
-    /// Multi-shot depth from K phase-shifted frames of one sub-range and pattern: amplitudes are
-    /// fitted per pixel across the frames (texture stays put while the pattern moves, so albedo
-    /// and modulation separate), then pooled over `multishot_window_px` windows. The pooled q is
-    /// an albedo-weighted mean of per-pixel contrast differences, so NIR texture cancels.
-    pub fn estimate_multishot(&mut self, frames: &[&RawFrame]) -> Result<SubrangeDepth, DepthError> {
+    /// Check a multi-shot set (≥ 3 frames of one sub-range and pattern, no shift twice, each
+    /// frame's geometry and lens) and prepare its bases, in shift order.
+    fn multishot_setup<'f>(&mut self, frames: &[&'f RawFrame]) -> Result<MultishotSetup<'f>, DepthError> {
         let Some(&first) = frames.first() else {
             return Err(DepthError::Calibration("multi-shot estimation needs at least one frame".into()));
         };
@@ -920,47 +987,61 @@ impl Estimator {
             }
             shifts_seen.push(f.pattern_shift);
         }
-        let mut planes = Vec::with_capacity(k);
-        let mut bases = Vec::with_capacity(k);
+        // In shift order, so what is cached per set does not depend on the order of the frames.
+        let mut sorted: Vec<&'f RawFrame> = frames.to_vec();
+        sorted.sort_unstable_by_key(|f| f.pattern_shift);
+        let (mut raws, mut bases) = (Vec::with_capacity(k), Vec::with_capacity(k));
         let mut max = 0.0f32;
-        for f in frames {
+        for &f in &sorted {
             let raw = RawMosaic::from_raw_frame(f)?;
             self.check_geometry(f, &raw)?;
             max = f32::from(raw.max_value());
             let (prep, _) = self.prepared(f, self.cfg.multishot_window_px)?;
-            planes.push(raw.nir_plane());
+            raws.push(raw);
             bases.push(prep);
         }
-        let (w, h) = (self.cal.sensor.nir_width(), self.cal.sensor.nir_height());
-        let npx = w * h;
-        // Summed in shift order, so the cached inverses do not depend on the order of the frames.
-        let mut by_shift: Vec<usize> = (0..k).collect();
-        by_shift.sort_unstable_by_key(|&i| frames[i].pattern_shift);
-        let key =
-            (first.subrange, first.pattern_id, by_shift.iter().map(|&i| frames[i].pattern_shift).collect());
+        let last = frames.iter().max_by_key(|f| f.sequence).copied().unwrap_or(first);
+        Ok(MultishotSetup { frames: sorted, raws, bases, max, last })
+    }
+
+    /// The depth map of a multi-shot set from its pooled window fits.
+    fn multishot_result(
+        &self,
+        setup: &MultishotSetup,
+        fits: impl FnOnce(&Self, &mut CellMaps),
+    ) -> Result<(SubrangeDepth, RejectCounts), DepthError> {
+        let grid = setup.bases[0].grid;
+        let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
+        let mut maps = CellMaps::new(&mut depth, &mut sigma, 0);
+        fits(self, &mut maps);
+        let (valid, signal, rejects) = (maps.valid, maps.signal, maps.rejects);
+        let last = setup.last;
+        let pc = pattern_calibration(&self.cal, last)?;
+        let mut result = self.result(last, pc, &grid, &depth, &sigma, valid, signal);
+        result.first_sequence = setup.frames.iter().map(|f| f.sequence).min().unwrap_or(last.sequence);
+        result.shot_count = u8::try_from(setup.frames.len()).unwrap_or(u8::MAX);
+        Ok((result, rejects))
+    }
+
+    /// Multi-shot depth from K phase-shifted frames of one sub-range and pattern: amplitudes are
+    /// fitted per pixel across the frames (texture stays put while the pattern moves, so albedo
+    /// and modulation separate), then pooled over `multishot_window_px` windows. The pooled q is
+    /// an albedo-weighted mean of per-pixel contrast differences, so NIR texture cancels.
+    ///
+    /// The streamed fast path of [`crate::multishot`]; [`Estimator::estimate_multishot_reference`]
+    /// is the plain form it is tested against.
+    pub fn estimate_multishot(&mut self, frames: &[&RawFrame]) -> Result<SubrangeDepth, DepthError> {
+        let setup = self.multishot_setup(frames)?;
+        let first = setup.frames[0];
+        let key = (first.subrange, first.pattern_id, setup.frames.iter().map(|f| f.pattern_shift).collect());
         let inverses = match self.multishot_inverses.get(&key) {
             Some(g) => g.clone(),
             None => {
-                let g: Vec<[f64; 6]> = (0..npx)
-                    .map(|px| {
-                        let mut g = [0.0f64; 6];
-                        for prep in by_shift.iter().map(|&i| &bases[i]) {
-                            let f = [
-                                prep.planes[0].value(px),
-                                prep.planes[1].value(px),
-                                prep.planes[2].value(px),
-                            ];
-                            for r in 0..3 {
-                                for c in 0..=r {
-                                    g[idx(r, c)] += f[r] * f[c];
-                                }
-                            }
-                        }
-                        invert_sym3(&g).unwrap_or([f64::NAN; 6])
-                    })
-                    .collect();
-                let g = Arc::new(g);
-                // 27 MB a set at 1024 × 544: a node that sees many different sets (dropped
+                let flat = &setup.bases[0].planes[0];
+                let cos_x: Vec<&QuantPlane> = setup.bases.iter().map(|p| &p.planes[1]).collect();
+                let cos_y: Vec<&QuantPlane> = setup.bases.iter().map(|p| &p.planes[2]).collect();
+                let g = Arc::new(SetInverses::new(flat, &cos_x, &cos_y));
+                // 13 MB a set at 1024 × 544: a node that sees many different sets (dropped
                 // frames) starts over rather than growing without bound.
                 if self.multishot_inverses.len() >= MULTISHOT_CACHE_SETS {
                     self.multishot_inverses.clear();
@@ -969,130 +1050,123 @@ impl Estimator {
                 g
             }
         };
-        // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count.
-        // + A_x², A_y², A_x·A_y for the homogeneity test of the pooled window.
-        let mut out = std::mem::take(&mut self.multishot_planes);
-        out.resize(11, Vec::new());
-        for plane in &mut out {
-            // every value is written below: a reused plane needs no clearing
-            plane.resize(npx, 0.0);
-        }
-        let noise = self.cal.noise;
-        // Frame by frame, plane-wise (contiguous loops that vectorize): b_r = Σ_k B_r·I_k, Σ I²
-        // and the saturated count, accumulated in the planes that later receive A_x², A_y²,
-        // A_x·A_y, RSS/σ² and the count itself (each pixel reads its sums before overwriting).
-        {
-            let [.., s2, sat, b0, b1, b2] = &mut out[..] else { unreachable!("11 planes") };
-            for (k, (plane, prep)) in planes.iter().zip(&bases).enumerate() {
-                let plane = &plane[..npx];
-                let [p0, p1, p2, ..] = &prep.planes[..] else { unreachable!("≥ 3 basis planes") };
-                for (acc, p) in [(&mut *b0, p0), (&mut *b1, p1), (&mut *b2, p2)] {
-                    let (q, scale) = (&p.q[..npx], p.scale);
-                    let terms = acc.iter_mut().zip(q.iter().zip(plane));
-                    if k == 0 {
-                        terms.for_each(|(a, (&q, &i))| *a = f64::from(q) * scale * f64::from(i));
-                    } else {
-                        terms.for_each(|(a, (&q, &i))| *a += f64::from(q) * scale * f64::from(i));
+        let mut scratch = std::mem::take(&mut self.multishot_scratch);
+        let prep = &setup.bases[0];
+        let shots: Vec<ShotBasis> =
+            setup.bases.iter().map(|p| ShotBasis { cos_x: &p.planes[1], cos_y: &p.planes[2] }).collect();
+        let inputs = SetInputs {
+            frames: &setup.raws,
+            shots: &shots,
+            flat: &prep.planes[0],
+            inverses: &inverses,
+            noise: self.cal.noise,
+            max: setup.max,
+        };
+        let pool = PoolConsts::new(&prep.grid, setup.frames.len());
+        let result = self.multishot_result(&setup, |this, maps| {
+            let grid = &prep.grid;
+            // Rows and columns without a cell inside the projected field are rejected unread.
+            let skipped = grid.rows() - prep.active_rows.len();
+            maps.rejects.outside_field += u32::try_from(skipped * prep.cols).unwrap_or(u32::MAX);
+            let cols = prep.active_cols.clone();
+            let mut fits = std::mem::take(&mut scratch.fits);
+            multishot::window_sums(
+                &inputs,
+                grid,
+                prep.active_rows.clone(),
+                cols.clone(),
+                &mut scratch.kernel,
+                |j, sums| {
+                    fits.clear(prep.cols);
+                    for (c, i) in cols.clone().enumerate() {
+                        let s = &sums[c * multishot::CHANNELS..][..multishot::CHANNELS];
+                        if s[multishot::SINGULAR] == 0.0 {
+                            fits.set(i, &pool.fit(s));
+                        }
                     }
-                }
-                for ((s2, sat), &i) in s2.iter_mut().zip(sat.iter_mut()).zip(plane) {
-                    let (i2, hit) = (f64::from(i) * f64::from(i), f64::from(u8::from(i >= max)));
-                    (*s2, *sat) = if k == 0 { (i2, hit) } else { (*s2 + i2, *sat + hit) };
-                }
-            }
-        }
-        let f0 = &bases[0].planes[0];
-        for (px, gi) in inverses.iter().enumerate() {
-            let (b, s2) = ([out[8][px], out[9][px], out[10][px]], out[6][px]);
-            if gi[0].is_nan() {
-                for plane in &mut out {
-                    plane[px] = 0.0;
-                }
-                out[2][px] = f64::NAN;
-                continue;
-            }
-            let beta: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum());
-            let rss = (s2 - (0..3).map(|r| beta[r] * b[r]).sum::<f64>()).max(0.0);
-            let var = noise.variance(beta[0] * f0.value(px));
-            out[0][px] = beta[1];
-            out[1][px] = beta[2];
-            out[2][px] = beta[0];
-            out[3][px] = var * gi[idx(1, 1)];
-            out[4][px] = var * gi[idx(2, 2)];
-            out[5][px] = var * gi[idx(1, 2)];
-            out[6][px] = rss / var;
-            // out[7] already holds the saturated count
-            out[8][px] = beta[1] * beta[1];
-            out[9][px] = beta[2] * beta[2];
-            out[10][px] = beta[1] * beta[2];
-        }
-        // A singular pixel (NaN DC) poisons its windows: mark them by a NaN sum.
-        let grid = bases[0].grid;
-        let refs: Vec<&[f64]> = out.iter().map(|v| v.as_slice()).collect();
-        let mut sums = vec![0.0; grid.cells() * 11];
-        box_sums(&refs, &grid, &mut sums);
-        drop(refs);
-        self.multishot_planes = out;
-        let n = (grid.window * grid.window) as f64;
-        let dof = (k as f64 - 3.0) * n;
-        let spatial_test = grid.window > 1;
-        let fits: Vec<Option<CellFit>> = (0..grid.cells())
-            .map(|cell| {
-                let s = &sums[cell * 11..][..11];
-                if !s[2].is_finite() {
-                    return None;
-                }
-                // Pooling assumes one (A_x : A_y) direction across the window, scaled by albedo.
-                // Across a depth edge the per-pixel pairs point two ways: their spread
-                // orthogonal to the pooled direction, against its noise, exposes the mixture
-                // that the per-pixel temporal residual cannot see.
-                let norm = s[0].hypot(s[1]);
-                let spatial_ratio = if spatial_test && norm > 0.0 {
-                    let (ux, uy) = (s[0] / norm, s[1] / norm);
-                    let spread = uy * uy * s[8] + ux * ux * s[9] - 2.0 * ux * uy * s[10];
-                    let expected = uy * uy * s[3] + ux * ux * s[4] - 2.0 * ux * uy * s[5];
-                    spread / (expected * (n - 1.0) / n).max(1e-300)
-                } else {
-                    0.0
-                };
-                let (ax, ay, dc) = (s[0] / n, s[1] / n, s[2] / n);
-                let (v11, v22, v12) = (s[3] / (n * n), s[4] / (n * n), s[5] / (n * n));
-                let sum = ax + ay;
-                let (dqx, dqy) = (2.0 * ay / (sum * sum), -2.0 * ax / (sum * sum));
-                Some(CellFit {
-                    dc,
-                    a_x: ax,
-                    a_y: ay,
-                    var_sum: v11 + v22 + 2.0 * v12,
-                    var_q: dqx * dqx * v11 + dqy * dqy * v22 + 2.0 * dqx * dqy * v12,
-                    // With K = 3 the per-pixel fit is exact and carries no residual information.
-                    residual_ratio: spatial_ratio.max(if dof > 0.0 { s[6] / dof } else { 0.0 }),
-                    saturated: s[7] / (n * k as f64),
-                    mean: dc,
-                    residual_var: f64::NAN,
-                    // per-pixel fits: no gradient terms
-                    level_variation: 0.0,
-                })
-            })
-            .collect();
-        let cal = self.cal.clone();
-        let pc = pattern_calibration(&cal, first)?;
-        let last = frames.iter().max_by_key(|f| f.sequence).copied().unwrap_or(first);
-        let prep = &bases[0];
-        let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
-        let mut maps = CellMaps::new(&mut depth, &mut sigma, 0);
-        let cols = grid.cols();
-        for (cell, fit) in fits.iter().enumerate() {
-            self.conclude(prep, (cell % cols, cell / cols), fit.as_ref(), &mut maps);
-        }
-        let (valid, signal) = (maps.valid, maps.signal);
-        self.last_rejects = maps.rejects;
-        let mut result = self.result(last, pc, &grid, &depth, &sigma, valid, signal);
-        result.first_sequence = frames.iter().map(|f| f.sequence).min().unwrap_or(last.sequence);
-        result.shot_count = u8::try_from(k).unwrap_or(u8::MAX);
+                    this.conclude_row(prep, j, &fits, maps);
+                },
+            );
+            scratch.fits = fits;
+        });
+        self.multishot_scratch = scratch;
+        let (result, rejects) = result?;
+        self.last_rejects = rejects;
         Ok(result)
     }
 
+    /// The plain f64 form of [`Estimator::estimate_multishot`], the oracle its fast path is
+    /// tested against: per-pixel planes at NIR resolution, per-pixel f64 inverses built on every
+    /// call, the RSS as Σ I² − β·b, and the window sums of [`box_sums_reference`].
+    pub fn estimate_multishot_reference(&mut self, frames: &[&RawFrame]) -> Result<SubrangeDepth, DepthError> {
+        let setup = self.multishot_setup(frames)?;
+        let k = setup.frames.len();
+        let bases = &setup.bases;
+        let (w, h) = (self.cal.sensor.nir_width(), self.cal.sensor.nir_height());
+        let npx = w * h;
+        let planes: Vec<Vec<f32>> = setup.raws.iter().map(|r| r.nir_plane()).collect();
+        let max = setup.max;
+        let noise = self.cal.noise;
+        let f0 = &bases[0].planes[0];
+        // Per-pixel planes: A_x, A_y, DC, σ²·G⁻¹ (11, 22, 12), RSS/σ², saturated count,
+        // A_x², A_y², A_x·A_y; DC is NaN where the pixel's fit is singular.
+        let mut out = vec![vec![0.0f64; npx]; 11];
+        for px in 0..npx {
+            let (mut g, mut b, mut s2, mut sat) = ([0.0f64; 6], [0.0f64; 3], 0.0, 0.0);
+            for (plane, prep) in planes.iter().zip(bases) {
+                let f = [prep.planes[0].value(px), prep.planes[1].value(px), prep.planes[2].value(px)];
+                let i = f64::from(plane[px]);
+                for r in 0..3 {
+                    b[r] += f[r] * i;
+                    for c in 0..=r {
+                        g[idx(r, c)] += f[r] * f[c];
+                    }
+                }
+                s2 += i * i;
+                sat += f64::from(u8::from(plane[px] >= max));
+            }
+            let Some(gi) = invert_sym3(&g) else {
+                out[2][px] = f64::NAN;
+                continue;
+            };
+            let beta: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| gi[idx(r, c)] * b[c]).sum());
+            let rss = (s2 - (0..3).map(|r| beta[r] * b[r]).sum::<f64>()).max(0.0);
+            let var = noise.variance(beta[0] * f0.value(px));
+            let values = [
+                beta[1],
+                beta[2],
+                beta[0],
+                var * gi[idx(1, 1)],
+                var * gi[idx(2, 2)],
+                var * gi[idx(1, 2)],
+                rss / var,
+                sat,
+                beta[1] * beta[1],
+                beta[2] * beta[2],
+                beta[1] * beta[2],
+            ];
+            for (plane, v) in out.iter_mut().zip(values) {
+                plane[px] = v;
+            }
+        }
+        let grid = bases[0].grid;
+        let refs: Vec<&[f64]> = out.iter().map(|v| v.as_slice()).collect();
+        let mut sums = vec![0.0; grid.cells() * 11];
+        box_sums_reference(&refs, &grid, &mut sums);
+        let pool = PoolConsts::new(&grid, k);
+        let prep = &bases[0];
+        let cols = grid.cols();
+        let (result, rejects) = self.multishot_result(&setup, |this, maps| {
+            for cell in 0..grid.cells() {
+                let s = &sums[cell * 11..][..11];
+                // a singular pixel in the window: no fit
+                let fit = s[2].is_finite().then(|| pool.fit(s));
+                this.conclude(prep, (cell % cols, cell / cols), fit.as_ref(), maps);
+            }
+        })?;
+        self.last_rejects = rejects;
+        Ok(result)
+    }
     #[allow(clippy::too_many_arguments)]
     fn result(
         &self,

@@ -85,6 +85,7 @@ pub mod node;
 pub mod run;
 /// The contract-v1 mosaic view the estimator reads frames through (defined in `coax_msgs`).
 pub use coax_msgs::mosaic;
+mod multishot;
 pub mod phase;
 mod rowfit;
 pub mod window;

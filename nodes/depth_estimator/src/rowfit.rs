@@ -195,6 +195,29 @@ impl RowFits {
         })
     }
 
+    /// `cols` cells, none fitted (multi-shot fills them one by one with [`RowFits::set`]).
+    pub fn clear(&mut self, cols: usize) {
+        self.resize(cols);
+        self.ok.iter_mut().for_each(|ok| *ok = false);
+    }
+
+    /// Cell `i` holds `fit` (with its q and σ_q).
+    pub fn set(&mut self, i: usize, fit: &CellFit) {
+        self.ok[i] = true;
+        self.dc[i] = fit.dc;
+        self.a_x[i] = fit.a_x;
+        self.a_y[i] = fit.a_y;
+        self.var_sum[i] = fit.var_sum;
+        self.var_q[i] = fit.var_q;
+        self.q[i] = contrast_measure(fit.a_x, fit.a_y);
+        self.sd_q[i] = sd_q(fit.var_q);
+        self.residual_ratio[i] = fit.residual_ratio;
+        self.saturated[i] = fit.saturated;
+        self.mean[i] = fit.mean;
+        self.residual_var[i] = fit.residual_var;
+        self.level_variation[i] = fit.level_variation;
+    }
+
     #[inline(always)]
     fn resize(&mut self, cols: usize) {
         self.ok.resize(cols, false);

@@ -445,3 +445,55 @@ fn threads_give_the_single_thread_result() {
     assert!(differ * 1000 < one.depth_m.len(), "valid masks differ at {differ} cells");
     assert!(worst < 1e-3, "thread strips change depth by {worst} σ");
 }
+
+/// The multi-shot fast path (streamed rows, f32 per-pixel fits, cached f32 inverses) gives the
+/// plain f64 reference's answer: the same cells valid but for a few at a test's threshold,
+/// depth and σ within rounding, on a textured scene with depth edges and on a plane, every
+/// sub-range, and the same result whatever the order of the frames.
+#[test]
+fn multishot_fast_path_matches_its_reference() {
+    let sensor = support::sensor();
+    let mut est = estimator(EstimatorConfig::default());
+    let mut compared = 0usize;
+    for (name, scene) in [("textured", support::scene("textured.toml")), ("plane", Scene::flat_target(0.7, 0.8))] {
+        let mut sim = Simulator::new(sensor.clone(), scene, 31).unwrap();
+        for sub in 0..sensor.subranges.len() {
+            let pid = sensor.subranges[sub].pattern_id;
+            let k = sensor.patterns[usize::from(pid)].shift_count;
+            let t0 = 2.0 * sub as f64;
+            let frames: Vec<_> = (0..k)
+                .map(|s| settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s)))
+                .collect();
+            let refs: Vec<_> = frames.iter().collect();
+            let fast = support::cells(&est.estimate_multishot(&refs).unwrap());
+            let fast_rejects = est.last_rejects;
+            let reference = support::cells(&est.estimate_multishot_reference(&refs).unwrap());
+            let ref_rejects = est.last_rejects;
+            let reversed: Vec<_> = refs.iter().rev().copied().collect();
+            let again = support::cells(&est.estimate_multishot(&reversed).unwrap());
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(bits(&fast.depth_m) == bits(&again.depth_m), "{name} sub {sub}: frame order matters");
+            let (mut flips, mut both) = (0usize, 0usize);
+            for (c, (&zf, &zr)) in fast.depth_m.iter().zip(&reference.depth_m).enumerate() {
+                match (zf.is_finite(), zr.is_finite()) {
+                    (true, true) => {
+                        both += 1;
+                        let (sf, sr) = (fast.sigma_m[c], reference.sigma_m[c]);
+                        assert!((zf - zr).abs() <= 1e-5 * zr, "{name} sub {sub} cell {c}: depth {zf} vs {zr}");
+                        assert!((sf - sr).abs() <= 1e-3 * sr, "{name} sub {sub} cell {c}: σ {sf} vs {sr}");
+                    }
+                    (false, false) => {}
+                    _ => flips += 1,
+                }
+            }
+            let cells = fast.depth_m.len();
+            eprintln!(
+                "{name} sub {sub}: {both} cells valid in both, {flips} differ; fast {fast_rejects:?}, reference {ref_rejects:?}"
+            );
+            assert!(flips * 1000 <= cells, "{name} sub {sub}: {flips} of {cells} cells differ in validity");
+            assert_eq!(fast_rejects.outside_field, ref_rejects.outside_field, "{name} sub {sub}");
+            compared += both;
+        }
+    }
+    assert!(compared > 50_000, "only {compared} cells valid in both: the comparison says little");
+}
