@@ -12,7 +12,7 @@ use crate::error::DepthError;
 use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
-use crate::multishot::{self, SetInputs, SetInverses, ShotBasis};
+use crate::multishot::{self, SetInputs, ShotBasis};
 use crate::rowfit::{
     CellFit, InverseRow, RowFits, RowModel, WindowCentre, WindowConsts, contrast_measure, fit_row,
     inverse_index, inverse_row_len, sd_q,
@@ -597,10 +597,6 @@ impl RejectCounts {
     }
 }
 
-/// Multi-shot shift sets whose per-pixel inverses are kept (one per sub-range and pattern in
-/// normal operation).
-const MULTISHOT_CACHE_SETS: usize = 8;
-
 /// A checked multi-shot set: its frames in shift order, their mosaics and bases.
 struct MultishotSetup<'f> {
     frames: Vec<&'f RawFrame>,
@@ -643,7 +639,8 @@ impl PoolConsts {
         // Across a depth edge the per-pixel pairs point two ways: their spread
         // orthogonal to the pooled direction, against its noise, exposes the mixture
         // that the per-pixel temporal residual cannot see.
-        let norm = s[0].hypot(s[1]);
+        // (no overflow at these magnitudes: hypot's care cost 1 % of a set)
+        let norm = (s[0] * s[0] + s[1] * s[1]).sqrt();
         let spatial_ratio = if self.spatial_test && norm > 0.0 {
             let (ux, uy) = (s[0] / norm, s[1] / norm);
             let spread = uy * uy * s[8] + ux * ux * s[9] - 2.0 * ux * uy * s[10];
@@ -746,10 +743,6 @@ pub struct Estimator {
     prepared: HashMap<(u8, u16, u8, usize), Arc<Prepared>>,
     /// the zone curves per (sub-range, pattern), shared by its shifts and windows
     zone_curves: HashMap<(u8, u16), Arc<ZoneCurves>>,
-    /// multi-shot: per-pixel packed 3 × 3 Gram inverses of a set of shifts (sub-range,
-    /// pattern, sorted shifts). They depend on the calibration and the set only, not on the
-    /// frames, and building them costs several sets' worth of estimation.
-    multishot_inverses: HashMap<(u8, u16, Vec<u8>), Arc<SetInverses>>,
     /// multi-shot: the fast path's row buffers, kept from set to set
     multishot_scratch: MultishotScratch,
     /// rejection counts of the last frame
@@ -765,7 +758,6 @@ impl Estimator {
             cfg,
             prepared: HashMap::new(),
             zone_curves: HashMap::new(),
-            multishot_inverses: HashMap::new(),
             multishot_scratch: MultishotScratch::default(),
             last_rejects: RejectCounts::default(),
         })
@@ -1032,24 +1024,6 @@ impl Estimator {
     /// is the plain form it is tested against.
     pub fn estimate_multishot(&mut self, frames: &[&RawFrame]) -> Result<SubrangeDepth, DepthError> {
         let setup = self.multishot_setup(frames)?;
-        let first = setup.frames[0];
-        let key = (first.subrange, first.pattern_id, setup.frames.iter().map(|f| f.pattern_shift).collect());
-        let inverses = match self.multishot_inverses.get(&key) {
-            Some(g) => g.clone(),
-            None => {
-                let flat = &setup.bases[0].planes[0];
-                let cos_x: Vec<&QuantPlane> = setup.bases.iter().map(|p| &p.planes[1]).collect();
-                let cos_y: Vec<&QuantPlane> = setup.bases.iter().map(|p| &p.planes[2]).collect();
-                let g = Arc::new(SetInverses::new(flat, &cos_x, &cos_y));
-                // 13 MB a set at 1024 × 544: a node that sees many different sets (dropped
-                // frames) starts over rather than growing without bound.
-                if self.multishot_inverses.len() >= MULTISHOT_CACHE_SETS {
-                    self.multishot_inverses.clear();
-                }
-                self.multishot_inverses.insert(key, g.clone());
-                g
-            }
-        };
         let mut scratch = std::mem::take(&mut self.multishot_scratch);
         let prep = &setup.bases[0];
         let shots: Vec<ShotBasis> =
@@ -1058,7 +1032,6 @@ impl Estimator {
             frames: &setup.raws,
             shots: &shots,
             flat: &prep.planes[0],
-            inverses: &inverses,
             noise: self.cal.noise,
             max: setup.max,
         };
