@@ -7,9 +7,10 @@
 //! inverse precomputed from the calibrated phase maps.
 
 use crate::calib::{Calibration, NoiseModel, PatternCalibration, zone_weights};
+use crate::clip;
 use crate::curve::{BlendCoeffs, CellZones, ZoneBlend, ZoneCurves};
 use crate::error::DepthError;
-use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows};
+use crate::kernel::{KernelBasis, QuantPlane, centred, window_sums_rows_clipped};
 use crate::linalg::{idx, invert_sym3, invert_symmetric, packed_len};
 use crate::mosaic::RawMosaic;
 use crate::multishot::{self, SetInputs, ShotBasis};
@@ -70,8 +71,26 @@ pub struct EstimatorConfig {
     /// basis already holds, and the slow shading of a tilted surface stay well below it.
     /// Counted as a residual reject.
     pub max_level_variation: f64,
-    /// reject when more than this fraction of the window is saturated
+    /// single-shot: a window holding clipped samples (at the ADC maximum, or in the frame's
+    /// pile-up at the pixels' full well, see `clip`) is fitted again from its unclipped samples
+    /// alone, with σ from those; rejected as saturated when more than this fraction of it is
+    /// clipped (multi-shot: any clipped sample rejects the window)
     pub max_saturated_fraction: f64,
+    /// single-shot: cells without depth for too little signal (low SNR, σ too large), and cells
+    /// whose σ_z / z exceeds `target_relative_sigma`, are estimated again through a window this
+    /// many times larger (and take that answer when it has depth, and for the second kind a
+    /// smaller σ): on a dark surface the window grows to the signal instead of the surface
+    /// going without depth (issue 13 finding 6). Cells rejected for any other reason (residual,
+    /// contrast: edges, texture) are not. 1 = off.
+    pub max_window_scale: usize,
+    /// see `max_window_scale`
+    pub target_relative_sigma: f64,
+    /// the contrast test's lower bound allows this much of the fitted level to be offset
+    /// without pattern (black level, ambient light), DN: on a dark surface such an offset is
+    /// most of the level and lowers the measured contrast by far more than any depth error
+    /// would (issue 13 finding 6: a 3 % albedo plane was rejected whole); on a bright one it
+    /// loosens the bound by only a few %
+    pub max_offset_dn: f64,
     /// accepted range of measured / calibrated modulation at the inferred depth (catches
     /// out-of-range surfaces whose q happens to fall inside the calibrated interval)
     pub contrast_ratio_min: f64,
@@ -104,7 +123,10 @@ impl Default for EstimatorConfig {
             min_snr: 8.0,
             max_residual_ratio: 2.0,
             max_level_variation: 0.02,
-            max_saturated_fraction: 0.0,
+            max_saturated_fraction: 0.8,
+            max_offset_dn: 96.0,
+            max_window_scale: 2,
+            target_relative_sigma: 0.01,
             contrast_ratio_min: 0.6,
             contrast_ratio_max: 1.5,
             max_relative_sigma: 0.03,
@@ -128,6 +150,10 @@ impl EstimatorConfig {
         count("stride_px", self.stride_px, 1..=64, "must be 1..=64")?;
         count("multishot_window_px", self.multishot_window_px, 1..=64, "must be 1..=64")?;
         count("threads", self.threads, 1..=64, "must be 1..=64")?;
+        count("max_window_scale", self.max_window_scale, 1..=8, "must be 1..=8")?;
+        if !(self.target_relative_sigma > 0.0) {
+            return bad("target_relative_sigma", self.target_relative_sigma.to_string(), "must be > 0");
+        }
         if !(self.min_snr >= 0.0) {
             return bad("min_snr", self.min_snr.to_string(), "must be ≥ 0");
         }
@@ -143,6 +169,9 @@ impl EstimatorConfig {
         }
         if !(0.0..=1.0).contains(&self.max_saturated_fraction) {
             return bad("max_saturated_fraction", self.max_saturated_fraction.to_string(), "must be 0..=1");
+        }
+        if !(self.max_offset_dn >= 0.0) {
+            return bad("max_offset_dn", self.max_offset_dn.to_string(), "must be ≥ 0");
         }
         if !(self.contrast_ratio_min >= 0.0 && self.contrast_ratio_max > self.contrast_ratio_min) {
             return bad("contrast_ratio_min", self.contrast_ratio_min.to_string(), "need 0 ≤ min < max");
@@ -472,12 +501,13 @@ impl Prepared {
         precision: Precision,
         rows: std::ops::Range<usize>,
         cols: std::ops::Range<usize>,
+        clip_dn: u16,
         emit: impl FnMut(usize, &[f64]),
     ) {
         let (basis, grid) = (&self.kernel_basis(), &self.grid);
         match precision {
-            Precision::F32 => window_sums_rows::<f32>(raw, basis, grid, rows, cols, emit),
-            Precision::F64 => window_sums_rows::<f64>(raw, basis, grid, rows, cols, emit),
+            Precision::F32 => window_sums_rows_clipped::<f32>(raw, basis, grid, rows, cols, clip_dn, emit),
+            Precision::F64 => window_sums_rows_clipped::<f64>(raw, basis, grid, rows, cols, clip_dn, emit),
         }
     }
 
@@ -543,6 +573,10 @@ struct CellMaps<'a> {
     valid: u32,
     signal: u32,
     rejects: RejectCounts,
+    /// the cells rejected for too little signal (low SNR, or σ too large): a larger window may
+    /// still give them depth
+    /// (cell, true: σ too large / false: low SNR)
+    low_signal: Vec<(usize, bool)>,
     /// per output row: the cells on to the curve, and their blended curve coefficients
     to_judge: Vec<usize>,
     coeffs: Vec<BlendCoeffs>,
@@ -558,6 +592,7 @@ impl<'a> CellMaps<'a> {
             valid: 0,
             signal: 0,
             rejects: RejectCounts::default(),
+            low_signal: Vec::new(),
             to_judge,
             coeffs,
         }
@@ -862,10 +897,17 @@ impl Estimator {
         let mut fits = Vec::with_capacity(prep.grid.cells());
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
         let mut row_fits = RowFits::default();
-        prep.window_sums(&raw, self.cfg.precision, 0..prep.grid.rows(), 0..cols, |j, row| {
-            prep.fit_row((j, 0..cols), row, &noise, chi2, &mut row_fits);
-            fits.extend((0..cols).map(|i| row_fits.get(i)));
-        });
+        prep.window_sums(
+            &raw,
+            self.cfg.precision,
+            0..prep.grid.rows(),
+            0..cols,
+            raw.max_value(),
+            |j, row| {
+                prep.fit_row((j, 0..cols), row, &noise, chi2, &mut row_fits);
+                fits.extend((0..cols).map(|i| row_fits.get(i)));
+            },
+        );
         Ok((prep.grid, fits))
     }
 
@@ -881,6 +923,7 @@ impl Estimator {
         let pc = pattern_calibration(&cal, frame)?;
         let grid = prep.grid;
         let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
+        let clip_dn = clip::clip_level(&raw);
         let strips = self.cfg.threads.clamp(1, grid.rows());
         let per_strip = grid.rows().div_ceil(strips);
         let this = &*self;
@@ -900,27 +943,106 @@ impl Estimator {
                     continue;
                 }
                 handles.push(scope.spawn(move || {
-                    this.estimate_rows(raw, prep, rows, &mut maps);
+                    this.estimate_rows(raw, prep, rows, 0..usize::MAX, clip_dn, &mut maps);
                     maps
                 }));
             }
             let mut parts = Vec::new();
             if let Some((rows, mut maps)) = mine {
-                this.estimate_rows(&raw, &prep, rows, &mut maps);
+                this.estimate_rows(&raw, &prep, rows, 0..usize::MAX, clip_dn, &mut maps);
                 parts.push(maps);
             }
             parts.extend(handles.into_iter().filter_map(|h| h.join().ok()));
             parts
         });
         let (mut valid, mut signal, mut rejects) = (0, 0, RejectCounts::default());
+        let mut low_signal = Vec::new();
         for p in &parts {
             valid += p.valid;
             signal += p.signal;
             rejects.add(&p.rejects);
+            low_signal.extend_from_slice(&p.low_signal);
         }
         drop(parts);
+        let wide = (window * self.cfg.max_window_scale)
+            .min(self.cal.sensor.nir_width().min(self.cal.sensor.nir_height()));
+        if wide > window {
+            let target = self.cfg.target_relative_sigma;
+            let noisy = (0..grid.cells())
+                .filter(|&c| depth[c].is_finite() && sigma[c] > (target * f64::from(depth[c])) as f32);
+            let candidates: Vec<(usize, Option<bool>)> =
+                low_signal.iter().map(|&(c, why)| (c, Some(why))).chain(noisy.map(|c| (c, None))).collect();
+            if !candidates.is_empty() {
+                let (wide_depth, wide_sigma) =
+                    self.estimate_cells(frame, &raw, wide, clip_dn, &candidates)?;
+                for &(c, why) in &candidates {
+                    let (z, s) = (wide_depth[c], wide_sigma[c]);
+                    if !z.is_finite() || !(why.is_some() || s < sigma[c]) {
+                        continue;
+                    }
+                    let px = grid.block_pixels(c) as u32;
+                    match why {
+                        Some(true) => {
+                            rejects.sigma -= 1;
+                            valid += px;
+                        }
+                        Some(false) => {
+                            rejects.low_snr -= 1;
+                            valid += px;
+                            signal += px;
+                        }
+                        None => {}
+                    }
+                    (depth[c], sigma[c]) = (z, s);
+                }
+            }
+        }
         self.last_rejects = rejects;
         Ok(self.result(frame, pc, &grid, &depth, &sigma, valid, signal))
+    }
+
+    /// Depth and σ of the cells `cells` of a frame through `window` (NaN elsewhere and where
+    /// rejected): the output rows that hold them, between the first and last column that does.
+    fn estimate_cells(
+        &mut self,
+        frame: &RawFrame,
+        raw: &RawMosaic,
+        window: usize,
+        clip_dn: u16,
+        cells: &[(usize, Option<bool>)],
+    ) -> Result<(Vec<f32>, Vec<f32>), DepthError> {
+        let (prep, _) = self.prepared(frame, window)?;
+        let (grid, cols) = (prep.grid, prep.cols);
+        let (mut depth, mut sigma) = (vec![f32::NAN; grid.cells()], vec![f32::NAN; grid.cells()]);
+        let mut rows = vec![None::<(usize, usize)>; grid.rows()];
+        for &(c, _) in cells {
+            let (i, j) = (c % cols, c / cols);
+            let r = rows[j].get_or_insert((i, i + 1));
+            *r = (r.0.min(i), r.1.max(i + 1));
+        }
+        // runs of consecutive rows with candidates, each over the union of their columns
+        let mut j = 0;
+        while j < rows.len() {
+            let Some(first) = rows[j] else {
+                j += 1;
+                continue;
+            };
+            let (start, mut span) = (j, first);
+            while j + 1 < rows.len() {
+                let Some(next) = rows[j + 1] else { break };
+                span = (span.0.min(next.0), span.1.max(next.1));
+                j += 1;
+            }
+            let run = start..j + 1;
+            let mut maps = CellMaps::new(
+                &mut depth[run.start * cols..run.end * cols],
+                &mut sigma[run.start * cols..run.end * cols],
+                run.start * cols,
+            );
+            self.estimate_rows(raw, &prep, run, span.0..span.1, clip_dn, &mut maps);
+            j += 1;
+        }
+        Ok((depth, sigma))
     }
 
     /// Fit, judge and record the cells of output rows `rows`.
@@ -929,6 +1051,8 @@ impl Estimator {
         raw: &RawMosaic,
         prep: &Prepared,
         rows: std::ops::Range<usize>,
+        cols: std::ops::Range<usize>,
+        clip_dn: u16,
         maps: &mut CellMaps,
     ) {
         let (noise, chi2) = (self.cal.noise, self.cfg.gradient_chi2);
@@ -937,14 +1061,38 @@ impl Estimator {
         let skipped = rows.len() - active.len();
         maps.rejects.outside_field += u32::try_from(skipped * prep.cols).unwrap_or(u32::MAX);
         let mut fits = RowFits::default();
-        let cols = prep.active_cols.clone();
-        let emit = |j: usize, row: &[f64]| {
+        let cols = cols.start.max(prep.active_cols.start)..cols.end.min(prep.active_cols.end);
+        if cols.is_empty() {
+            return;
+        }
+        let mut row_buf = Vec::new();
+        let mut emit = |j: usize, row: &[f64]| {
             // Every active cell is solved (branch-free, vectorized); outside the projected field
             // the answer is discarded unseen.
             prep.fit_row((j, cols.clone()), row, &noise, chi2, &mut fits);
+            // Windows with clipped samples (rare outside over-exposed frames): fitted again
+            // without them, or rejected as saturated when too few are left.
+            for i in cols.clone() {
+                let clipped = fits.saturated[i];
+                if fits.ok[i] && clipped > 0.0 && clipped <= self.cfg.max_saturated_fraction {
+                    match clip::refit_unclipped(
+                        raw,
+                        &prep.grid,
+                        &prep.planes,
+                        (i, j),
+                        clip_dn,
+                        &noise,
+                        &mut row_buf,
+                    ) {
+                        clip::Refit::Fit(f) => fits.set(i, &f),
+                        clip::Refit::TooFew => fits.saturated[i] = 1.0,
+                        clip::Refit::Singular => fits.ok[i] = false,
+                    }
+                }
+            }
             self.conclude_row(prep, j, &fits, maps);
         };
-        prep.window_sums(raw, self.cfg.precision, active, prep.active_cols.clone(), emit);
+        prep.window_sums(raw, self.cfg.precision, active, cols.clone(), clip_dn, &mut emit);
     }
 
     /// Check a multi-shot set (≥ 3 frames of one sub-range and pattern, no shift twice, each
@@ -1071,7 +1219,10 @@ impl Estimator {
     /// The plain f64 form of [`Estimator::estimate_multishot`], the oracle its fast path is
     /// tested against: per-pixel planes at NIR resolution, per-pixel f64 inverses built on every
     /// call, the RSS as Σ I² − β·b, and the window sums of [`box_sums_reference`].
-    pub fn estimate_multishot_reference(&mut self, frames: &[&RawFrame]) -> Result<SubrangeDepth, DepthError> {
+    pub fn estimate_multishot_reference(
+        &mut self,
+        frames: &[&RawFrame],
+    ) -> Result<SubrangeDepth, DepthError> {
         let setup = self.multishot_setup(frames)?;
         let k = setup.frames.len();
         let bases = &setup.bases;
@@ -1227,7 +1378,11 @@ impl Estimator {
             let curve =
                 CurveFields { dc: dc[i], a_x: a_x[i], a_y: a_y[i], var_q: var_q[i], q: q[i], sd_q: sd_q[i] };
             let blend = prep.curves.eval_blend(q[i], margin_sigmas * sd_q[i], || prep.zones(i, j), c);
+            let sigma_rejects = maps.rejects.sigma;
             let out = after_curve(&self.cfg, &curve, blend, &mut maps.rejects);
+            if maps.rejects.sigma != sigma_rejects {
+                maps.low_signal.push((j * cols + i, true));
+            }
             // (a cell on to the curve has signal: the signal test is one before it)
             maps.record(&prep.grid, (i, j), j * cols + i, true, out);
         }
@@ -1271,6 +1426,7 @@ impl Estimator {
         maps: &mut CellMaps,
     ) {
         let rejects = &mut maps.rejects;
+        let sigma_rejects = rejects.sigma;
         let out = match verdict {
             Pretest::Curve => self.judge(curve, &prep.curves, &prep.zones(i, j), rejects),
             Pretest::OutsideField => {
@@ -1287,6 +1443,7 @@ impl Estimator {
             }
             Pretest::LowSnr => {
                 rejects.low_snr += 1;
+                maps.low_signal.push((j * prep.cols + i, false));
                 None
             }
             Pretest::Residual => {
@@ -1294,6 +1451,9 @@ impl Estimator {
                 None
             }
         };
+        if maps.rejects.sigma != sigma_rejects {
+            maps.low_signal.push((j * prep.cols + i, true));
+        }
         maps.record(&prep.grid, (i, j), j * prep.cols + i, signal, out);
     }
 
@@ -1336,7 +1496,9 @@ fn after_curve(
     // ratio that is not a finite number (zero or infinite den, infinite num) fails, even
     // against `contrast_ratio_max = inf`.
     let (num, den) = (sum * wsum, f.dc * cexp);
-    let (lo, hi) = (c.contrast_ratio_min * den, c.contrast_ratio_max * den);
+    // (the lower bound with up to `max_offset_dn` of the level taken as offset)
+    let den_lo = if f.dc > 0.0 && cexp > 0.0 { (f.dc - c.max_offset_dn).max(0.0) * cexp } else { den };
+    let (lo, hi) = (c.contrast_ratio_min * den_lo, c.contrast_ratio_max * den);
     let in_ratio = num.is_finite()
         && den.is_finite()
         && if den > 0.0 { num >= lo && num <= hi } else { den < 0.0 && num <= lo && num >= hi };
@@ -1382,8 +1544,21 @@ mod tests {
         if wsum < 0.5 {
             return Err("out_of_range");
         }
-        let ratio = (f.a_x + f.a_y) * wsum / (f.dc * cexp);
-        if !(ratio >= c.contrast_ratio_min && ratio <= c.contrast_ratio_max) {
+        let num = (f.a_x + f.a_y) * wsum;
+        let ratio = num / (f.dc * cexp);
+        let relaxed = if f.dc > 0.0 && cexp > 0.0 {
+            let d = (f.dc - c.max_offset_dn).max(0.0) * cexp;
+            if d > 0.0 {
+                num / d
+            } else if num >= 0.0 {
+                f64::INFINITY
+            } else {
+                f64::NEG_INFINITY
+            }
+        } else {
+            ratio
+        };
+        if !(num.is_finite() && relaxed >= c.contrast_ratio_min && ratio <= c.contrast_ratio_max) {
             return Err("contrast");
         }
         if !(v > 0.0) {

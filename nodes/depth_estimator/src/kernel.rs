@@ -313,6 +313,22 @@ pub fn window_sums_rows<T: Accum>(
     cols: std::ops::Range<usize>,
     emit: impl FnMut(usize, &[f64]),
 ) {
+    window_sums_rows_clipped::<T>(raw, basis, grid, rows, cols, raw.max_value(), emit);
+}
+
+/// [`window_sums_rows`] counting the samples at or above `clip_dn` as saturated (instead of
+/// those at the ADC maximum only): a sensor whose pixels clip at their full well clips below
+/// the ADC's range (issue 13, finding 6).
+#[allow(clippy::too_many_arguments)]
+pub fn window_sums_rows_clipped<T: Accum>(
+    raw: &RawMosaic,
+    basis: &KernelBasis,
+    grid: &Grid,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    clip_dn: u16,
+    emit: impl FnMut(usize, &[f64]),
+) {
     let (w, h, n) = (grid.width, grid.height, grid.window);
     let rows = rows.start..rows.end.min(grid.rows());
     let cols = cols.start..cols.end.min(grid.cols());
@@ -326,9 +342,9 @@ pub fn window_sums_rows<T: Accum>(
     assert!(basis.channels() <= MAX_CHANNELS, "too many channels");
     let max = u64::from(raw.max_value());
     if (n as u64).saturating_mul(max * max) <= <u32 as Square>::MAX {
-        window_sums_with::<T, u32>(raw, basis, grid, rows, cols, emit);
+        window_sums_with::<T, u32>(raw, basis, grid, rows, cols, clip_dn, emit);
     } else {
-        window_sums_with::<T, u64>(raw, basis, grid, rows, cols, emit);
+        window_sums_with::<T, u64>(raw, basis, grid, rows, cols, clip_dn, emit);
     }
 }
 
@@ -339,12 +355,13 @@ fn window_sums_with<T: Accum, Q: Square>(
     grid: &Grid,
     rows: std::ops::Range<usize>,
     cols: std::ops::Range<usize>,
+    clip_dn: u16,
     mut emit: impl FnMut(usize, &[f64]),
 ) {
     let (w, h, n) = (grid.width, grid.height, grid.window);
     let m = basis.channels();
     let n_products = basis.planes.len() + usize::from(basis.moments);
-    let max = raw.max_value();
+    let max = clip_dn.min(raw.max_value());
     // the image columns the windows of `cols` cover (window starts never decrease along a row)
     let x_lo = grid.x0(cols.start);
     let span = grid.x0(cols.end - 1) + n - x_lo;

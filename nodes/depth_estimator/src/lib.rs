@@ -76,6 +76,7 @@ pub fn set_vector_dispatch(enabled: bool) {
 
 pub mod calib;
 pub mod calibrate;
+mod clip;
 pub mod curve;
 pub mod error;
 pub mod estimate;

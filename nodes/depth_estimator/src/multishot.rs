@@ -120,7 +120,10 @@ pub(crate) fn window_sums(
             prefix_sums(&scratch.col, &mut scratch.prefix);
             for (cell, i) in cols.clone().enumerate() {
                 let x0 = grid.x0(i) - x_lo;
-                let (lo, hi) = (&scratch.prefix[x0 * CHANNELS..][..CHANNELS], &scratch.prefix[(x0 + n) * CHANNELS..][..CHANNELS]);
+                let (lo, hi) = (
+                    &scratch.prefix[x0 * CHANNELS..][..CHANNELS],
+                    &scratch.prefix[(x0 + n) * CHANNELS..][..CHANNELS],
+                );
                 let out = &mut scratch.sums[cell * CHANNELS..][..CHANNELS];
                 for ((o, &hi), &lo) in out.iter_mut().zip(hi).zip(lo) {
                     *o = hi - lo;
@@ -200,9 +203,11 @@ fn pixel_row_any(
     let (start, len) = (px.start, px.len());
     let [b0, b1, b2, sx, sy, sxx, sxy, syy] = b;
     let (b0, b1, b2) = (&mut b0[..len], &mut b1[..len], &mut b2[..len]);
-    let (sx, sy, sxx, sxy, syy) = (&mut sx[..len], &mut sy[..len], &mut sxx[..len], &mut sxy[..len], &mut syy[..len]);
+    let (sx, sy, sxx, sxy, syy) =
+        (&mut sx[..len], &mut sy[..len], &mut sxx[..len], &mut sxy[..len], &mut syy[..len]);
     let [ax, ay, dc, v11, v22, v12, rss, sat, axx, ayy, axy, sing] = out;
-    let (ax, ay, dc, rss, sat) = (&mut ax[..len], &mut ay[..len], &mut dc[..len], &mut rss[..len], &mut sat[..len]);
+    let (ax, ay, dc, rss, sat) =
+        (&mut ax[..len], &mut ay[..len], &mut dc[..len], &mut rss[..len], &mut sat[..len]);
     let (v11, v22, v12) = (&mut v11[..len], &mut v22[..len], &mut v12[..len]);
     let (axx, ayy, axy, sing) = (&mut axx[..len], &mut ayy[..len], &mut axy[..len], &mut sing[..len]);
     let max = inp.max;

@@ -455,7 +455,9 @@ fn multishot_fast_path_matches_its_reference() {
     let sensor = support::sensor();
     let mut est = estimator(EstimatorConfig::default());
     let mut compared = 0usize;
-    for (name, scene) in [("textured", support::scene("textured.toml")), ("plane", Scene::flat_target(0.7, 0.8))] {
+    for (name, scene) in
+        [("textured", support::scene("textured.toml")), ("plane", Scene::flat_target(0.7, 0.8))]
+    {
         let mut sim = Simulator::new(sensor.clone(), scene, 31).unwrap();
         for sub in 0..sensor.subranges.len() {
             let pid = sensor.subranges[sub].pattern_id;
@@ -479,7 +481,10 @@ fn multishot_fast_path_matches_its_reference() {
                     (true, true) => {
                         both += 1;
                         let (sf, sr) = (fast.sigma_m[c], reference.sigma_m[c]);
-                        assert!((zf - zr).abs() <= 1e-5 * zr, "{name} sub {sub} cell {c}: depth {zf} vs {zr}");
+                        assert!(
+                            (zf - zr).abs() <= 1e-5 * zr,
+                            "{name} sub {sub} cell {c}: depth {zf} vs {zr}"
+                        );
                         assert!((sf - sr).abs() <= 1e-3 * sr, "{name} sub {sub} cell {c}: σ {sf} vs {sr}");
                     }
                     (false, false) => {}
@@ -496,4 +501,131 @@ fn multishot_fast_path_matches_its_reference() {
         }
     }
     assert!(compared > 50_000, "only {compared} cells valid in both: the comparison says little");
+}
+
+/// Every sub-range of `scene` single-shot (shift 0) at exposure `exposure_us` (`None`: each
+/// sub-range's own), merged; with the simulator's truth depth and, per sub-range, its rejection
+/// counts, the error statistics of its own map and the fraction of its NIR samples within
+/// 20 DN of the full well (from the simulator's sensor settings, which the estimator is not
+/// told).
+fn merged_at_exposure(
+    sensor: &coax_sim::SensorConfig,
+    scene: Scene,
+    seed: u64,
+    exposure_us: Option<f64>,
+) -> (
+    coax_subrange_merger::FusedDepth,
+    Vec<f32>,
+    Vec<(coax_depth_estimator::RejectCounts, support::ErrorStats, f64)>,
+) {
+    let mut est = estimator(EstimatorConfig::default());
+    let mut sim = Simulator::new(sensor.clone(), scene, seed).unwrap();
+    let truth = sim.truth_depth_m(0.0).to_vec();
+    let mut merger = Merger::new(MergerConfig::default());
+    let mut per_subrange = Vec::new();
+    let s = &sensor.sensor;
+    let full_well_dn = (s.black_level_dn + s.gain_dn_per_e * s.full_well_e) as f32;
+    for sub in 0..sensor.subranges.len() {
+        let t0 = 0.1 * sub as f64;
+        sim.command_lens(sub, t0).unwrap();
+        let req = coax_sim::FrameRequest {
+            subrange_index: sub,
+            pattern_id: sensor.subranges[sub].pattern_id,
+            pattern_shift: 0,
+            time_s: t0 + 0.05,
+            exposure_us,
+            lens_power_dpt: None,
+        };
+        let f = sim.render(&req).unwrap();
+        let frame = support::to_raw_frame(&f, sub as u8, sub as u64);
+        let nir = coax_depth_estimator::mosaic::RawMosaic::from_raw_frame(&frame).unwrap().nir_plane();
+        let clipped = nir.iter().filter(|&&v| v >= full_well_dn - 20.0).count() as f64 / nir.len() as f64;
+        let r = est.estimate(&frame).unwrap();
+        let m = support::cells(&r);
+        let stats = error_stats(&m.expand(&m.depth_m), &m.expand(&m.sigma_m), &truth, |_| true);
+        per_subrange.push((est.last_rejects, stats, clipped));
+        merger.push(&support::for_merger(r)).unwrap();
+    }
+    (merger.fuse().unwrap(), truth, per_subrange)
+}
+
+/// The checks of finding 6: at least `min_valid` of the surface valid, none of it (≤ 0.2 % of
+/// the valid pixels) wrong by more than 5 %, median error ≤ 1 %, and in every sub-range map with
+/// depth an honest σ (z-score sd within 0.67–1.5: σ grows where fewer samples were used).
+fn check_dynamic_range(
+    name: &str,
+    sensor: &coax_sim::SensorConfig,
+    scene: Scene,
+    seed: u64,
+    exposure_us: Option<f64>,
+    min_valid: f64,
+) {
+    let (f, truth, per_subrange) = merged_at_exposure(sensor, scene, seed, exposure_us);
+    let s = error_stats(&f.depth_image(), &f.sigma_image(), &truth, |_| true);
+    let mut report = format!("{name}: merged {s:?}\n");
+    for (sub, (rejects, stats, clipped)) in per_subrange.iter().enumerate() {
+        report += &format!(
+            "  sub-range {sub}: {:.1} % of samples at the full well, valid {:.3}, median {:.4}, z-sd {:.2}, rejects {}\n",
+            100.0 * clipped,
+            stats.valid_fraction,
+            stats.median_rel,
+            stats.z_score_sd,
+            rejects.describe()
+        );
+    }
+    eprintln!("{report}");
+    let wrong_of_valid = s.wrong_5pct_fraction / s.valid_fraction.max(1e-9);
+    assert!(s.valid_fraction >= min_valid, "{name}: only {:.3} valid\n{report}", s.valid_fraction);
+    assert!(wrong_of_valid <= 0.002, "{name}: {wrong_of_valid:.4} of valid pixels > 5 % wrong\n{report}");
+    assert!(s.median_rel <= 0.01, "{name}: median relative error {:.4}\n{report}", s.median_rel);
+    for (sub, (_, stats, _)) in per_subrange.iter().enumerate() {
+        if stats.count > 10_000 {
+            assert!((0.67..=1.5).contains(&stats.z_score_sd), "{name}: sub-range {sub} σ is off\n{report}");
+        }
+    }
+}
+
+/// Issue 13 finding 6, the partly clipped plane at 0.6 m. With the 1/z² fall-off of the live
+/// frames (fixed exposure, set for 1 m) the plane gets 2.8× the calibrated signal: the pattern
+/// peaks clip at the full well (below the ADC's maximum) in a third of the samples of the near
+/// and middle sub-ranges and in places in the far one; then, without the fall-off, the
+/// exposure doubled (3–5 % of the samples clip). Before the per-window refit both gave no
+/// depth in the sub-ranges that clip (the first none at all).
+#[test]
+fn partly_clipped_plane_keeps_depth() {
+    let mut sensor = support::sensor();
+    sensor.illumination.falloff_enabled = true;
+    check_dynamic_range(
+        "clipped 0.6 m plane, 1/z² fall-off",
+        &sensor,
+        Scene::flat_target(0.6, 0.8),
+        41,
+        None,
+        0.8,
+    );
+    let sensor = support::sensor();
+    let doubled = Some(2.0 * sensor.subranges[1].exposure_us);
+    check_dynamic_range(
+        "clipped 0.6 m plane, exposure doubled",
+        &sensor,
+        Scene::flat_target(0.6, 0.8),
+        43,
+        doubled,
+        0.8,
+    );
+}
+
+/// Issue 13 finding 6, the dark plane: 3 % albedo at 0.8 m, where the black level is most of
+/// the level (the contrast test rejected every window) and the 25-pixel window leaves σ_z at
+/// 2–3 % (the window grows to the signal). Before: 0 % valid.
+#[test]
+fn three_percent_albedo_plane_keeps_depth() {
+    check_dynamic_range(
+        "3 % albedo 0.8 m plane",
+        &support::sensor(),
+        Scene::flat_target(0.8, 0.03),
+        42,
+        None,
+        0.4,
+    );
 }
