@@ -1546,7 +1546,8 @@ mod tests {
         }
         let num = (f.a_x + f.a_y) * wsum;
         let ratio = num / (f.dc * cexp);
-        let relaxed = if f.dc > 0.0 && cexp > 0.0 {
+        // (an infinite expected contrast fails the product form's finiteness test)
+        let relaxed = if f.dc > 0.0 && cexp > 0.0 && cexp.is_finite() {
             let d = (f.dc - c.max_offset_dn).max(0.0) * cexp;
             if d > 0.0 {
                 num / d
