@@ -105,10 +105,10 @@ pub(crate) fn refit_unclipped(
                 }
                 let px = y * w + x0 + t;
                 let f = [planes[0].value(px), planes[1].value(px), planes[2].value(px)];
-                if let Some(bt) = beta {
-                    if f[0] * bt[0] + f[1] * bt[1] + f[2] * bt[2] >= limit {
-                        continue;
-                    }
+                if let Some(bt) = beta
+                    && f[0] * bt[0] + f[1] * bt[1] + f[2] * bt[2] >= limit
+                {
+                    continue;
                 }
                 let v = f64::from(v);
                 for r in 0..3 {
