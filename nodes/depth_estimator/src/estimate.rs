@@ -76,12 +76,14 @@ pub struct EstimatorConfig {
     /// alone, with σ from those; rejected as saturated when more than this fraction of it is
     /// clipped (multi-shot: any clipped sample rejects the window)
     pub max_saturated_fraction: f64,
-    /// single-shot: cells without depth for too little signal (low SNR, σ too large), and cells
-    /// whose σ_z / z exceeds `target_relative_sigma`, are estimated again through a window this
-    /// many times larger (and take that answer when it has depth, and for the second kind a
-    /// smaller σ): on a dark surface the window grows to the signal instead of the surface
-    /// going without depth (issue 13 finding 6). Cells rejected for any other reason (residual,
-    /// contrast: edges, texture) are not. 1 = off.
+    /// single-shot, on a dark surface (fitted level below 4 × `max_offset_dn`): cells without
+    /// depth for too little signal (an SNR a window this many times larger could bring to
+    /// `min_snr`, or σ too large), and valid cells whose σ_z / z exceeds
+    /// `target_relative_sigma`, are estimated again through a window this many times larger,
+    /// and take that answer when it has depth (the valid ones: when its σ is smaller). The
+    /// window grows to the signal instead of a dark surface going without depth (issue 13
+    /// finding 6). Cells rejected for any other reason (residual, contrast: edges, texture) are
+    /// not retried. 1 = off.
     pub max_window_scale: usize,
     /// see `max_window_scale`
     pub target_relative_sigma: f64,
@@ -575,8 +577,9 @@ struct CellMaps<'a> {
     rejects: RejectCounts,
     /// the cells rejected for too little signal (low SNR, or σ too large): a larger window may
     /// still give them depth
-    /// (cell, true: σ too large / false: low SNR)
-    low_signal: Vec<(usize, bool)>,
+    /// (cell, Some(true): σ too large / Some(false): low SNR / None: valid with σ_z / z above
+    /// `target_relative_sigma`), on a dark surface only (see `dark_level`)
+    low_signal: Vec<(usize, Option<bool>)>,
     /// per output row: the cells on to the curve, and their blended curve coefficients
     to_judge: Vec<usize>,
     coeffs: Vec<BlendCoeffs>,
@@ -860,6 +863,15 @@ impl Estimator {
         w.min(self.cal.sensor.nir_width().min(self.cal.sensor.nir_height()))
     }
 
+    /// The fitted level below which a surface counts as dark for `max_window_scale`: within a
+    /// few offsets (`max_offset_dn`) of the black level. There σ comes from too few photons,
+    /// which a larger window gathers; elsewhere a large σ comes from the curve's slope at the
+    /// ends of its interval, which it does not fix (and retrying those cost a second pass over
+    /// most frames of a cluttered scene).
+    fn dark_level(&self) -> f64 {
+        4.0 * self.cfg.max_offset_dn
+    }
+
     fn prepared(&mut self, frame: &RawFrame, window: usize) -> Result<(Arc<Prepared>, usize), DepthError> {
         let key = (frame.subrange, frame.pattern_id, frame.pattern_shift, window);
         let not_cal = || DepthError::NotCalibrated {
@@ -967,11 +979,7 @@ impl Estimator {
         let wide = (window * self.cfg.max_window_scale)
             .min(self.cal.sensor.nir_width().min(self.cal.sensor.nir_height()));
         if wide > window {
-            let target = self.cfg.target_relative_sigma;
-            let noisy = (0..grid.cells())
-                .filter(|&c| depth[c].is_finite() && sigma[c] > (target * f64::from(depth[c])) as f32);
-            let candidates: Vec<(usize, Option<bool>)> =
-                low_signal.iter().map(|&(c, why)| (c, Some(why))).chain(noisy.map(|c| (c, None))).collect();
+            let candidates = low_signal;
             if !candidates.is_empty() {
                 let (wide_depth, wide_sigma) =
                     self.estimate_cells(frame, &raw, wide, clip_dn, &candidates)?;
@@ -1363,6 +1371,16 @@ impl Estimator {
             if verdict == Pretest::Curve {
                 to_judge.push(i);
             } else {
+                // Too little signal for this window, but enough for the larger one (its SNR
+                // grows with its side): a candidate for it. Below that, a larger window would
+                // be rejected too, so it is not tried (most such cells see no pattern at all).
+                let wide_snr = self.cfg.min_snr / self.cfg.max_window_scale as f64;
+                if verdict == Pretest::LowSnr
+                    && dc[i] < self.dark_level()
+                    && has_signal(pre.a_x, pre.a_y, pre.var_sum, wide_snr)
+                {
+                    maps.low_signal.push((j * cols + i, Some(false)));
+                }
                 // (the curve fields are read only for the verdict `Curve`)
                 self.finish(prep, (i, j), verdict, signal, &CurveFields::default(), maps);
             }
@@ -1380,8 +1398,12 @@ impl Estimator {
             let blend = prep.curves.eval_blend(q[i], margin_sigmas * sd_q[i], || prep.zones(i, j), c);
             let sigma_rejects = maps.rejects.sigma;
             let out = after_curve(&self.cfg, &curve, blend, &mut maps.rejects);
-            if maps.rejects.sigma != sigma_rejects {
-                maps.low_signal.push((j * cols + i, true));
+            if dc[i] < self.dark_level() {
+                if maps.rejects.sigma != sigma_rejects {
+                    maps.low_signal.push((j * cols + i, Some(true)));
+                } else if out.is_some_and(|(z, s)| s > self.cfg.target_relative_sigma * z) {
+                    maps.low_signal.push((j * cols + i, None));
+                }
             }
             // (a cell on to the curve has signal: the signal test is one before it)
             maps.record(&prep.grid, (i, j), j * cols + i, true, out);
@@ -1426,7 +1448,6 @@ impl Estimator {
         maps: &mut CellMaps,
     ) {
         let rejects = &mut maps.rejects;
-        let sigma_rejects = rejects.sigma;
         let out = match verdict {
             Pretest::Curve => self.judge(curve, &prep.curves, &prep.zones(i, j), rejects),
             Pretest::OutsideField => {
@@ -1443,7 +1464,6 @@ impl Estimator {
             }
             Pretest::LowSnr => {
                 rejects.low_snr += 1;
-                maps.low_signal.push((j * prep.cols + i, false));
                 None
             }
             Pretest::Residual => {
@@ -1451,9 +1471,6 @@ impl Estimator {
                 None
             }
         };
-        if maps.rejects.sigma != sigma_rejects {
-            maps.low_signal.push((j * prep.cols + i, true));
-        }
         maps.record(&prep.grid, (i, j), j * prep.cols + i, signal, out);
     }
 
@@ -1628,7 +1645,9 @@ mod tests {
                 (Ok((z0, s0)), Some((z1, s1))) => {
                     ACCEPTED.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     prop_assert_eq!(reason, "none");
-                    prop_assert!((z1 - z0).abs() <= 1e-12 * z0.abs() && (s1 - s0).abs() <= 1e-12 * s0.abs(),
+                    // (plus an absolute slack far below any real σ: a subnormal σ, which the
+                    // draws reach, keeps fewer significant bits than 1e-12)
+                    prop_assert!((z1 - z0).abs() <= 1e-12 * z0.abs() && (s1 - s0).abs() <= 1e-12 * s0.abs() + 1e-300,
                         "({}, {}) vs ({}, {})", z1, s1, z0, s0);
                 }
                 (Err(why), None) => prop_assert_eq!(reason, why),
