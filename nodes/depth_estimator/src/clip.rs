@@ -25,8 +25,9 @@ const CLIP_BAND_DN: u16 = 32;
 /// Fewest samples in the top band (of the rows read) that count as a pile-up.
 const MIN_PILE_SAMPLES: usize = 32;
 
-/// Every this many NIR rows are read to find the level (clipped regions span many rows).
-const ROW_STEP: usize = 4;
+/// Every this many NIR rows are read to find the level (clipped regions span many rows; this
+/// runs on every single-shot frame, so it reads as little as it can).
+const ROW_STEP: usize = 8;
 
 /// The level at and above which samples of `raw` count as clipped: one and a half bands below
 /// its brightest sample when its brightest band holds a pile-up (more than twice the samples
@@ -37,17 +38,21 @@ pub(crate) fn clip_level(raw: &RawMosaic) -> u16 {
     let adc_max = raw.max_value();
     let (w, h) = (raw.nir_width(), raw.nir_height());
     let mut row = vec![0u16; w];
-    let mut top = 0u16;
-    for v in (0..h).step_by(ROW_STEP) {
-        raw.nir_row_into(v, &mut row);
-        top = row.iter().fold(top, |m, &s| m.max(s));
-    }
+    // each row read's brightest sample: the counts below only read the rows that reach the bands
+    let row_max: Vec<(usize, u16)> = (0..h)
+        .step_by(ROW_STEP)
+        .map(|v| {
+            raw.nir_row_into(v, &mut row);
+            (v, row.iter().fold(0, |m, &s| m.max(s)))
+        })
+        .collect();
+    let top = row_max.iter().fold(0, |m, &(_, s)| m.max(s));
     let (band_lo, below_lo) = (top.saturating_sub(CLIP_BAND_DN), top.saturating_sub(2 * CLIP_BAND_DN));
     if below_lo == 0 {
         return adc_max;
     }
     let (mut in_band, mut below) = (0usize, 0usize);
-    for v in (0..h).step_by(ROW_STEP) {
+    for &(v, _) in row_max.iter().filter(|&&(_, m)| m >= below_lo) {
         raw.nir_row_into(v, &mut row);
         for &s in &row {
             in_band += usize::from(s >= band_lo);
