@@ -660,15 +660,13 @@ struct PoolConsts {
     n: f64,
     /// residual degrees of freedom of the window's per-pixel fits
     dof: f64,
-    /// shots
-    k: f64,
     spatial_test: bool,
 }
 
 impl PoolConsts {
     fn new(grid: &Grid, shots: usize) -> Self {
         let n = (grid.window * grid.window) as f64;
-        Self { n, dof: (shots as f64 - 3.0) * n, k: shots as f64, spatial_test: grid.window > 1 }
+        Self { n, dof: (shots as f64 - 3.0) * n, spatial_test: grid.window > 1 }
     }
 
     fn fit(&self, s: &[f64]) -> CellFit {
@@ -699,7 +697,10 @@ impl PoolConsts {
             var_q: dqx * dqx * v11 + dqy * dqy * v22 + 2.0 * dqx * dqy * v12,
             // With K = 3 the per-pixel fit is exact and carries no residual information.
             residual_ratio: spatial_ratio.max(if self.dof > 0.0 { s[6] / self.dof } else { 0.0 }),
-            saturated: s[7] / (n * self.k),
+            // Multi-shot does not refit without clipped samples (a clipped shot biases that
+            // pixel's fit): any clipped sample rejects the window, whatever the single-shot
+            // `max_saturated_fraction` allows.
+            saturated: if s[7] > 0.0 { f64::INFINITY } else { 0.0 },
             mean: dc,
             residual_var: f64::NAN,
             // per-pixel fits: no gradient terms

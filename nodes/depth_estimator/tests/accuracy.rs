@@ -629,3 +629,35 @@ fn three_percent_albedo_plane_keeps_depth() {
         0.4,
     );
 }
+
+/// Multi-shot does not fit around clipped samples: a window holding one is rejected as
+/// saturated (one frame of the set clipped over its top half), whatever the single-shot
+/// `max_saturated_fraction` allows; the bottom half keeps its depth.
+#[test]
+fn multishot_rejects_windows_with_clipped_samples() {
+    let sensor = support::sensor();
+    let mut est = estimator(EstimatorConfig::default());
+    let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(0.7, 0.8), 51).unwrap();
+    let pid = sensor.subranges[1].pattern_id;
+    let k = sensor.patterns[usize::from(pid)].shift_count;
+    let mut frames: Vec<_> =
+        (0..k).map(|s| settled_frame(&mut sim, 1, pid, s, 0.01 * f64::from(s), u64::from(s))).collect();
+    let (w, h) = (frames[0].image.width as usize, frames[0].image.height as usize);
+    let mut samples = coax_msgs::image::mono16_samples(&frames[0].image).unwrap();
+    samples[..w * h / 2].iter_mut().for_each(|s| *s = 4095);
+    frames[0].image = coax_msgs::image::mono16(frames[0].image.header.clone(), w as u32, h as u32, &samples);
+    let refs: Vec<_> = frames.iter().collect();
+    let m = support::cells(&est.estimate_multishot(&refs).unwrap());
+    let rejects = est.last_rejects;
+    let cols = m.width.div_ceil(m.stride_px);
+    let rows = m.depth_m.len() / cols;
+    let valid = |r: std::ops::Range<usize>| {
+        r.flat_map(|j| (0..cols).map(move |i| j * cols + i)).filter(|&c| m.depth_m[c].is_finite()).count()
+    };
+    // (the windows of the rows at the middle straddle the clipped half)
+    let (top, bottom) = (valid(0..rows / 2 - 2), valid(rows / 2 + 2..rows));
+    eprintln!("top half {top} valid cells, bottom half {bottom}; {rejects:?}");
+    assert_eq!(top, 0, "multi-shot gave depth from clipped samples");
+    assert!(bottom > 5000, "the unclipped half lost its depth: {bottom} cells");
+    assert!(rejects.saturated > 5000, "{rejects:?}");
+}
