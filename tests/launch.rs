@@ -142,6 +142,7 @@ fn sim_launch_serves_compressed_and_decimated_streams() {
         "--endpoint",
         endpoint,
         "--quiet",
+        "--no-foxglove",
         "--out",
         out.path().to_str().unwrap(),
     ]);
@@ -165,8 +166,15 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
     calibration();
     let endpoint = "tcp/127.0.0.1:7481";
     let out = tempfile::tempdir().unwrap();
-    let launch =
-        Launch::start(&["launch/sim.toml", "--endpoint", endpoint, "--out", out.path().to_str().unwrap()]);
+    let launch = Launch::start(&[
+        "launch/sim.toml",
+        "--endpoint",
+        endpoint,
+        "--viewer-port",
+        "0",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
     assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
 
     // AR headset: Python, no Coax code
@@ -274,6 +282,132 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
     for f in ["depth.png", "rgb.png", "points.ply"] {
         assert!(out.path().join(f).exists(), "{f} missing");
     }
+}
+
+/// The live sensor in the tools people look with: an independent Foxglove WebSocket client
+/// (Python `websockets`, written from the protocol spec) decodes a PointCloud2, a depth Image,
+/// `/tf_static` and CameraInfo with the schemas the bridge advertised; headless Chromium loads the
+/// viewer page from the same port, draws the cloud with WebGL, and its depth view, read back
+/// through an independent Turbo table, shows the simulator's true depth.
+#[test]
+fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
+    calibration();
+    let endpoint = "tcp/127.0.0.1:7485";
+    let out = tempfile::tempdir().unwrap();
+    let launch = Launch::start(&[
+        "launch/sim.toml",
+        "--endpoint",
+        endpoint,
+        "--quiet",
+        "--viewer-port",
+        "0",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(launch.wait_for("viewer: http://", Duration::from_secs(90)), "{}", launch.text());
+    let text = launch.text();
+    let url = text
+        .split("viewer: ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .map(str::to_owned)
+        .expect("the bridge logs its URL");
+    let ws_url = url.replace("http://", "ws://").trim_end_matches('/').to_owned();
+
+    let check = Command::new(python())
+        .args([ws().join("tests/python/foxglove_ws_check.py").to_str().unwrap(), "--url", &ws_url])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success() && stdout.contains("all checks passed"),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&check.stderr),
+        launch.text()
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.lines().next().unwrap()).unwrap();
+    let c = &report["cloud"];
+    assert_eq!((c["width"].as_u64(), c["height"].as_u64()), (Some(1024), Some(544)), "{report}");
+    // five objects between 0.4 and 2.0 m
+    assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
+    println!("foxglove client: {report}");
+
+    let shot = out.path().join("viewer.png");
+    let view = Command::new(python())
+        .args([
+            ws().join("tests/python/viewer_check.py").to_str().unwrap(),
+            "--url",
+            &url,
+            "--screenshot",
+            shot.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&view.stdout);
+    assert!(view.status.success(), "{stdout}\n{}\n{}", String::from_utf8_lossy(&view.stderr), launch.text());
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let frames = |k: &str, when: &str| v[when]["frames"][k].as_u64().unwrap();
+    for k in ["points", "depth", "rgb", "diagnostics"] {
+        assert!(frames(k, "later") > frames(k, "first"), "{k} did not update: {}", v["later"]);
+    }
+    assert!(v["later"]["errors"].as_array().unwrap().is_empty(), "page errors: {}", v["later"]);
+    let nodes = v["later"]["nodes"].to_string();
+    for n in ["lens_controller", "camera_grabber", "depth_estimator", "subrange_merger"] {
+        assert!(nodes.contains(n), "{n} missing from the node table: {nodes}");
+    }
+    // the cloud is drawn: in WebGL's buffer and on the screenshot
+    assert!(v["gl_drawn_fraction"].as_f64().unwrap() > 0.01, "{}", v["gl_drawn_fraction"]);
+    assert!(
+        v["screenshot_cloud_drawn_fraction"].as_f64().unwrap() > 0.01,
+        "{}",
+        v["screenshot_cloud_drawn_fraction"]
+    );
+
+    // the depth view shows the truth where the scene has a surface (away from its edges)
+    let sensor = coax_sim::SensorConfig::from_toml_file(ws().join("config/sensor.toml")).unwrap();
+    let scene = coax_sim::Scene::from_toml_file(ws().join("config/scenes/five_objects.toml")).unwrap();
+    let truth = coax_sim::Simulator::new(sensor, scene, 0).unwrap().truth_depth_m(0.0).to_vec();
+    let (w, h) = (1024usize, 544usize);
+    assert_eq!(
+        (v["depth_view"]["width"].as_u64(), v["depth_view"]["height"].as_u64()),
+        (Some(1024), Some(544))
+    );
+    let flat = |u: usize, vv: usize| {
+        let z0 = truth[vv * w + u];
+        z0.is_finite()
+            && (vv.saturating_sub(6)..(vv + 7).min(h)).all(|y| {
+                (u.saturating_sub(6)..(u + 7).min(w)).all(|x| (truth[y * w + x] - z0).abs() < 0.02 * z0)
+            })
+    };
+    let (mut shown, mut surface, mut errors) = (0usize, 0usize, Vec::new());
+    for s in v["samples"].as_array().unwrap() {
+        let (u, vv) = (s[0].as_u64().unwrap() as usize, s[1].as_u64().unwrap() as usize);
+        if !flat(u, vv) || !(0.3..=2.2).contains(&truth[vv * w + u]) {
+            continue;
+        }
+        surface += 1;
+        if let Some(z) = s[2].as_f64() {
+            shown += 1;
+            errors.push((z - f64::from(truth[vv * w + u])).abs());
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let q = |p: f64| errors[((errors.len() - 1) as f64 * p) as usize];
+    println!(
+        "viewer: {shown}/{surface} surface samples shown with depth, |error| median {:.4} m, p90 {:.4} m",
+        q(0.5),
+        q(0.9)
+    );
+    // the estimator keeps ≈ 85 % of pixels within ≈ 0.3 % (5 mm at 2 m); one colour step of
+    // the bar is 7.5 mm, so a shown depth is off by its error plus up to 3.7 mm of rounding
+    assert!(surface > 200 && shown as f64 > 0.7 * surface as f64, "{shown}/{surface} shown");
+    assert!(q(0.5) < 0.008 && q(0.9) < 0.03, "median {} p90 {}", q(0.5), q(0.9));
+
+    let mut launch = launch;
+    launch.signal("-INT");
+    let (code, text) = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("[launch] foxglove_bridge: exit 0"), "{text}");
 }
 
 fn depth_images(bag: &Path) -> Vec<Vec<u8>> {

@@ -12,10 +12,21 @@ step "Python test clients (.venv)"
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
-if ! .venv/bin/python -c 'import zenoh, rosbags, mcap, mcap_ros2, numpy, PIL' 2>/dev/null; then
+if ! .venv/bin/python -c 'import zenoh, rosbags, mcap, mcap_ros2, numpy, PIL, websockets, matplotlib' 2>/dev/null; then
     .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 fi
 export COAX_PYTHON="$ROOT/.venv/bin/python"
+
+step "Chromium for the viewer test (Debian's chromium package)"
+if ! command -v chromium >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ]; then
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null \
+            || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; }
+    else
+        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null
+    fi
+fi
+chromium --version
 
 step "cargo fmt --check"
 cargo fmt --all --check

@@ -35,6 +35,17 @@ pub struct LaunchArgs {
     /// `shm_pool_mib` (0 = off: large messages go over TCP loopback).
     #[arg(long, value_name = "MIB")]
     pub shm_pool_mib: Option<u32>,
+    /// Run the foxglove_bridge (Foxglove WebSocket + viewer page) even if the launch file
+    /// does not list it (it takes config/foxglove_bridge.toml).
+    #[arg(long, conflicts_with = "no_foxglove")]
+    pub foxglove: bool,
+    /// Leave the foxglove_bridge out even if the launch file lists it.
+    #[arg(long)]
+    pub no_foxglove: bool,
+    /// TCP port of the foxglove_bridge's page and WebSocket instead of its params file's
+    /// (0 = any free port; the log names the URL).
+    #[arg(long, value_name = "PORT")]
+    pub viewer_port: Option<u16>,
 }
 
 /// Run a launch.
@@ -46,6 +57,7 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
     if let Some(mib) = a.shm_pool_mib {
         f.launch.shm_pool_mib = mib;
     }
+    crate::launch::file::choose_bridge(&mut f, a.foxglove, a.no_foxglove, a.viewer_port)?;
     if f.launch.shm_pool_mib > 16 * 1024 {
         anyhow::bail!("--shm-pool-mib {}: expected 0 (off) to 16384 MiB", f.launch.shm_pool_mib);
     }
@@ -162,6 +174,9 @@ pub enum NodeCommand {
     /// The bag player (as `coax bag play`).
     #[command(name = "bag_player")]
     BagPlayer(coax_bag_player::run::PlayArgs),
+    /// The Foxglove WebSocket bridge and viewer page.
+    #[command(name = "foxglove_bridge")]
+    FoxgloveBridge(coax_foxglove_bridge::run::Args),
 }
 
 /// Run one node.
@@ -175,5 +190,6 @@ pub fn node(c: NodeCommand) -> Result<()> {
         NodeCommand::SubrangeMerger(a) => rt.block_on(coax_subrange_merger::run::main(a)),
         NodeCommand::BagRecorder(a) => rt.block_on(coax_bag_recorder::run::record(a)),
         NodeCommand::BagPlayer(a) => rt.block_on(coax_bag_player::run::play(a)),
+        NodeCommand::FoxgloveBridge(a) => rt.block_on(coax_foxglove_bridge::run::main(a)),
     }
 }

@@ -29,7 +29,11 @@ pub const NODES: &[&str] = &[
     "subrange_merger",
     "bag_recorder",
     "bag_player",
+    "foxglove_bridge",
 ];
+
+/// Params file of a foxglove_bridge that `coax launch --foxglove` adds.
+pub const BRIDGE_PARAMS: &str = "config/foxglove_bridge.toml";
 
 /// `[launch]`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -187,6 +191,36 @@ impl LaunchFile {
     pub fn respawns(&self, node: &NodeSpec) -> bool {
         node.respawn.unwrap_or(self.launch.respawn)
     }
+}
+
+/// Apply `coax launch --foxglove / --no-foxglove / --viewer-port` to a loaded launch file.
+pub fn choose_bridge(f: &mut LaunchFile, add: bool, remove: bool, port: Option<u16>) -> Result<()> {
+    let listed = f.nodes.iter().any(|n| n.name == "foxglove_bridge");
+    if remove {
+        f.nodes.retain(|n| n.name != "foxglove_bridge");
+        if port.is_some() {
+            bail!("--viewer-port with --no-foxglove: the viewer is served by the foxglove_bridge");
+        }
+        return Ok(());
+    }
+    if add && !listed {
+        let params_file = Path::new(BRIDGE_PARAMS);
+        f.nodes.push(NodeSpec {
+            name: "foxglove_bridge".into(),
+            params_file: params_file.exists().then(|| params_file.to_path_buf()),
+            params: Vec::new(),
+            remap: Vec::new(),
+            args: Vec::new(),
+            respawn: None,
+        });
+    }
+    if let Some(port) = port {
+        let Some(n) = f.nodes.iter_mut().find(|n| n.name == "foxglove_bridge") else {
+            bail!("--viewer-port: this launch has no foxglove_bridge (add it with --foxglove)");
+        };
+        n.params.push(format!("port={port}"));
+    }
+    Ok(())
 }
 
 /// The command-line arguments `coax node NAME` gets for `spec` in this launch.

@@ -231,6 +231,9 @@ pub async fn run_in_process(
                 "subrange_merger" => {
                     Box::pin(coax_subrange_merger::run::run(node, coax_wire::params::load(&p)?, stop))
                 }
+                "foxglove_bridge" => {
+                    Box::pin(coax_foxglove_bridge::run::run(node, coax_wire::params::load(&p)?, stop))
+                }
                 other => bail!("{other} runs only as a process (leave out --in-process)"),
             };
         set(&table, i, |n| n.state = "running");
