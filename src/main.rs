@@ -9,6 +9,7 @@ mod output_file;
 mod pipeline;
 mod plot;
 mod products;
+mod secure;
 mod simcal;
 
 use clap::{Parser, Subcommand};
@@ -60,6 +61,9 @@ enum Command {
     Lens(cmd::device::LensArgs),
     /// What is attached: serial ports, USB devices, and what Coax would use.
     Devices,
+    /// Certificates of the secure zenoh profile: `init DIR` (see `coax launch --secure`).
+    #[command(subcommand)]
+    Certs(cmd::certs::CertsCommand),
 }
 
 fn main() -> ExitCode {
@@ -82,6 +86,7 @@ fn main() -> ExitCode {
         Command::Projector(a) => cmd::device::projector(a),
         Command::Lens(a) => cmd::device::lens(a),
         Command::Devices => cmd::device::devices(),
+        Command::Certs(c) => cmd::certs::run(c),
     };
     if let Some(code) = out::quiet_exit(&result) {
         return code; // stdout's reader went away (`| head`): quiet, status 141

@@ -35,6 +35,56 @@ pub struct LaunchArgs {
     /// `shm_pool_mib` (0 = off: large messages go over TCP loopback).
     #[arg(long, value_name = "MIB")]
     pub shm_pool_mib: Option<u32>,
+    /// The secure profile: mutual TLS on every link and zenoh access control, with the
+    /// certificates of DIR (`coax certs init DIR`). The endpoint becomes tls/ (loopback) and
+    /// shared memory stays off.
+    #[arg(long, value_name = "DIR")]
+    pub secure: Option<PathBuf>,
+}
+
+/// The launch file's settings under `--secure DIR`: every certificate and config present, the
+/// endpoint on `tls/` (a launch file's `tcp/` endpoint is taken over as `tls/` on the same address
+/// and port), no shared memory (outside TLS and the ACL).
+fn secure_launch(f: &mut LaunchFile, dir: &std::path::Path, endpoint_flag: bool) -> Result<PathBuf> {
+    let hub = crate::secure::require(dir, crate::secure::CLI)?;
+    for n in &f.nodes {
+        crate::secure::require(dir, &n.name)?;
+    }
+    if !endpoint_flag && let Some(rest) = f.launch.endpoint.strip_prefix("tcp/") {
+        f.launch.endpoint = format!("tls/{rest}");
+    }
+    if !f.launch.endpoint.starts_with("tls/") {
+        anyhow::bail!(
+            "--secure: the endpoint {} must be a tls/ endpoint, e.g. tls/127.0.0.1:7447",
+            f.launch.endpoint
+        );
+    }
+    if f.launch.shm_pool_mib > 0 {
+        anyhow::bail!(
+            "--secure: shared memory ({} MiB) bypasses TLS and the access control; leave it at 0",
+            f.launch.shm_pool_mib
+        );
+    }
+    let dir = std::fs::canonicalize(dir).with_context(|| format!("cannot resolve {}", dir.display()))?;
+    f.launch.secure_dir = Some(dir);
+    Ok(hub)
+}
+
+/// The hub's session config: a router on `endpoint`, plain or with the secure profile's `coax`
+/// certificate and access control.
+fn hub_config(endpoint: &str, secure: Option<&std::path::Path>) -> Result<zenoh::Config> {
+    let Some(path) = secure else {
+        return Ok(coax_wire::args::hub_config(endpoint)?);
+    };
+    let mut cfg = zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let listen = serde_json::Value::from(vec![endpoint.to_owned()]).to_string();
+    for (key, value) in
+        [("mode", "\"router\"".to_owned()), ("listen/endpoints", listen), ("connect/endpoints", "[]".into())]
+    {
+        cfg.insert_json5(key, &value)
+            .map_err(|e| anyhow::anyhow!("{}: {key} = {value}: {e}", path.display()))?;
+    }
+    Ok(cfg)
 }
 
 /// Run a launch.
@@ -46,6 +96,10 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
     if let Some(mib) = a.shm_pool_mib {
         f.launch.shm_pool_mib = mib;
     }
+    let secure_hub = match &a.secure {
+        Some(dir) => Some(secure_launch(&mut f, dir, a.endpoint.is_some())?),
+        None => None,
+    };
     if f.launch.shm_pool_mib > 16 * 1024 {
         anyhow::bail!("--shm-pool-mib {}: expected 0 (off) to 16384 MiB", f.launch.shm_pool_mib);
     }
@@ -74,7 +128,7 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
     crate::runtime()?.block_on(async move {
         let (trigger, stop) = Shutdown::pair();
         let mut signals = coax_wire::StopSignals::install().context("cannot handle SIGINT/SIGTERM")?;
-        let hub = coax_wire::args::hub_config(&f.launch.endpoint)?;
+        let hub = hub_config(&f.launch.endpoint, secure_hub.as_deref())?;
         let session_node = Node::open_with_config(&format!("{}_launch", f.launch.name), "/", f.launch.domain_id, hub)
             .await
             .with_context(|| format!("cannot listen on {} (another launch running?)", f.launch.endpoint))?;
@@ -85,12 +139,16 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
                 .collect::<Vec<_>>(),
         ));
         println!(
-            "[launch] {}: {} nodes ({}) on zenoh {} (domain {}); SIGINT/SIGTERM stops",
+            "[launch] {}: {} nodes ({}) on zenoh {} (domain {}{}); SIGINT/SIGTERM stops",
             a.file.display(),
             f.nodes.len(),
             if a.in_process { "in this process" } else { "one process each" },
             f.launch.endpoint,
-            f.launch.domain_id
+            f.launch.domain_id,
+            match &f.launch.secure_dir {
+                Some(d) => format!(", secure: mutual TLS + access control, certificates {}", d.display()),
+                None => String::new(),
+            }
         );
         let monitor_node = Node::on_session("launch_monitor", "/", f.launch.domain_id, session_node.session().clone()).await?;
         let monitor = tokio::spawn(watch(monitor_node, table.clone(), truth, a.quiet, stop.clone()));

@@ -2,6 +2,7 @@
 
 pub mod bag;
 pub mod bench;
+pub mod certs;
 pub mod depth;
 pub mod device;
 pub mod launch;

@@ -51,6 +51,10 @@ pub struct LaunchSection {
     pub stop_timeout_ms: u64,
     /// shared-memory pool of each node for large messages, MiB (0 = off: TCP loopback only)
     pub shm_pool_mib: u32,
+    /// the secure profile's certificate directory (`coax launch --secure DIR`, not a launch file
+    /// key): each node gets `--zenoh-config DIR/zenoh/<node>.json5`
+    #[serde(skip)]
+    pub secure_dir: Option<PathBuf>,
 }
 
 impl Default for LaunchSection {
@@ -64,6 +68,7 @@ impl Default for LaunchSection {
             max_respawns: 10,
             stop_timeout_ms: 5000,
             shm_pool_mib: 0,
+            secure_dir: None,
         }
     }
 }
@@ -199,6 +204,10 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
         "--domain-id".to_owned(),
         f.launch.domain_id.to_string(),
     ];
+    if let Some(dir) = &f.launch.secure_dir {
+        a.push("--zenoh-config".into());
+        a.push(crate::secure::config_path(dir, &spec.name).display().to_string());
+    }
     if f.launch.shm_pool_mib > 0 {
         a.push("--shm-pool-mib".into());
         a.push(f.launch.shm_pool_mib.to_string());
