@@ -75,6 +75,11 @@ pub async fn run(node: Node, params: LensParams, mut stop: Shutdown) -> Result<(
                     .input("lens_commands", &commands.counters())
                     .input("schedules", &schedules.counters())
                     .input("pattern_states", &patterns.counters());
+                // the reason stays in every report (a consumer that joins later still sees it);
+                // the status is WARN for the report after each new refusal
+                if let Some(reason) = &st.last_refusal {
+                    s = s.kv("last_refusal", reason);
+                }
                 if st.commands_refused > refused_reported {
                     refused_reported = st.commands_refused;
                     s = s.warn(format!("refused a lens command: {}", st.last_refusal.unwrap_or_default()));

@@ -1,0 +1,349 @@
+//! The secure profile (issue 14, "Secured transport") end to end: certificates made in the test
+//! by `coax certs init`, a `coax launch --secure` of the simulated sensor, and
+//! (a) clients without a certificate of its CA (none, another CA's, plain TCP) cannot connect,
+//!     while the same client with the `consumer` certificate can;
+//! (b) an independent consumer (Python eclipse-zenoh, `consumer` certificate) receives clouds but
+//!     nothing of the internal topics, and its `LensCommand`s never reach the lens (the lens's own
+//!     counters in `/diagnostics` count only the authorised commands);
+//! (c) an authorised sender's (`coax` certificate) out-of-range command is refused by the lens,
+//!     with the reason in its `/diagnostics`, while its in-range command moves the lens.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use coax_msgs::coax_msgs::{LensCommand, LensState};
+use coax_msgs::diagnostic_msgs::DiagnosticArray;
+use coax_msgs::topics;
+use coax_wire::{CommonArgs, Node, Qos, TopicType};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+fn ws() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn coax() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_coax"));
+    c.current_dir(ws());
+    c
+}
+
+fn python() -> PathBuf {
+    std::env::var("COAX_PYTHON").map(PathBuf::from).unwrap_or_else(|_| ws().join(".venv/bin/python"))
+}
+
+fn certs_init(dir: &Path) {
+    let out = coax().args(["certs", "init", dir.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A loopback port nobody listens on now (the launch binds it a moment later).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A running launch whose output lines are collected; SIGINT on drop.
+struct Launch {
+    child: Child,
+    lines: Arc<Mutex<Vec<String>>>,
+}
+
+impl Drop for Launch {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(15) && matches!(self.child.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let _ = self.child.kill();
+        }
+    }
+}
+
+impl Launch {
+    fn start(args: &[&str]) -> Self {
+        let mut child =
+            coax().arg("launch").args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        for s in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let lines = lines.clone();
+            std::thread::spawn(move || {
+                for l in BufReader::new(s).lines().map_while(Result::ok) {
+                    lines.lock().unwrap().push(l);
+                }
+            });
+        }
+        Self { child, lines }
+    }
+
+    fn text(&self) -> String {
+        self.lines.lock().unwrap().join("\n")
+    }
+
+    fn wait_for(&self, what: &str, timeout: Duration) -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if self.text().contains(what) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        false
+    }
+
+    fn stop(&mut self) -> (i32, String) {
+        let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                std::thread::sleep(Duration::from_millis(200));
+                return (s.code().unwrap_or(-1), self.text());
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "launch did not stop:\n{}", self.text());
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+/// A client-mode session config that gives up after one connection attempt round.
+fn client_config(base: Option<&Path>, endpoint: &str) -> zenoh::Config {
+    let mut c = match base {
+        Some(p) => zenoh::Config::from_file(p).unwrap(),
+        None => zenoh::Config::default(),
+    };
+    for (k, v) in [
+        ("mode", "\"client\"".to_owned()),
+        ("scouting/multicast/enabled", "false".into()),
+        ("listen/endpoints", "[]".into()),
+        ("connect/endpoints", serde_json::json!([endpoint]).to_string()),
+        ("connect/timeout_ms", "3000".into()),
+        ("connect/exit_on_failure", "true".into()),
+    ] {
+        c.insert_json5(k, &v).unwrap();
+    }
+    c
+}
+
+/// The value of `key` in the lens controller's latest diagnostics among `diags`.
+fn lens_value(diags: &[DiagnosticArray], key: &str) -> Option<String> {
+    diags
+        .iter()
+        .rev()
+        .flat_map(|d| d.status.iter())
+        .find(|s| s.name == "coax: lens_controller")
+        .and_then(|s| s.values.iter().find(|kv| kv.key == key))
+        .map(|kv| kv.value.clone())
+}
+
+#[test]
+fn certs_init_refuses_to_overwrite_and_keeps_keys_private() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("certs");
+    certs_init(&dir);
+    let mode = |p: PathBuf| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    for name in ["ca", "lens_controller", "camera_grabber", "coax", "consumer"] {
+        assert_eq!(mode(dir.join(format!("{name}.key"))), 0o600, "{name}.key");
+    }
+    let ca = std::fs::read(dir.join("ca.pem")).unwrap();
+    let again = coax().args(["certs", "init", dir.to_str().unwrap()]).output().unwrap();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--force"), "{again:?}");
+    assert_eq!(std::fs::read(dir.join("ca.pem")).unwrap(), ca);
+    let forced = coax().args(["certs", "init", "--force", dir.to_str().unwrap()]).output().unwrap();
+    assert!(forced.status.success(), "{forced:?}");
+    assert_ne!(std::fs::read(dir.join("ca.pem")).unwrap(), ca);
+}
+
+#[test]
+fn secure_launch_admits_only_certificates_of_its_ca_and_enforces_the_acl() {
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = tmp.path().join("certs");
+    let other_ca = tmp.path().join("other");
+    certs_init(&certs);
+    certs_init(&other_ca);
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let out = tmp.path().join("out");
+    // --duration only bounds a hung test: the test stops the launch itself (SIGINT)
+    let mut launch = Launch::start(&[
+        "launch/sim.toml",
+        "--secure",
+        certs.to_str().unwrap(),
+        "--endpoint",
+        &endpoint,
+        "--quiet",
+        "--duration",
+        "240",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(launch.wait_for("secure: mutual TLS", Duration::from_secs(180)), "{}", launch.text());
+    let consumer_cfg = certs.join("zenoh/consumer.json5");
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+
+    // (a) no certificate, another CA's certificate, plain TCP: no session; the consumer's: one
+    rt.block_on(async {
+        let mut no_cert = client_config(None, &endpoint);
+        let ca = serde_json::json!(certs.join("ca.pem").to_str().unwrap()).to_string();
+        no_cert.insert_json5("transport/link/tls/root_ca_certificate", &ca).unwrap();
+        assert!(zenoh::open(no_cert).await.is_err(), "a client without a certificate connected");
+        let foreign = client_config(Some(&other_ca.join("zenoh/consumer.json5")), &endpoint);
+        assert!(zenoh::open(foreign).await.is_err(), "a certificate of another CA connected");
+        let plain = client_config(None, &format!("tcp/127.0.0.1:{port}"));
+        assert!(zenoh::open(plain).await.is_err(), "a plain TCP client connected to the TLS endpoint");
+        let admitted = zenoh::open(client_config(Some(&consumer_cfg), &endpoint)).await;
+        assert!(admitted.is_ok(), "the consumer certificate must connect: {:?}", admitted.err());
+        admitted.unwrap().close().await.unwrap();
+    });
+
+    // an authorised observer and sender: the CLI's certificate (a sensor subject)
+    let states: Arc<Mutex<Vec<LensState>>> = Arc::default();
+    let diags: Arc<Mutex<Vec<DiagnosticArray>>> = Arc::default();
+    let (observer, commands) = rt.block_on(async {
+        let args = CommonArgs {
+            zenoh_config: Some(certs.join("zenoh/coax.json5")),
+            connect: vec![endpoint.clone()],
+            ..CommonArgs::default()
+        };
+        let node = Node::open("secure_test_observer", &args).await.unwrap();
+        let mut state_sub =
+            node.subscriber::<LensState>(topics::LENS_STATE, Qos::reliable(1000)).await.unwrap();
+        let mut diag_sub =
+            node.subscriber::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::reliable(100)).await.unwrap();
+        let commands = node.publisher::<LensCommand>(topics::LENS_COMMAND, Qos::reliable(10)).await.unwrap();
+        let s = states.clone();
+        tokio::spawn(async move {
+            while let Ok(r) = state_sub.recv().await {
+                s.lock().unwrap().push(r.msg);
+            }
+        });
+        let d = diags.clone();
+        tokio::spawn(async move {
+            while let Ok(r) = diag_sub.recv().await {
+                d.lock().unwrap().push(r.msg);
+            }
+        });
+        (node, commands)
+    });
+    let wait_until = |what: &str, f: &dyn Fn() -> bool| {
+        let t0 = Instant::now();
+        while !f() {
+            assert!(t0.elapsed() < Duration::from_secs(60), "{what}: not within 60 s\n{}", launch.text());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    wait_until("the observer sees the lens state", &|| !states.lock().unwrap().is_empty());
+    wait_until("the observer sees the lens diagnostics", &|| {
+        lens_value(&diags.lock().unwrap(), "commands_accepted").is_some()
+    });
+
+    // (b) the consumer: clouds yes, internal topics no, its lens commands dropped
+    let consumer_power_dpt = 2.375; // in range (-2..=3 dpt) and no sub-range's preset
+    let lens_key = coax_wire::names::topic_key(0, topics::LENS_COMMAND, &TopicType::of::<LensCommand>());
+    let run = Command::new(python())
+        .args([
+            ws().join("tests/python/zenoh_secure_consumer.py").to_str().unwrap(),
+            "--config",
+            consumer_cfg.to_str().unwrap(),
+            "--connect",
+            &endpoint,
+            "--clouds",
+            "2",
+            "--lens-key",
+            &lens_key,
+            "--msg-file",
+            ws().join("msgs/ros2/coax_msgs/msg/LensCommand.msg").to_str().unwrap(),
+            "--power-dpt",
+            &consumer_power_dpt.to_string(),
+            "--count",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "consumer: {stdout}\n{}\n{}",
+        String::from_utf8_lossy(&run.stderr),
+        launch.text()
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
+    println!("consumer: {report}");
+    assert!(report["clouds"].as_u64().unwrap() >= 2, "{report}");
+    assert!(report["last_cloud_bytes"].as_u64().unwrap() > 1024 * 544 * 16, "{report}");
+    for internal in ["lens_state", "raw_frames", "everything"] {
+        assert_eq!(report["internal"][internal], 0, "the consumer read {internal}: {report}");
+    }
+    assert_eq!(report["sent"], 3, "{report}");
+    assert_eq!(report["matched"], false, "the consumer saw the lens's command subscriber: {report}");
+
+    // (c) the authorised sender: out of range refused with a reason, then in range applied
+    rt.block_on(async {
+        let t0 = Instant::now();
+        while !commands.is_matched() {
+            assert!(t0.elapsed() < Duration::from_secs(30), "the lens's command subscriber never matched");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let out_of_range =
+            LensCommand { action: LensCommand::ACTION_SET_POWER, power_dpt: 7.5, ..Default::default() };
+        commands.publish(&out_of_range).await.unwrap();
+    });
+    wait_until("the out-of-range command is refused in /diagnostics", &|| {
+        lens_value(&diags.lock().unwrap(), "commands_refused").as_deref() == Some("1")
+    });
+    let reason = lens_value(&diags.lock().unwrap(), "last_refusal").unwrap_or_default();
+    assert!(reason.contains("7.5") && reason.contains("-2") && reason.contains('3'), "reason: {reason:?}");
+    let warned = diags.lock().unwrap().iter().flat_map(|d| d.status.iter()).any(|s| {
+        s.name == "coax: lens_controller"
+            && s.level == coax_msgs::diagnostic_msgs::DiagnosticStatus::WARN
+            && s.message.contains("refused a lens command")
+    });
+    assert!(warned, "no WARN status for the refusal");
+    assert!(
+        !states.lock().unwrap().iter().any(|s| s.commanded_power_dpt == 7.5),
+        "the lens was commanded to the out-of-range power"
+    );
+    assert!(
+        !states.lock().unwrap().iter().any(|s| s.commanded_power_dpt == consumer_power_dpt),
+        "the consumer's command moved the lens"
+    );
+    rt.block_on(async {
+        let in_range = LensCommand {
+            action: LensCommand::ACTION_SET_POWER,
+            power_dpt: consumer_power_dpt,
+            ..Default::default()
+        };
+        commands.publish(&in_range).await.unwrap();
+    });
+    // positive control: the same command as the consumer's, from an authorised sender, applies
+    wait_until("the authorised in-range command moves the lens", &|| {
+        states
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|s| s.commanded_power_dpt == consumer_power_dpt && s.subrange == 255)
+    });
+    // the lens's own count: the authorised ones only (the consumer's three never arrived)
+    diags.lock().unwrap().clear();
+    wait_until("a lens diagnostics report after the authorised command", &|| {
+        lens_value(&diags.lock().unwrap(), "commands_accepted").is_some_and(|v| v != "0")
+    });
+    let d = diags.lock().unwrap().clone();
+    assert_eq!(lens_value(&d, "commands_accepted").as_deref(), Some("1"), "accepted: {d:?}");
+    assert_eq!(lens_value(&d, "commands_refused").as_deref(), Some("1"), "refused: {d:?}");
+    assert_eq!(lens_value(&d, "lens_commands_received").as_deref(), Some("2"), "received: {d:?}");
+
+    rt.block_on(async {
+        commands.close().await.unwrap();
+        observer.close().await.unwrap();
+    });
+    let (code, text) = launch.stop();
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("clouds") && !text.contains("nodes that did not stop cleanly"), "{text}");
+}
