@@ -281,7 +281,8 @@ fn secure_launch_admits_only_certificates_of_its_ca_and_enforces_the_acl() {
         assert_eq!(report["internal"][internal], 0, "the consumer read {internal}: {report}");
     }
     assert_eq!(report["sent"], 3, "{report}");
-    assert_eq!(report["matched"], false, "the consumer saw the lens's command subscriber: {report}");
+    // it knew of the lens's subscriber, so its zenoh did send the commands: the sensor dropped them
+    assert_eq!(report["matched"], true, "the consumer's commands were never sent: {report}");
 
     // (c) the authorised sender: out of range refused with a reason, then in range applied
     rt.block_on(async {
@@ -298,6 +299,7 @@ fn secure_launch_admits_only_certificates_of_its_ca_and_enforces_the_acl() {
         lens_value(&diags.lock().unwrap(), "commands_refused").as_deref() == Some("1")
     });
     let reason = lens_value(&diags.lock().unwrap(), "last_refusal").unwrap_or_default();
+    println!("lens_controller refused the authorised out-of-range command: {reason}");
     assert!(reason.contains("7.5") && reason.contains("-2") && reason.contains('3'), "reason: {reason:?}");
     let warned = diags.lock().unwrap().iter().flat_map(|d| d.status.iter()).any(|s| {
         s.name == "coax: lens_controller"
