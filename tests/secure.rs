@@ -349,3 +349,27 @@ fn secure_launch_admits_only_certificates_of_its_ca_and_enforces_the_acl() {
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("clouds") && !text.contains("nodes that did not stop cleanly"), "{text}");
 }
+
+#[test]
+fn secure_launch_refuses_plain_endpoints_shared_memory_and_missing_certificates() {
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = tmp.path().join("certs");
+    let refused = |args: &[&str], why: &str| {
+        let out = coax().arg("launch").args(args).args(["--duration", "1"]).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(why), "{args:?}: expected {why:?}, got\n{err}");
+    };
+    let dir = certs.to_str().unwrap();
+    refused(&["launch/sim.toml", "--secure", dir], "missing; make the directory with `coax certs init");
+    certs_init(&certs);
+    refused(
+        &["launch/sim.toml", "--secure", dir, "--endpoint", "tcp/127.0.0.1:7599"],
+        "must be a tls/ endpoint",
+    );
+    refused(
+        &["launch/sim.toml", "--secure", dir, "--shm-pool-mib", "64"],
+        "shared memory (64 MiB) bypasses TLS",
+    );
+    std::fs::remove_file(certs.join("depth_estimator.key")).unwrap();
+    refused(&["launch/sim.toml", "--secure", dir], "depth_estimator.key: missing");
+}
