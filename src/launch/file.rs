@@ -230,3 +230,27 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
     a.extend(spec.args.iter().cloned());
     a
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn sim() -> LaunchFile {
+        LaunchFile::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/sim.toml")).unwrap()
+    }
+
+    #[test]
+    fn secure_nodes_get_their_own_zenoh_config() {
+        let mut f = sim();
+        let spec = f.nodes[0].clone();
+        let plain = node_args(&f, &spec, "tcp/127.0.0.1:7447");
+        assert!(!plain.iter().any(|a| a == "--zenoh-config"), "{plain:?}");
+        f.launch.secure_dir = Some(PathBuf::from("/certs"));
+        let secure = node_args(&f, &spec, "tls/127.0.0.1:7447");
+        let i = secure.iter().position(|a| a == "--zenoh-config").unwrap();
+        assert_eq!(secure[i + 1], format!("/certs/zenoh/{}.json5", spec.name));
+        let c = secure.iter().position(|a| a == "--connect").unwrap();
+        assert_eq!(secure[c + 1], "tls/127.0.0.1:7447");
+    }
+}

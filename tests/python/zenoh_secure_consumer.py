@@ -76,6 +76,10 @@ def main() -> int:
                 time.sleep(0.01)
 
         pub = z.declare_publisher(a.lens_key)
+        # the lens's subscriber is visible to consumers: wait for it, so the commands do go out
+        match_deadline = time.monotonic() + 10.0
+        while not pub.matching_status.matching and time.monotonic() < match_deadline:
+            time.sleep(0.01)
         gid = bytes(range(16))
         for seq in range(1, a.count + 1):
             stamp_ns = time.time_ns()
