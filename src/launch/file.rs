@@ -55,6 +55,10 @@ pub struct LaunchSection {
     pub stop_timeout_ms: u64,
     /// shared-memory pool of each node for large messages, MiB (0 = off: TCP loopback only)
     pub shm_pool_mib: u32,
+    /// the secure profile's certificate directory (`coax launch --secure DIR`, not a launch file
+    /// key): each node gets `--zenoh-config DIR/zenoh/<node>.json5`
+    #[serde(skip)]
+    pub secure_dir: Option<PathBuf>,
 }
 
 impl Default for LaunchSection {
@@ -68,6 +72,7 @@ impl Default for LaunchSection {
             max_respawns: 10,
             stop_timeout_ms: 5000,
             shm_pool_mib: 0,
+            secure_dir: None,
         }
     }
 }
@@ -233,6 +238,10 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
         "--domain-id".to_owned(),
         f.launch.domain_id.to_string(),
     ];
+    if let Some(dir) = &f.launch.secure_dir {
+        a.push("--zenoh-config".into());
+        a.push(crate::secure::config_path(dir, &spec.name).display().to_string());
+    }
     if f.launch.shm_pool_mib > 0 {
         a.push("--shm-pool-mib".into());
         a.push(f.launch.shm_pool_mib.to_string());
@@ -254,4 +263,28 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
     }
     a.extend(spec.args.iter().cloned());
     a
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn sim() -> LaunchFile {
+        LaunchFile::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/sim.toml")).unwrap()
+    }
+
+    #[test]
+    fn secure_nodes_get_their_own_zenoh_config() {
+        let mut f = sim();
+        let spec = f.nodes[0].clone();
+        let plain = node_args(&f, &spec, "tcp/127.0.0.1:7447");
+        assert!(!plain.iter().any(|a| a == "--zenoh-config"), "{plain:?}");
+        f.launch.secure_dir = Some(PathBuf::from("/certs"));
+        let secure = node_args(&f, &spec, "tls/127.0.0.1:7447");
+        let i = secure.iter().position(|a| a == "--zenoh-config").unwrap();
+        assert_eq!(secure[i + 1], format!("/certs/zenoh/{}.json5", spec.name));
+        let c = secure.iter().position(|a| a == "--connect").unwrap();
+        assert_eq!(secure[c + 1], "tls/127.0.0.1:7447");
+    }
 }
