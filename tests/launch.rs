@@ -332,6 +332,70 @@ fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
     assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
     println!("foxglove client: {report}");
 
+    // a second bridge, outside the launch (as on a headset's LAN side), serving HTTPS/WSS with a
+    // certificate it made at start: the client checks it is the one whose fingerprint was logged
+    let mut tls_bridge = coax()
+        .args([
+            "node",
+            "foxglove_bridge",
+            "--connect",
+            endpoint,
+            "-p",
+            "port=0",
+            "-p",
+            "tls_self_signed=true",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = Arc::new(Mutex::new(String::new()));
+    for s in [
+        Box::new(tls_bridge.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+        Box::new(tls_bridge.stderr.take().unwrap()),
+    ] {
+        let log = log.clone();
+        std::thread::spawn(move || {
+            for l in BufReader::new(s).lines().map_while(Result::ok) {
+                log.lock().unwrap().push_str(&(l + "\n"));
+            }
+        });
+    }
+    let t0 = Instant::now();
+    while !log.lock().unwrap().contains("viewer: https://") && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let text = log.lock().unwrap().clone();
+    let after =
+        |what: &str| text.split(what).nth(1).and_then(|t| t.split([' ', ')']).next()).map(str::to_owned);
+    let (Some(https), Some(fingerprint)) = (after("viewer: "), after("SHA-256 ")) else {
+        let _ = tls_bridge.kill();
+        panic!("the TLS bridge did not log its URL and fingerprint:\n{text}");
+    };
+    let wss = https.replace("https://", "wss://").trim_end_matches('/').to_owned();
+    let check = Command::new(python())
+        .args([
+            ws().join("tests/python/foxglove_ws_check.py").to_str().unwrap(),
+            "--url",
+            &wss,
+            "--tls-fingerprint",
+            &fingerprint,
+        ])
+        .output()
+        .unwrap();
+    let _ = Command::new("kill").args(["-INT", &tls_bridge.id().to_string()]).status();
+    let status = tls_bridge.wait().unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success()
+            && stdout.contains("all checks passed")
+            && stdout.contains("TLS certificate is the one"),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&check.stderr),
+        log.lock().unwrap()
+    );
+    assert!(status.success(), "the TLS bridge did not stop cleanly on SIGINT: {status}");
+
     let shot = out.path().join("viewer.png");
     let view = Command::new(python())
         .args([

@@ -9,7 +9,9 @@ Prints one JSON line with what it saw; exit 0 and "all checks passed" when every
 
 import argparse
 import asyncio
+import hashlib
 import json
+import ssl
 import struct
 import sys
 import time
@@ -36,8 +38,28 @@ def typestore_from_schema(name: str, schema: str):
     return store
 
 
-async def check(url: str, timeout_s: float) -> dict:
+def tls_context(url: str, fingerprint: str | None):
+    """For wss://: trust on first use — the certificate must be the one whose SHA-256 the
+    bridge logged (a self-signed one has no CA to check it against)."""
+    if not url.startswith("wss://"):
+        return None
+    host, _, port = url[len("wss://"):].partition("/")[0].rpartition(":")
+    pem = ssl.get_server_certificate((host, int(port)))
+    got = hashlib.sha256(ssl.PEM_cert_to_DER_cert(pem)).hexdigest().upper()
+    got = ":".join(got[i:i + 2] for i in range(0, len(got), 2))
+    if got != fingerprint:
+        raise AssertionError(f"server certificate SHA-256 {got} is not the logged {fingerprint}")
+    ctx = ssl.create_default_context()
+    ctx.check_hostname = False
+    ctx.verify_mode = ssl.CERT_NONE
+    return ctx
+
+
+async def check(url: str, timeout_s: float, fingerprint: str | None = None) -> dict:
     report = {"checks": []}
+    ctx = tls_context(url, fingerprint)
+    if ctx is not None:
+        report["checks"].append(["TLS certificate is the one the bridge logged", True])
 
     def ok(cond, what):
         report["checks"].append([what, bool(cond)])
@@ -54,14 +76,14 @@ async def check(url: str, timeout_s: float) -> dict:
         return float(np.isfinite(z).mean()) if len(z) else 0.0
 
     # the page is served on the same port
-    http_url = url.replace("ws://", "http://")
-    with urllib.request.urlopen(http_url + "/", timeout=10) as r:
+    http_url = url.replace("wss://", "https://").replace("ws://", "http://")
+    with urllib.request.urlopen(http_url + "/", timeout=10, context=ctx) as r:
         page = r.read().decode()
         ok(r.status == 200 and "Coax viewer" in page and "viewer.js" in page, "GET / serves the viewer page")
-    with urllib.request.urlopen(http_url + "/viewer.js", timeout=10) as r:
+    with urllib.request.urlopen(http_url + "/viewer.js", timeout=10, context=ctx) as r:
         ok("foxglove.websocket.v1" in r.read().decode(), "GET /viewer.js serves the script")
 
-    async with connect(url, subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=10) as ws:
+    async with connect(url, subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=10, ssl=ctx) as ws:
         ok(ws.subprotocol == SUBPROTOCOL, "server selected foxglove.websocket.v1")
         first = json.loads(await asyncio.wait_for(ws.recv(), 10))
         ok(first.get("op") == "serverInfo" and isinstance(first.get("name"), str), "first message is serverInfo")
@@ -161,9 +183,10 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--url", required=True, help="ws://HOST:PORT")
     ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--tls-fingerprint", help="wss://: the SHA-256 the bridge logged (AA:BB:…)")
     a = ap.parse_args()
     try:
-        report = asyncio.run(check(a.url.rstrip("/"), a.timeout))
+        report = asyncio.run(check(a.url.rstrip("/"), a.timeout, a.tls_fingerprint))
     except AssertionError as e:
         print(json.dumps({"failed": str(e)}))
         return 1

@@ -123,6 +123,16 @@ pub async fn run(node: Node, params: BridgeConfig, mut stop: Shutdown) -> Result
     let local = listener.local_addr()?;
     let tls = match (&params.tls_certificate, &params.tls_private_key) {
         (Some(c), Some(k)) => Some(crate::tls::acceptor(c, k)?),
+        _ if params.tls_self_signed => {
+            let names = params.self_signed_names();
+            let (acceptor, fingerprint) = crate::tls::self_signed(&names)?;
+            tracing::info!(
+                "TLS: a self-signed certificate for {} (SHA-256 {fingerprint}): the browser asks once \
+                 whether to trust it; compare this fingerprint before you do",
+                names.join(", ")
+            );
+            Some(acceptor)
+        }
         _ => None,
     };
     let (http_scheme, ws_scheme) = if tls.is_some() { ("https", "wss") } else { ("http", "ws") };
