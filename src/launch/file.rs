@@ -275,6 +275,25 @@ mod tests {
     }
 
     #[test]
+    fn every_launch_file_loads_and_the_bridge_switches() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for name in ["sim", "headset", "replay", "hardware"] {
+            LaunchFile::load(&dir.join(format!("launch/{name}.toml"))).unwrap();
+        }
+        let bridged = |f: &LaunchFile| f.nodes.iter().filter(|n| n.name == "foxglove_bridge").count();
+        let mut f = sim();
+        assert_eq!(bridged(&f), 1, "the sim launch serves the viewer");
+        choose_bridge(&mut f, false, false, Some(0)).unwrap();
+        assert!(f.nodes.iter().any(|n| n.params.contains(&"port=0".to_owned())));
+        choose_bridge(&mut f, false, true, None).unwrap();
+        assert_eq!(bridged(&f), 0);
+        assert!(choose_bridge(&mut f, false, false, Some(1)).unwrap_err().to_string().contains("--foxglove"));
+        choose_bridge(&mut f, true, false, None).unwrap();
+        choose_bridge(&mut f, true, false, None).unwrap();
+        assert_eq!(bridged(&f), 1, "--foxglove adds it once");
+    }
+
+    #[test]
     fn secure_nodes_get_their_own_zenoh_config() {
         let mut f = sim();
         let spec = f.nodes[0].clone();
