@@ -74,8 +74,13 @@ struct Finished {
 
 impl Proc {
     fn spawn(args: &[&str]) -> Result<Self> {
-        let mut child = Command::new(BIN)
-            .args(args)
+        let mut cmd = Command::new(BIN);
+        cmd.args(args);
+        Self::spawn_command(cmd)
+    }
+
+    fn spawn_command(mut cmd: Command) -> Result<Self> {
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -1233,5 +1238,97 @@ fn r14_info_recover_steps_over_a_zeroed_chunk() -> Result<()> {
         ensure!(out.stderr.contains("is empty (0 bytes)"), "{}", out.stderr);
         ensure!(!out.stderr.contains("--recover") && !out.stderr.contains("recovery"), "{}", out.stderr);
     }
+    Ok(())
+}
+
+/// Issue 14: the disk fills during a recording. A file-size limit (`ulimit -f`, with SIGXFSZ
+/// ignored so that the write fails with EFBIG the way a full disk fails with ENOSPC) stops the
+/// recorder: a clear error naming the bag, a non-zero exit, and every chunk completed before it
+/// is readable with `--recover`, each message byte for byte what was published.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r14_disk_full_during_record_is_a_clear_error_and_keeps_the_complete_chunks() -> Result<()> {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir()?;
+    let bag = dir.path().join("full.mcap");
+    let bag_s = bag.to_str().context("path")?;
+    let port = free_port()?;
+    const LIMIT_KIB: u64 = 3072;
+    let mut cmd = Command::new("bash");
+    cmd.args([
+        "-c",
+        &format!("trap '' XFSZ; ulimit -f {LIMIT_KIB}; exec \"$0\" \"$@\""),
+        BIN,
+        "bag",
+        "record",
+        "-o",
+        bag_s,
+        "--listen",
+        &endpoint(port),
+        "--max-chunk-age-ms",
+        "50",
+    ]);
+    let mut rec = Proc::spawn_command(cmd)?;
+    rec.wait_for_stderr("recording to", STARTUP).await?;
+    let node = open_node("test_disk_full_pub", Some(port), None).await?;
+    let points = node.publisher::<PointCloud2>(topics::POINTS, Qos::reliable(10)).await?;
+    wait_matched(|| points.is_matched(), "points").await?;
+    // 64 KiB clouds, each with its index in every byte: ≈ 48 fit under the limit
+    let payload = |i: u32| {
+        let mut c = cloud(i);
+        c.data = vec![i as u8; 64 * 1024];
+        encode(&c)
+    };
+    let mut sent = 0u32;
+    for i in 0..200u32 {
+        if rec.child.try_wait()?.is_some() {
+            break;
+        }
+        if points.publish_encoded(payload(i)).await.is_err() {
+            break;
+        }
+        sent += 1;
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    node.close().await?;
+    rec.signal("INT").ok();
+    let out = rec.finish(STARTUP).await?;
+    ensure!(!out.status.success(), "a recorder whose disk filled exited 0:\n{}\n{}", out.stdout, out.stderr);
+    let error = out.stderr.lines().rev().find(|l| l.contains("error")).unwrap_or("");
+    ensure!(
+        error.contains(bag_s) && (error.contains("File too large") || error.contains("No space")),
+        "the error does not name the bag and the cause:\n{}",
+        out.stderr
+    );
+    no_panic("record", &out.stderr)?;
+    let size = std::fs::metadata(&bag)?.len();
+    ensure!(size <= LIMIT_KIB * 1024, "bag of {size} bytes beyond the limit");
+    let fit = (LIMIT_KIB * 1024 / (64 * 1024 + 1024)) as u32;
+    ensure!(sent >= fit, "only {sent} clouds sent before the recorder stopped: the limit was not reached");
+
+    // what was written is a damaged bag: the strict reader says so, --recover takes every
+    // complete chunk, and each recovered message is exactly a published one
+    let strict = run_coax(&["bag", "info", bag_s])?;
+    ensure!(!strict.status.success(), "a bag cut by a full disk passed the strict reader");
+    let opts = coax_bag::ReadOptions { mode: coax_bag::OpenMode::Recover, ..Default::default() };
+    let r = coax_bag::BagReader::open_with(&bag, &opts).context("recovering the bag")?;
+    let mut recovered = 0u32;
+    for m in r.messages(&coax_bag::MessageFilter::default()) {
+        let m = m?;
+        let c: PointCloud2 = decode(&m.data)?;
+        ensure!(c.data.len() == 64 * 1024, "message {recovered}: {} data bytes", c.data.len());
+        let i = u32::from(c.data[0]);
+        ensure!(m.data[..] == payload(i)[..], "message {recovered} differs from cloud {i}");
+        recovered += 1;
+    }
+    // 50 ms chunks of ≈ 5 clouds: all but the chunk being written when the limit hit (and what
+    // was still queued) are complete
+    ensure!(
+        recovered + 12 >= fit && recovered <= fit,
+        "recovered {recovered} of the ≈ {fit} clouds that fit"
+    );
+    println!(
+        "disk full after {size} bytes: {sent} clouds sent, {recovered} recovered; error: {}",
+        out.stderr.lines().last().unwrap_or("")
+    );
     Ok(())
 }

@@ -112,7 +112,8 @@ pub enum BagError {
         channel_id: u16,
     },
     /// The MCAP writer library failed (usually an I/O error underneath).
-    #[error("MCAP writer error: {0}")]
+    // the cause is the source (printed by `{:#}` and error reporters), not repeated here
+    #[error("the MCAP writer failed")]
     Mcap(#[from] mcap::McapError),
 }
 

@@ -329,7 +329,11 @@ pub async fn record(a: RecordArgs) -> Result<()> {
         .name("bag-writer".into())
         .spawn({
             let rosbag2 = output.rosbag2.clone();
-            move || writer_loop(recorder, rx, max_messages, done_tx, rosbag2)
+            let bag = output.mcap.clone();
+            move || {
+                writer_loop(recorder, rx, max_messages, done_tx, rosbag2)
+                    .with_context(|| format!("recording to {} stopped", bag.display()))
+            }
         })
         .context("cannot start the writer thread")?;
 
