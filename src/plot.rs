@@ -252,3 +252,69 @@ impl Plot {
         img.save(path)
     }
 }
+
+/// `img` with a depth colour bar below it: the Turbo map over `range_m` with ticks labelled in
+/// metres, and the grey of "no depth" beside it, so the picture reads without a legend file.
+pub fn with_depth_bar(img: &RgbImage, range_m: (f32, f32)) -> RgbImage {
+    let (w, h) = img.dimensions();
+    const STRIP: u32 = 40;
+    let mut out = RgbImage::from_pixel(w, h + STRIP, Rgb([255, 255, 255]));
+    image::imageops::replace(&mut out, img, 0, 0);
+    let black = Rgb([0, 0, 0]);
+    let y0 = i64::from(h) + 6;
+    let (x0, x1) = (10i64, (i64::from(w.min(1024)) - 150).max(60));
+    let (lo, hi) = (f64::from(range_m.0), f64::from(range_m.1));
+    let span = (hi - lo).max(f64::EPSILON);
+    for x in x0..=x1 {
+        let t = (x - x0) as f32 / (x1 - x0) as f32;
+        let c = Rgb(coax_compress::colormap::turbo(t));
+        for y in y0..y0 + 12 {
+            put(&mut out, x, y, c);
+        }
+    }
+    // ticks at a round step giving at most ten of them
+    let step = [0.05, 0.1, 0.2, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .find(|s| span / s <= 10.0)
+        .unwrap_or(span);
+    let mut v = (lo / step).ceil() * step;
+    while v <= hi + 1e-9 {
+        let x = x0 + ((v - lo) / span * (x1 - x0) as f64).round() as i64;
+        line(&mut out, (x, y0 + 12), (x, y0 + 16), black);
+        let label = fmt_tick(v);
+        text(&mut out, x - 3 * label.len() as i64, y0 + 19, &label, black);
+        v += step;
+    }
+    text(&mut out, x1 + 10, y0 + 3, "M", black);
+    let gx = x1 + 30;
+    let [r, g, b] = coax_compress::colormap::NO_DEPTH_RGB;
+    for x in gx..gx + 12 {
+        for y in y0..y0 + 12 {
+            put(&mut out, x, y, Rgb([r, g, b]));
+        }
+    }
+    text(&mut out, gx + 16, y0 + 3, "NO DEPTH", black);
+    out
+}
+
+#[cfg(test)]
+mod depth_bar_tests {
+    use super::*;
+
+    #[test]
+    fn the_bar_runs_from_near_to_far_below_the_picture() {
+        let img = RgbImage::from_pixel(400, 10, Rgb([1, 2, 3]));
+        let out = with_depth_bar(&img, (0.3, 2.2));
+        assert_eq!(out.dimensions(), (400, 50));
+        assert_eq!(*out.get_pixel(5, 5), Rgb([1, 2, 3]));
+        let near = out.get_pixel(10, 20).0;
+        let far = out.get_pixel(250, 20).0;
+        assert_eq!(near, coax_compress::colormap::TURBO[0]);
+        assert_eq!(far, coax_compress::colormap::TURBO[255]);
+        // tick labels are drawn (black pixels under the bar)
+        let labels = (0..400)
+            .flat_map(|x| (35..45).map(move |y| (x, y)))
+            .filter(|&(x, y)| out.get_pixel(x, y).0 == [0, 0, 0]);
+        assert!(labels.count() > 50);
+    }
+}

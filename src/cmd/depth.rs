@@ -497,7 +497,8 @@ pub fn depth(a: DepthArgs) -> Result<()> {
             let values = coax_msgs::image::float32_values(depth)?;
             let rgb = c.merged.color.as_ref().map(|i| i.data.as_slice());
             let png = AtomicOutput::create(&p, existing)?;
-            depth_rgb_preview(&values, rgb, c.width(), c.height(), (0.3, 2.2))
+            let preview = depth_rgb_preview(&values, rgb, c.width(), c.height(), (0.3, 2.2));
+            crate::plot::with_depth_bar(&preview, (0.3, 2.2))
                 .save(png.temp_path())
                 .with_context(|| format!("cannot write {}", p.display()))?;
             previews.push(png);

@@ -145,7 +145,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         let acc = accuracy(&depth, &truth);
         bag.write_cycle(&c, &model)?;
         let png = a.out.join(format!("depth_{n_cycle:02}.png"));
-        depth_colormap(&depth, c.width(), c.height(), (0.3, 2.2))
+        crate::plot::with_depth_bar(&depth_colormap(&depth, c.width(), c.height(), (0.3, 2.2)), (0.3, 2.2))
             .save(&png)
             .with_context(|| format!("cannot write {}", png.display()))?;
         let ms = c.estimate_time.as_secs_f64() * 1e3 / c.frames_estimated.max(1) as f64;

@@ -169,14 +169,20 @@ pub async fn watch(
     Ok(seen)
 }
 
-/// Write `depth.png` (colour-mapped, 0.3–2.2 m), `rgb.png` and `points.ply` into `out`.
+/// Write `depth.png` (Turbo over 0.3–2.2 m with its colour bar), `rgb.png` and `points.ply` into `out`.
 pub fn write_outputs(seen: &Seen, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut written = Vec::new();
     if let Some(d) = &seen.depth {
         let v = coax_msgs::image::float32_values(d)?;
         let p = out.join("depth.png");
-        coax_subrange_merger::preview::depth_colormap(&v, d.width as usize, d.height as usize, (0.3, 2.2))
+        let map = coax_subrange_merger::preview::depth_colormap(
+            &v,
+            d.width as usize,
+            d.height as usize,
+            (0.3, 2.2),
+        );
+        crate::plot::with_depth_bar(&map, (0.3, 2.2))
             .save(&p)
             .with_context(|| format!("cannot write {}", p.display()))?;
         written.push(p);

@@ -14,9 +14,11 @@
 //! - [`jpeg_rgb`]: `/coax/camera/color/image_raw/compressed`, JPEG of an `rgb8` image (format
 //!   `rgb8; jpeg compressed bgr8`, as compressed_image_transport writes it for rgb8 input).
 //! - [`rvl`]: Wilson's RVL codec (run-length of zeros + variable-length zig-zag deltas).
+//! - [`colormap`]: the Turbo colour map of the depth previews and the browser viewer.
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod colormap;
 pub mod rvl;
 
 use coax_msgs::sensor_msgs::{CompressedImage, Image};

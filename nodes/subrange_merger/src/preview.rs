@@ -5,20 +5,12 @@ use coax_msgs::sensor_msgs::PointCloud2;
 use std::io::Write as _;
 use std::path::Path;
 
-/// Rainbow colour map of depth over `range_m` (near = blue, far = red), black = no depth.
+/// Depth over `range_m` in Turbo (near = blue, far = red; [`coax_compress::colormap`], the map
+/// the browser viewer uses too), grey = no depth.
 pub fn depth_colormap(depth: &[f32], w: usize, h: usize, range_m: (f32, f32)) -> image::RgbImage {
     let mut img = image::RgbImage::new(w as u32, h as u32);
-    let span = (range_m.1 - range_m.0).max(f32::EPSILON);
-    for (i, z) in depth.iter().enumerate().take(w * h) {
-        let c = if z.is_finite() {
-            let t = ((z - range_m.0) / span).clamp(0.0, 1.0);
-            let r = (255.0 * (1.5 - (4.0 * t - 1.0).abs()).clamp(0.0, 1.0)) as u8;
-            let g = (255.0 * (1.5 - (4.0 * t - 2.0).abs()).clamp(0.0, 1.0)) as u8;
-            let b = (255.0 * (1.5 - (4.0 * t - 3.0).abs()).clamp(0.0, 1.0)) as u8;
-            [b, g, r]
-        } else {
-            [0, 0, 0]
-        };
+    for (i, &z) in depth.iter().enumerate().take(w * h) {
+        let c = coax_compress::colormap::depth_rgb(z, range_m);
         img.put_pixel((i % w) as u32, (i / w) as u32, image::Rgb(c));
     }
     img
