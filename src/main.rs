@@ -11,6 +11,7 @@ mod plot;
 mod products;
 mod secure;
 mod simcal;
+mod streambench;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -78,6 +79,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => match a.what {
             Some(cmd::bench::BenchWhat::Live(l)) => cmd::bench::live(l),
             Some(cmd::bench::BenchWhat::Sink(s)) => cmd::bench::sink(s),
+            Some(cmd::bench::BenchWhat::Streams(s)) => cmd::bench::streams(s),
             None => cmd::bench::bench(a),
         },
         Command::Launch(a) => cmd::launch::launch(a),

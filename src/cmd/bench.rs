@@ -412,6 +412,26 @@ pub enum BenchWhat {
     /// (internal) the floor's subscriber process.
     #[command(hide = true)]
     Sink(SinkArgs),
+    /// What each product costs a consumer: messages/s, bytes, exposure → received latency and
+    /// decode time of every stream beside the raw product it stands in for, on a sim launch.
+    Streams(StreamsArgs),
+}
+
+/// `coax bench streams`.
+#[derive(Debug, Args)]
+pub struct StreamsArgs {
+    /// Measured seconds per topic.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// The launch whose products are measured.
+    #[arg(long, default_value = "launch/sim.toml")]
+    pub launch_file: PathBuf,
+    /// zenoh endpoint of the benchmark's launch.
+    #[arg(long, default_value = "tcp/127.0.0.1:7461")]
+    pub endpoint: String,
+    /// Output directory (launch log and outputs, streams.md).
+    #[arg(long, default_value = "out/bench-streams")]
+    pub out: PathBuf,
 }
 
 /// `coax bench live`.
@@ -539,6 +559,27 @@ pub fn live(a: LiveArgs) -> Result<()> {
     let path = a.out.join(format!("live-{}.md", a.mode));
     std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
     eprintln!("coax bench live: wrote {}", path.display());
+    Ok(())
+}
+
+/// `coax bench streams`.
+pub fn streams(a: StreamsArgs) -> Result<()> {
+    if !(a.seconds.is_finite() && a.seconds >= 1.0 && a.seconds <= 3600.0) {
+        anyhow::bail!("--seconds {}: expected 1 to 3600", a.seconds);
+    }
+    let cfg = crate::streambench::StreamsConfig {
+        coax_exe: std::env::current_exe().context("cannot find this executable")?,
+        launch_file: a.launch_file,
+        endpoint: a.endpoint,
+        seconds: a.seconds,
+        out: a.out,
+    };
+    let rows = crate::streambench::run(&crate::runtime()?, &cfg)?;
+    let table = crate::streambench::table(&cfg, &rows);
+    print!("{table}");
+    let path = cfg.out.join("streams.md");
+    std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("coax bench streams: wrote {}", path.display());
     Ok(())
 }
 
