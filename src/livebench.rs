@@ -54,10 +54,30 @@ pub struct LiveConfig {
     pub endpoint: String,
     /// where launch files and logs go
     pub out: PathBuf,
+    /// a soak: snapshot memory, rates, latency and loss every this many seconds of the
+    /// measurement (None = one figure for the whole interval)
+    pub snapshot_s: Option<f64>,
+}
+
+/// One interval of a soak.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Snapshot {
+    /// end of the interval, s since the measurement began
+    pub t_s: f64,
+    /// resident memory of the launch and its node processes, MiB
+    pub rss_mib: f64,
+    /// resident memory per process, MiB
+    pub rss_mib_by_process: BTreeMap<String, f64>,
+    /// clouds received in the interval, per second
+    pub clouds_hz: f64,
+    /// exposure → cloud in the interval, median ms
+    pub latency_p50_ms: f64,
+    /// raw frames lost so far (the estimator's transport gaps + dropped inputs)
+    pub raw_frames_lost: u64,
 }
 
 /// CPU time of one process over the measured interval.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ProcessCpu {
     /// node name (or `launch`)
     pub name: String,
@@ -66,7 +86,7 @@ pub struct ProcessCpu {
 }
 
 /// One measured run.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct LiveResult {
     /// row label
     pub variant: String,
@@ -90,6 +110,8 @@ pub struct LiveResult {
     pub cpu_total_pct: f64,
     /// cores on this machine
     pub cores: usize,
+    /// a soak's intervals (empty without `snapshot_s`)
+    pub snapshots: Vec<Snapshot>,
 }
 
 impl LiveResult {
@@ -208,6 +230,42 @@ fn tree_ticks(root: u32) -> BTreeMap<String, u64> {
     out
 }
 
+/// Resident memory (`VmRSS`) of `root` and each of its children, by name, MiB.
+fn tree_rss_mib(root: u32) -> BTreeMap<String, f64> {
+    let rss = |pid: u32| -> Option<f64> {
+        let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+        let kib: f64 = s
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))?
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kib / 1024.0)
+    };
+    let mut out = BTreeMap::new();
+    if let Some(m) = rss(root) {
+        out.insert("launch".to_owned(), m);
+    }
+    let Ok(dir) = std::fs::read_dir("/proc") else { return out };
+    for e in dir.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else { continue };
+        if let Some((ppid, _)) = proc_stat(pid)
+            && ppid == root
+            && let Some(m) = rss(pid)
+        {
+            *out.entry(process_name(pid)).or_default() += m;
+        }
+    }
+    out
+}
+
+fn lost_so_far(diag: &BTreeMap<String, BTreeMap<String, String>>) -> u64 {
+    (diag_value(diag, "depth_estimator", "raw_frames_lost_in_transport").unwrap_or(0.0)
+        + diag_value(diag, "depth_estimator", "raw_frames_dropped").unwrap_or(0.0)) as u64
+}
+
 fn cpu_between(a: &BTreeMap<String, u64>, b: &BTreeMap<String, u64>, wall_s: f64) -> Vec<ProcessCpu> {
     let hz = clock_ticks_per_s();
     b.iter()
@@ -272,6 +330,9 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
     // warm-up: until the first cloud, then `warmup_s` more
     let mut phase_end: Option<Instant> = None;
     let mut start: Option<(Instant, BTreeMap<String, u64>, f64)> = None;
+    let mut snapshots = Vec::new();
+    let (mut next_snapshot, mut interval_latency, mut interval_clouds) =
+        (None::<Instant>, Latency::default(), 0u64);
     loop {
         let now = Instant::now();
         match (&start, phase_end) {
@@ -282,16 +343,39 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
                 latency.clear();
                 clouds = 0;
                 phase_end = Some(now + Duration::from_secs_f64(cfg.measure_s));
+                if let Some(every) = cfg.snapshot_s {
+                    next_snapshot = Some(now + Duration::from_secs_f64(every));
+                    interval_latency.clear();
+                    interval_clouds = 0;
+                }
             }
             (Some(_), Some(end)) if now >= end => break,
             _ => {}
+        }
+        if let (Some(at), Some((t0, _, _)), Some(every)) = (next_snapshot, &start, cfg.snapshot_s)
+            && now >= at
+        {
+            let by_process = tree_rss_mib(launch_pid);
+            snapshots.push(Snapshot {
+                t_s: t0.elapsed().as_secs_f64(),
+                rss_mib: by_process.values().sum(),
+                rss_mib_by_process: by_process,
+                clouds_hz: interval_clouds as f64 / every,
+                latency_p50_ms: interval_latency.quantile_ms(0.5),
+                raw_frames_lost: lost_so_far(&diag),
+            });
+            interval_latency.clear();
+            interval_clouds = 0;
+            next_snapshot = Some(at + Duration::from_secs_f64(every));
         }
         tokio::select! {
             r = points.recv() => {
                 let p = r?;
                 let lat = system_time_ns() - p.msg.header.stamp.as_nanos() as i64;
                 latency.add(lat);
+                interval_latency.add(lat);
                 clouds += 1;
+                interval_clouds += 1;
                 if first_cloud.is_none() {
                     first_cloud = Some(Instant::now());
                     phase_end = Some(Instant::now() + Duration::from_secs_f64(cfg.warmup_s));
@@ -322,8 +406,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
     let ticks1 = tree_ticks(launch_pid);
     let cpu = cpu_between(&ticks0, &ticks1, wall_s);
     let frames_in1 = diag_value(&diag, "depth_estimator", "frames_in").unwrap_or(0.0);
-    let lost = diag_value(&diag, "depth_estimator", "raw_frames_lost_in_transport").unwrap_or(0.0)
-        + diag_value(&diag, "depth_estimator", "raw_frames_dropped").unwrap_or(0.0);
+    let lost = lost_so_far(&diag);
     points.close().await?;
     diags.close().await?;
     node.close().await?;
@@ -334,11 +417,12 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
         clouds_hz: clouds as f64 / cfg.measure_s,
         latency_p50_ms: latency.quantile_ms(0.5),
         latency_p99_ms: latency.quantile_ms(0.99),
-        raw_frames_lost: lost as u64,
+        raw_frames_lost: lost,
         step_ms_median: diag_value(&diag, "depth_estimator", "step_ms_median").unwrap_or(f64::NAN),
         cpu_total_pct: cpu.iter().map(|c| c.cpu_pct).sum(),
         cpu,
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        snapshots,
     })
 }
 
@@ -490,6 +574,26 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
             per.join(", "),
             r.idle_pct()
         );
+    }
+    for r in rows.iter().filter(|r| !r.snapshots.is_empty()) {
+        let _ = writeln!(
+            s,
+            "\nsoak, variant {}: every interval\n\n| t s | RSS MiB (all processes) | largest | clouds Hz | exposure→cloud p50 ms | raw frames lost so far |\n|---|---|---|---|---|---|",
+            r.variant
+        );
+        for n in &r.snapshots {
+            let largest = n
+                .rss_mib_by_process
+                .iter()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(k, v)| format!("{k} {v:.0}"))
+                .unwrap_or_default();
+            let _ = writeln!(
+                s,
+                "| {:.0} | {:.0} | {largest} | {:.2} | {:.0} | {} |",
+                n.t_s, n.rss_mib, n.clouds_hz, n.latency_p50_ms, n.raw_frames_lost
+            );
+        }
     }
     if !floors.is_empty() {
         let _ = writeln!(

@@ -624,3 +624,56 @@ fn coax_run_finishes_its_outputs_on_sigint() {
     assert!(bag.info().message_count > 0);
     assert!(std::fs::metadata(dir.path().join("points.ply")).unwrap().len() > 1000);
 }
+
+/// The short soak (issue 14): the live pipeline (looping bag source → estimator → merger, each
+/// its own process) at a rate it sustains, for 30 s in intervals of 10 s: no raw frame lost,
+/// clouds in every interval, and resident memory that does not grow (the full 10-minute soak is
+/// `coax bench live --variants tcp --no-floor --seconds 600 --snapshot-s 30`).
+#[test]
+fn short_soak_loses_nothing_and_holds_its_memory() {
+    calibration();
+    let out = ws().join("target/soak-test");
+    let run = coax()
+        .args([
+            "bench",
+            "live",
+            "--variants",
+            "tcp",
+            "--no-floor",
+            "--seconds",
+            "30",
+            "--warmup-s",
+            "5",
+            "--rate-hz",
+            "30",
+            "--snapshot-s",
+            "10",
+            "--endpoint",
+            "tcp/127.0.0.1:7487",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("live-single.json")).unwrap()).unwrap();
+    let r = &rows[0];
+    println!("{}", String::from_utf8_lossy(&run.stdout));
+    assert_eq!(r["raw_frames_lost"].as_u64(), Some(0), "{r}");
+    let snaps = r["snapshots"].as_array().unwrap();
+    assert!(snaps.len() >= 2, "{r}");
+    for s in snaps {
+        assert!(s["clouds_hz"].as_f64().unwrap() > 0.0, "an interval without clouds: {s}");
+        assert_eq!(s["raw_frames_lost"].as_u64(), Some(0), "{s}");
+    }
+    let rss = |s: &serde_json::Value| s["rss_mib"].as_f64().unwrap();
+    let (first, last) = (rss(&snaps[0]), rss(snaps.last().unwrap()));
+    assert!(first > 50.0, "the processes' memory was not read: {first} MiB");
+    assert!(last <= first * 1.25 + 64.0, "resident memory grew from {first:.0} to {last:.0} MiB");
+}

@@ -471,6 +471,10 @@ pub struct LiveArgs {
     /// zenoh endpoint of the benchmark's launches.
     #[arg(long, default_value = "tcp/127.0.0.1:7460")]
     pub endpoint: String,
+    /// A soak: resident memory, cloud rate, latency and loss every this many seconds of the
+    /// measurement (e.g. `--variants tcp --no-floor --seconds 600 --snapshot-s 30`).
+    #[arg(long, value_name = "S")]
+    pub snapshot_s: Option<f64>,
 }
 
 /// `coax bench sink`.
@@ -490,6 +494,11 @@ pub fn live(a: LiveArgs) -> Result<()> {
     }
     if !(a.seconds > 0.0 && a.warmup_s >= 0.0) {
         anyhow::bail!("--seconds must be > 0 and --warmup-s >= 0");
+    }
+    if let Some(s) = a.snapshot_s
+        && !(s.is_finite() && s >= 1.0 && s <= a.seconds)
+    {
+        anyhow::bail!("--snapshot-s {s}: expected 1 s to --seconds ({})", a.seconds);
     }
     let mut variants = Vec::new();
     for v in &a.variants {
@@ -540,6 +549,7 @@ pub fn live(a: LiveArgs) -> Result<()> {
         measure_s: a.seconds,
         endpoint: a.endpoint.clone(),
         out: a.out.clone(),
+        snapshot_s: a.snapshot_s,
     };
     let rt = crate::runtime()?;
     let mut rows = Vec::new();
@@ -558,7 +568,10 @@ pub fn live(a: LiveArgs) -> Result<()> {
     print!("{table}");
     let path = a.out.join(format!("live-{}.md", a.mode));
     std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
-    eprintln!("coax bench live: wrote {}", path.display());
+    let json = a.out.join(format!("live-{}.json", a.mode));
+    std::fs::write(&json, serde_json::to_string_pretty(&rows)?)
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    eprintln!("coax bench live: wrote {} and {}", path.display(), json.display());
     Ok(())
 }
 
