@@ -61,8 +61,13 @@ impl Drop for Launch {
 
 impl Launch {
     fn start(args: &[&str]) -> Self {
-        let mut child =
-            coax().arg("launch").args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+        let mut cmd = coax();
+        cmd.arg("launch").args(args);
+        Self::start_command(cmd)
+    }
+
+    fn start_command(mut cmd: Command) -> Self {
+        let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
         let lines = Arc::new(Mutex::new(Vec::new()));
         for s in [
             Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
@@ -676,4 +681,87 @@ fn short_soak_loses_nothing_and_holds_its_memory() {
     let (first, last) = (rss(&snaps[0]), rss(snaps.last().unwrap()));
     assert!(first > 50.0, "the processes' memory was not read: {first} MiB");
     assert!(last <= first * 1.25 + 64.0, "resident memory grew from {first:.0} to {last:.0} MiB");
+}
+
+/// Two hosts (issue 12): the sensor's nodes in one network namespace, a headset consumer (Python
+/// eclipse-zenoh, no Coax code) in another, joined by a veth pair and a zenoh TCP endpoint on it —
+/// what a robot and a headset on a LAN are. Skipped, saying why, where namespaces are not
+/// permitted (they need root or CAP_SYS_ADMIN).
+#[test]
+fn two_hosts_sensor_and_headset_in_separate_network_namespaces() {
+    struct Namespaces(Vec<String>);
+    impl Drop for Namespaces {
+        fn drop(&mut self) {
+            for n in &self.0 {
+                let _ = Command::new("ip").args(["netns", "del", n]).status();
+            }
+        }
+    }
+    let id = std::process::id() % 100_000;
+    let (sensor, headset) = (format!("coaxs{id}"), format!("coaxh{id}"));
+    let ok = |args: &[&str]| Command::new("ip").args(args).status().is_ok_and(|s| s.success());
+    if !ok(&["netns", "add", &sensor]) {
+        eprintln!("SKIPPED two_hosts: `ip netns add` is not permitted here (needs root or CAP_SYS_ADMIN)");
+        return;
+    }
+    let mut ns = Namespaces(vec![sensor.clone()]);
+    assert!(ok(&["netns", "add", &headset]));
+    ns.0.push(headset.clone());
+    let (va, vb) = (format!("cxa{id}"), format!("cxb{id}"));
+    for args in [
+        vec!["link", "add", &va, "type", "veth", "peer", "name", &vb],
+        vec!["link", "set", &va, "netns", &sensor],
+        vec!["link", "set", &vb, "netns", &headset],
+        vec!["-n", &sensor, "addr", "add", "10.231.0.1/24", "dev", &va],
+        vec!["-n", &headset, "addr", "add", "10.231.0.2/24", "dev", &vb],
+        vec!["-n", &sensor, "link", "set", &va, "up"],
+        vec!["-n", &headset, "link", "set", &vb, "up"],
+        vec!["-n", &sensor, "link", "set", "lo", "up"],
+        vec!["-n", &headset, "link", "set", "lo", "up"],
+    ] {
+        assert!(ok(&args), "ip {args:?} failed");
+    }
+    calibration();
+    let out = tempfile::tempdir().unwrap();
+    let mut cmd = Command::new("ip");
+    cmd.args(["netns", "exec", &sensor])
+        .arg(env!("CARGO_BIN_EXE_coax"))
+        .current_dir(ws())
+        .args([
+            "launch",
+            "launch/sim.toml",
+            "--endpoint",
+            "tcp/10.231.0.1:7447",
+            "--no-foxglove",
+            "--quiet",
+            "--out",
+        ])
+        .arg(out.path());
+    let launch = Launch::start_command(cmd);
+    assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
+    let headset_run = Command::new("ip")
+        .args(["netns", "exec", &headset])
+        .arg(python())
+        .arg(ws().join("tests/python/zenoh_headset_sub.py"))
+        .args(["--connect", "tcp/10.231.0.1:7447", "--clouds", "2"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&headset_run.stdout);
+    assert!(
+        headset_run.status.success(),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&headset_run.stderr),
+        launch.text()
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let c = &report["cloud"];
+    assert_eq!((c["width"].as_u64(), c["height"].as_u64()), (Some(1024), Some(544)), "{report}");
+    assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
+    // the headset's namespace has no route to the sensor's loopback: what it got came over the veth link
+    println!("two hosts: headset in {headset} got {report}");
+    let mut launch = launch;
+    launch.signal("-INT");
+    let (code, text) = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{text}");
+    drop(ns);
 }
