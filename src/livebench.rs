@@ -213,7 +213,7 @@ fn process_name(pid: u32) -> String {
 }
 
 /// CPU ticks of `root` and each of its children, by name.
-fn tree_ticks(root: u32) -> BTreeMap<String, u64> {
+pub(crate) fn tree_ticks(root: u32) -> BTreeMap<String, u64> {
     let mut out = BTreeMap::new();
     if let Some((_, t)) = proc_stat(root) {
         out.insert("launch".to_owned(), t);
@@ -266,7 +266,11 @@ fn lost_so_far(diag: &BTreeMap<String, BTreeMap<String, String>>) -> u64 {
         + diag_value(diag, "depth_estimator", "raw_frames_dropped").unwrap_or(0.0)) as u64
 }
 
-fn cpu_between(a: &BTreeMap<String, u64>, b: &BTreeMap<String, u64>, wall_s: f64) -> Vec<ProcessCpu> {
+pub(crate) fn cpu_between(
+    a: &BTreeMap<String, u64>,
+    b: &BTreeMap<String, u64>,
+    wall_s: f64,
+) -> Vec<ProcessCpu> {
     let hz = clock_ticks_per_s();
     b.iter()
         .map(|(name, &t1)| {
@@ -276,7 +280,7 @@ fn cpu_between(a: &BTreeMap<String, u64>, b: &BTreeMap<String, u64>, wall_s: f64
         .collect()
 }
 
-fn kill_tree(child: &mut Child) {
+pub(crate) fn kill_tree(child: &mut Child) {
     let _ = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(20) {

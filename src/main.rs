@@ -11,6 +11,7 @@ mod plot;
 mod products;
 mod secure;
 mod simcal;
+mod skipbench;
 mod streambench;
 
 use clap::{Parser, Subcommand};
@@ -80,6 +81,7 @@ fn main() -> ExitCode {
             Some(cmd::bench::BenchWhat::Live(l)) => cmd::bench::live(l),
             Some(cmd::bench::BenchWhat::Sink(s)) => cmd::bench::sink(s),
             Some(cmd::bench::BenchWhat::Streams(s)) => cmd::bench::streams(s),
+            Some(cmd::bench::BenchWhat::Skip(s)) => cmd::bench::skip(s),
             None => cmd::bench::bench(a),
         },
         Command::Launch(a) => cmd::launch::launch(a),

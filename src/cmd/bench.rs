@@ -415,6 +415,27 @@ pub enum BenchWhat {
     /// What each product costs a consumer: messages/s, bytes, exposure → received latency and
     /// decode time of every stream beside the raw product it stands in for, on a sim launch.
     Streams(StreamsArgs),
+    /// What skipping buys, on against off: sub-range scheduling on near-only, far-only and
+    /// full-range scenes (merged depth rate, valid fraction, error), and the merger's CPU with
+    /// and without a subscriber on the cloud.
+    Skip(SkipArgs),
+}
+
+/// `coax bench skip`.
+#[derive(Debug, Args)]
+pub struct SkipArgs {
+    /// Measured seconds per run.
+    #[arg(long, default_value_t = 30.0)]
+    pub seconds: f64,
+    /// Seconds after the first depth image before measuring.
+    #[arg(long, default_value_t = 8.0)]
+    pub warmup_s: f64,
+    /// zenoh endpoint of the benchmark's launches.
+    #[arg(long, default_value = "tcp/127.0.0.1:7463")]
+    pub endpoint: String,
+    /// Output directory (scenes, launch files and logs, skip.md).
+    #[arg(long, default_value = "out/bench-skip")]
+    pub out: PathBuf,
 }
 
 /// `coax bench streams`.
@@ -593,6 +614,27 @@ pub fn streams(a: StreamsArgs) -> Result<()> {
     let path = cfg.out.join("streams.md");
     std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
     eprintln!("coax bench streams: wrote {}", path.display());
+    Ok(())
+}
+
+/// `coax bench skip`.
+pub fn skip(a: SkipArgs) -> Result<()> {
+    if !(a.seconds.is_finite() && a.seconds >= 1.0 && a.warmup_s >= 0.0) {
+        anyhow::bail!("--seconds must be >= 1 and --warmup-s >= 0");
+    }
+    let cfg = crate::skipbench::SkipConfig {
+        coax_exe: std::env::current_exe().context("cannot find this executable")?,
+        endpoint: a.endpoint,
+        seconds: a.seconds,
+        warmup_s: a.warmup_s,
+        out: a.out,
+    };
+    let rows = crate::skipbench::run(&crate::runtime()?, &cfg)?;
+    let table = crate::skipbench::table(&cfg, &rows);
+    print!("{table}");
+    let path = cfg.out.join("skip.md");
+    std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("coax bench skip: wrote {}", path.display());
     Ok(())
 }
 
