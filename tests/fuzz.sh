@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Bounded fuzzing of every decoder of outside input: CDR of every message type, the MCAP reader
-# (strict and recovering), sensor/scene TOML, and the device reply parsers
+# (strict and recovering), sensor/scene TOML, calibration JSON, and the device reply parsers
 # (LD4 lens, DLPC350 projector), and what the foxglove_bridge reads from its web clients. Coverage-guided libFuzzer without a sanitizer, on the stable
 # toolchain (RUSTC_BOOTSTRAP lets it take cargo-fuzz's -Z flags). FUZZ_SECONDS per target
 # (default 15, what CI runs; one shared build directory, target/fuzz); findings stop the script with the crashing input under
@@ -35,3 +35,4 @@ for t in cdr_decode mcap_reader config_toml; do run msgs/fuzz "$t"; done
 for t in reply_parser request_parser; do run drivers/lens/fuzz "$t"; done
 run drivers/projector/fuzz reply_parser
 for t in client_message http_head; do run nodes/foxglove_bridge/fuzz "$t"; done
+run nodes/depth_estimator/fuzz calibration_json

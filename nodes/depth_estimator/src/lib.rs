@@ -82,6 +82,7 @@ pub mod estimate;
 pub mod kernel;
 pub mod linalg;
 pub mod node;
+#[cfg(feature = "node")]
 pub mod run;
 /// The contract-v1 mosaic view the estimator reads frames through (defined in `coax_msgs`).
 pub use coax_msgs::mosaic;
