@@ -6,7 +6,7 @@
 //!
 //! ```text
 //! DIR/ca.pem  ca.key                   the CA (keep ca.key offline once the certificates exist)
-//! DIR/<name>.pem  <name>.key           one per name in [`CERT_NAMES`], common name = <name>
+//! DIR/<name>.pem  <name>.key           one per name in [`cert_names`], common name = <name>
 //! DIR/zenoh/<name>.json5               that certificate's zenoh session config
 //! ```
 //!
@@ -35,18 +35,9 @@ pub const CLI: &str = "coax";
 
 /// Every certificate `certs init` writes besides the CA: the nodes of a launch, [`CLI`] and
 /// [`CONSUMER`]. The template's ACL subjects list the same names.
-pub const CERT_NAMES: &[&str] = &[
-    "lens_controller",
-    "pattern_projector",
-    "camera_grabber",
-    "depth_estimator",
-    "subrange_merger",
-    "bag_recorder",
-    "bag_player",
-    "foxglove_bridge",
-    CLI,
-    CONSUMER,
-];
+pub fn cert_names() -> Vec<&'static str> {
+    crate::launch::file::NODES.iter().copied().chain([CLI, CONSUMER]).collect()
+}
 
 /// Subject alternative names of every leaf certificate.
 pub const SANS: &[&str] = &["localhost", "127.0.0.1", "::1"];
@@ -171,7 +162,7 @@ fn write_file(path: &Path, contents: &str, mode: u32) -> Result<(), SecureError>
     f.sync_all().map_err(io("cannot write", path))
 }
 
-/// `coax certs init DIR`: make the CA, the certificates of [`CERT_NAMES`] and their zenoh
+/// `coax certs init DIR`: make the CA, the certificates of [`cert_names`] and their zenoh
 /// configs in `dir`. An existing `dir` is refused unless `force`; then it is replaced whole.
 pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureError> {
     if !(1..=36500).contains(&valid_days) {
@@ -224,7 +215,7 @@ pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureE
     write_file(&build.join("ca.pem"), &ca.pem(), 0o644)?;
     write_file(&build.join("ca.key"), &ca_pem_key, 0o600)?;
 
-    for name in CERT_NAMES {
+    for name in cert_names() {
         let key = KeyPair::generate().map_err(cert_err(name))?;
         let mut params = CertificateParams::new(SANS.iter().map(|s| (*s).to_owned()).collect::<Vec<_>>())
             .map_err(cert_err(name))?;
@@ -255,7 +246,7 @@ pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureE
     } else {
         std::fs::rename(&build, &target).map_err(io("cannot rename into place", &target))?;
     }
-    Ok(Written { dir: target, names: CERT_NAMES.iter().map(|s| (*s).to_owned()).collect(), valid_days })
+    Ok(Written { dir: target, names: cert_names().iter().map(|s| (*s).to_owned()).collect(), valid_days })
 }
 
 #[cfg(test)]
@@ -265,7 +256,7 @@ mod tests {
 
     #[test]
     fn every_rendered_config_parses_and_names_its_files() {
-        for name in CERT_NAMES {
+        for name in cert_names() {
             let text = render("/tmp/co\"ax", name);
             let cfg = zenoh::Config::from_json5(&text).unwrap();
             let get = |k: &str| serde_json::from_str::<serde_json::Value>(&cfg.get_json(k).unwrap()).unwrap();
@@ -291,13 +282,9 @@ mod tests {
             .map(|n| n.as_str().unwrap().to_owned())
             .collect();
         listed.sort();
-        let mut names: Vec<String> = CERT_NAMES.iter().map(|s| (*s).to_owned()).collect();
+        let mut names: Vec<String> = cert_names().iter().map(|s| (*s).to_owned()).collect();
         names.sort();
         assert_eq!(listed, names);
-        // the launch's nodes all have a certificate
-        for n in crate::launch::file::NODES {
-            assert!(CERT_NAMES.contains(n), "{n}");
-        }
     }
 
     #[test]
@@ -305,11 +292,11 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("certs");
         let w = init(&dir, false, 30).unwrap();
-        assert_eq!(w.names.len(), CERT_NAMES.len());
+        assert_eq!(w.names.len(), cert_names().len());
         let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode(&dir), 0o700);
         assert_eq!(mode(&dir.join("ca.key")), 0o600);
-        for name in CERT_NAMES {
+        for name in cert_names() {
             assert_eq!(mode(&dir.join(format!("{name}.key"))), 0o600, "{name}");
             require(&dir, name).unwrap();
         }

@@ -9,115 +9,13 @@ use coax_msgs::sensor_msgs::{Image, PointCloud2};
 use coax_msgs::topics;
 use coax_wire::{CommonArgs, Node, Qos};
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-fn ws() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn coax() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_coax"));
-    c.current_dir(ws());
-    c
-}
-
-fn python() -> PathBuf {
-    std::env::var("COAX_PYTHON").map(PathBuf::from).unwrap_or_else(|_| ws().join(".venv/bin/python"))
-}
-
-/// The simulated sensor's calibration in out/ (what the sim launch uses), built once.
-fn calibration() -> PathBuf {
-    static CAL: OnceLock<PathBuf> = OnceLock::new();
-    CAL.get_or_init(|| {
-        let out = coax().args(["run", "--cycles", "1", "--no-publish", "--out", "out"]).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        ws().join("out/calibration.json")
-    })
-    .clone()
-}
-
-/// A running launch whose output lines are collected.
-struct Launch {
-    child: Child,
-    lines: Arc<Mutex<Vec<String>>>,
-}
-
-impl Drop for Launch {
-    /// A failed test must not leave a sensor running: SIGINT stops the launch and its nodes.
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_secs(15) && matches!(self.child.try_wait(), Ok(None)) {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.child.kill();
-        }
-    }
-}
-
-impl Launch {
-    fn start(args: &[&str]) -> Self {
-        let mut cmd = coax();
-        cmd.arg("launch").args(args);
-        Self::start_command(cmd)
-    }
-
-    fn start_command(mut cmd: Command) -> Self {
-        let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-        let lines = Arc::new(Mutex::new(Vec::new()));
-        for s in [
-            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
-            Box::new(child.stderr.take().unwrap()),
-        ] {
-            let lines = lines.clone();
-            std::thread::spawn(move || {
-                for l in BufReader::new(s).lines().map_while(Result::ok) {
-                    lines.lock().unwrap().push(l);
-                }
-            });
-        }
-        Self { child, lines }
-    }
-
-    fn text(&self) -> String {
-        self.lines.lock().unwrap().join("\n")
-    }
-
-    fn wait_for(&self, what: &str, timeout: Duration) -> bool {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if self.text().contains(what) {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        false
-    }
-
-    fn signal(&self, sig: &str) {
-        let ok = Command::new("kill").args([sig, &self.child.id().to_string()]).status().unwrap();
-        assert!(ok.success());
-    }
-
-    fn wait(&mut self, timeout: Duration) -> (i32, String) {
-        let t0 = Instant::now();
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(200));
-                return (s.code().unwrap_or(-1), self.text());
-            }
-            if t0.elapsed() > timeout {
-                let _ = self.child.kill();
-                panic!("launch did not stop within {timeout:?}:\n{}", self.text());
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
+mod support;
+use support::{Launch, calibration, coax, python, ws};
 
 fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
     assert_eq!((cloud.width, cloud.height, cloud.point_step), (1024, 544, 16));

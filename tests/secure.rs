@@ -13,25 +13,13 @@ use coax_msgs::coax_msgs::{LensCommand, LensState};
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::topics;
 use coax_wire::{CommonArgs, Node, Qos, TopicType};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-fn ws() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn coax() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_coax"));
-    c.current_dir(ws());
-    c
-}
-
-fn python() -> PathBuf {
-    std::env::var("COAX_PYTHON").map(PathBuf::from).unwrap_or_else(|_| ws().join(".venv/bin/python"))
-}
+mod support;
+use support::{Launch, coax, python, ws};
 
 fn certs_init(dir: &Path) {
     let out = coax().args(["certs", "init", dir.to_str().unwrap()]).output().unwrap();
@@ -41,73 +29,6 @@ fn certs_init(dir: &Path) {
 /// A loopback port nobody listens on now (the launch binds it a moment later).
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// A running launch whose output lines are collected; SIGINT on drop.
-struct Launch {
-    child: Child,
-    lines: Arc<Mutex<Vec<String>>>,
-}
-
-impl Drop for Launch {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_secs(15) && matches!(self.child.try_wait(), Ok(None)) {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.child.kill();
-        }
-    }
-}
-
-impl Launch {
-    fn start(args: &[&str]) -> Self {
-        let mut child =
-            coax().arg("launch").args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-        let lines = Arc::new(Mutex::new(Vec::new()));
-        for s in [
-            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
-            Box::new(child.stderr.take().unwrap()),
-        ] {
-            let lines = lines.clone();
-            std::thread::spawn(move || {
-                for l in BufReader::new(s).lines().map_while(Result::ok) {
-                    lines.lock().unwrap().push(l);
-                }
-            });
-        }
-        Self { child, lines }
-    }
-
-    fn text(&self) -> String {
-        self.lines.lock().unwrap().join("\n")
-    }
-
-    fn wait_for(&self, what: &str, timeout: Duration) -> bool {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if self.text().contains(what) {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        false
-    }
-
-    fn stop(&mut self) -> (i32, String) {
-        let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-        let t0 = Instant::now();
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(200));
-                return (s.code().unwrap_or(-1), self.text());
-            }
-            assert!(t0.elapsed() < Duration::from_secs(30), "launch did not stop:\n{}", self.text());
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
 }
 
 /// A client-mode session config that gives up after one connection attempt round.
