@@ -9,7 +9,10 @@ mod output_file;
 mod pipeline;
 mod plot;
 mod products;
+mod secure;
 mod simcal;
+mod skipbench;
+mod streambench;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -60,6 +63,9 @@ enum Command {
     Lens(cmd::device::LensArgs),
     /// What is attached: serial ports, USB devices, and what Coax would use.
     Devices,
+    /// Certificates of the secure zenoh profile: `init DIR` (see `coax launch --secure`).
+    #[command(subcommand)]
+    Certs(cmd::certs::CertsCommand),
 }
 
 fn main() -> ExitCode {
@@ -74,6 +80,8 @@ fn main() -> ExitCode {
         Command::Bench(a) => match a.what {
             Some(cmd::bench::BenchWhat::Live(l)) => cmd::bench::live(l),
             Some(cmd::bench::BenchWhat::Sink(s)) => cmd::bench::sink(s),
+            Some(cmd::bench::BenchWhat::Streams(s)) => cmd::bench::streams(s),
+            Some(cmd::bench::BenchWhat::Skip(s)) => cmd::bench::skip(s),
             None => cmd::bench::bench(a),
         },
         Command::Launch(a) => cmd::launch::launch(a),
@@ -82,6 +90,7 @@ fn main() -> ExitCode {
         Command::Projector(a) => cmd::device::projector(a),
         Command::Lens(a) => cmd::device::lens(a),
         Command::Devices => cmd::device::devices(),
+        Command::Certs(c) => cmd::certs::run(c),
     };
     if let Some(code) = out::quiet_exit(&result) {
         return code; // stdout's reader went away (`| head`): quiet, status 141

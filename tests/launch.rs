@@ -9,110 +9,13 @@ use coax_msgs::sensor_msgs::{Image, PointCloud2};
 use coax_msgs::topics;
 use coax_wire::{CommonArgs, Node, Qos};
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-fn ws() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn coax() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_coax"));
-    c.current_dir(ws());
-    c
-}
-
-fn python() -> PathBuf {
-    std::env::var("COAX_PYTHON").map(PathBuf::from).unwrap_or_else(|_| ws().join(".venv/bin/python"))
-}
-
-/// The simulated sensor's calibration in out/ (what the sim launch uses), built once.
-fn calibration() -> PathBuf {
-    static CAL: OnceLock<PathBuf> = OnceLock::new();
-    CAL.get_or_init(|| {
-        let out = coax().args(["run", "--cycles", "1", "--no-publish", "--out", "out"]).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        ws().join("out/calibration.json")
-    })
-    .clone()
-}
-
-/// A running launch whose output lines are collected.
-struct Launch {
-    child: Child,
-    lines: Arc<Mutex<Vec<String>>>,
-}
-
-impl Drop for Launch {
-    /// A failed test must not leave a sensor running: SIGINT stops the launch and its nodes.
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_secs(15) && matches!(self.child.try_wait(), Ok(None)) {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            let _ = self.child.kill();
-        }
-    }
-}
-
-impl Launch {
-    fn start(args: &[&str]) -> Self {
-        let mut child =
-            coax().arg("launch").args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-        let lines = Arc::new(Mutex::new(Vec::new()));
-        for s in [
-            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
-            Box::new(child.stderr.take().unwrap()),
-        ] {
-            let lines = lines.clone();
-            std::thread::spawn(move || {
-                for l in BufReader::new(s).lines().map_while(Result::ok) {
-                    lines.lock().unwrap().push(l);
-                }
-            });
-        }
-        Self { child, lines }
-    }
-
-    fn text(&self) -> String {
-        self.lines.lock().unwrap().join("\n")
-    }
-
-    fn wait_for(&self, what: &str, timeout: Duration) -> bool {
-        let t0 = Instant::now();
-        while t0.elapsed() < timeout {
-            if self.text().contains(what) {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        false
-    }
-
-    fn signal(&self, sig: &str) {
-        let ok = Command::new("kill").args([sig, &self.child.id().to_string()]).status().unwrap();
-        assert!(ok.success());
-    }
-
-    fn wait(&mut self, timeout: Duration) -> (i32, String) {
-        let t0 = Instant::now();
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(200));
-                return (s.code().unwrap_or(-1), self.text());
-            }
-            if t0.elapsed() > timeout {
-                let _ = self.child.kill();
-                panic!("launch did not stop within {timeout:?}:\n{}", self.text());
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
+mod support;
+use support::{Launch, calibration, coax, python, ws};
 
 fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
     assert_eq!((cloud.width, cloud.height, cloud.point_step), (1024, 544, 16));
@@ -142,6 +45,7 @@ fn sim_launch_serves_compressed_and_decimated_streams() {
         "--endpoint",
         endpoint,
         "--quiet",
+        "--no-foxglove",
         "--out",
         out.path().to_str().unwrap(),
     ]);
@@ -165,8 +69,15 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
     calibration();
     let endpoint = "tcp/127.0.0.1:7481";
     let out = tempfile::tempdir().unwrap();
-    let launch =
-        Launch::start(&["launch/sim.toml", "--endpoint", endpoint, "--out", out.path().to_str().unwrap()]);
+    let launch = Launch::start(&[
+        "launch/sim.toml",
+        "--endpoint",
+        endpoint,
+        "--viewer-port",
+        "0",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
     assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
 
     // AR headset: Python, no Coax code
@@ -274,6 +185,196 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
     for f in ["depth.png", "rgb.png", "points.ply"] {
         assert!(out.path().join(f).exists(), "{f} missing");
     }
+}
+
+/// The live sensor in the tools people look with: an independent Foxglove WebSocket client
+/// (Python `websockets`, written from the protocol spec) decodes a PointCloud2, a depth Image,
+/// `/tf_static` and CameraInfo with the schemas the bridge advertised; headless Chromium loads the
+/// viewer page from the same port, draws the cloud with WebGL, and its depth view, read back
+/// through an independent Turbo table, shows the simulator's true depth.
+#[test]
+fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
+    calibration();
+    let endpoint = "tcp/127.0.0.1:7485";
+    let out = tempfile::tempdir().unwrap();
+    let launch = Launch::start(&[
+        "launch/sim.toml",
+        "--endpoint",
+        endpoint,
+        "--quiet",
+        "--viewer-port",
+        "0",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(launch.wait_for("viewer: http://", Duration::from_secs(90)), "{}", launch.text());
+    let text = launch.text();
+    let url = text
+        .split("viewer: ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .map(str::to_owned)
+        .expect("the bridge logs its URL");
+    let ws_url = url.replace("http://", "ws://").trim_end_matches('/').to_owned();
+
+    let check = Command::new(python())
+        .args([ws().join("tests/python/foxglove_ws_check.py").to_str().unwrap(), "--url", &ws_url])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success() && stdout.contains("all checks passed"),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&check.stderr),
+        launch.text()
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.lines().next().unwrap()).unwrap();
+    let c = &report["cloud"];
+    assert_eq!((c["width"].as_u64(), c["height"].as_u64()), (Some(1024), Some(544)), "{report}");
+    // five objects between 0.4 and 2.0 m
+    assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
+    println!("foxglove client: {report}");
+
+    // a second bridge, outside the launch (as on a headset's LAN side), serving HTTPS/WSS with a
+    // certificate it made at start: the client checks it is the one whose fingerprint was logged
+    let mut tls_bridge = coax()
+        .args([
+            "node",
+            "foxglove_bridge",
+            "--connect",
+            endpoint,
+            "-p",
+            "port=0",
+            "-p",
+            "tls_self_signed=true",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = Arc::new(Mutex::new(String::new()));
+    for s in [
+        Box::new(tls_bridge.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+        Box::new(tls_bridge.stderr.take().unwrap()),
+    ] {
+        let log = log.clone();
+        std::thread::spawn(move || {
+            for l in BufReader::new(s).lines().map_while(Result::ok) {
+                log.lock().unwrap().push_str(&(l + "\n"));
+            }
+        });
+    }
+    let t0 = Instant::now();
+    while !log.lock().unwrap().contains("viewer: https://") && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let text = log.lock().unwrap().clone();
+    let after =
+        |what: &str| text.split(what).nth(1).and_then(|t| t.split([' ', ')']).next()).map(str::to_owned);
+    let (Some(https), Some(fingerprint)) = (after("viewer: "), after("SHA-256 ")) else {
+        let _ = tls_bridge.kill();
+        panic!("the TLS bridge did not log its URL and fingerprint:\n{text}");
+    };
+    let wss = https.replace("https://", "wss://").trim_end_matches('/').to_owned();
+    let check = Command::new(python())
+        .args([
+            ws().join("tests/python/foxglove_ws_check.py").to_str().unwrap(),
+            "--url",
+            &wss,
+            "--tls-fingerprint",
+            &fingerprint,
+        ])
+        .output()
+        .unwrap();
+    let _ = Command::new("kill").args(["-INT", &tls_bridge.id().to_string()]).status();
+    let status = tls_bridge.wait().unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success()
+            && stdout.contains("all checks passed")
+            && stdout.contains("TLS certificate is the one"),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&check.stderr),
+        log.lock().unwrap()
+    );
+    assert!(status.success(), "the TLS bridge did not stop cleanly on SIGINT: {status}");
+
+    let shot = out.path().join("viewer.png");
+    let view = Command::new(python())
+        .args([
+            ws().join("tests/python/viewer_check.py").to_str().unwrap(),
+            "--url",
+            &url,
+            "--screenshot",
+            shot.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&view.stdout);
+    assert!(view.status.success(), "{stdout}\n{}\n{}", String::from_utf8_lossy(&view.stderr), launch.text());
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let frames = |k: &str, when: &str| v[when]["frames"][k].as_u64().unwrap();
+    for k in ["points", "depth", "rgb", "diagnostics"] {
+        assert!(frames(k, "later") > frames(k, "first"), "{k} did not update: {}", v["later"]);
+    }
+    assert!(v["later"]["errors"].as_array().unwrap().is_empty(), "page errors: {}", v["later"]);
+    let nodes = v["later"]["nodes"].to_string();
+    for n in ["lens_controller", "camera_grabber", "depth_estimator", "subrange_merger"] {
+        assert!(nodes.contains(n), "{n} missing from the node table: {nodes}");
+    }
+    // the cloud is drawn: in WebGL's buffer and on the screenshot
+    assert!(v["gl_drawn_fraction"].as_f64().unwrap() > 0.01, "{}", v["gl_drawn_fraction"]);
+    assert!(
+        v["screenshot_cloud_drawn_fraction"].as_f64().unwrap() > 0.01,
+        "{}",
+        v["screenshot_cloud_drawn_fraction"]
+    );
+
+    // the depth view shows the truth where the scene has a surface (away from its edges)
+    let sensor = coax_sim::SensorConfig::from_toml_file(ws().join("config/sensor.toml")).unwrap();
+    let scene = coax_sim::Scene::from_toml_file(ws().join("config/scenes/five_objects.toml")).unwrap();
+    let truth = coax_sim::Simulator::new(sensor, scene, 0).unwrap().truth_depth_m(0.0).to_vec();
+    let (w, h) = (1024usize, 544usize);
+    assert_eq!(
+        (v["depth_view"]["width"].as_u64(), v["depth_view"]["height"].as_u64()),
+        (Some(1024), Some(544))
+    );
+    let flat = |u: usize, vv: usize| {
+        let z0 = truth[vv * w + u];
+        z0.is_finite()
+            && (vv.saturating_sub(6)..(vv + 7).min(h)).all(|y| {
+                (u.saturating_sub(6)..(u + 7).min(w)).all(|x| (truth[y * w + x] - z0).abs() < 0.02 * z0)
+            })
+    };
+    let (mut shown, mut surface, mut errors) = (0usize, 0usize, Vec::new());
+    for s in v["samples"].as_array().unwrap() {
+        let (u, vv) = (s[0].as_u64().unwrap() as usize, s[1].as_u64().unwrap() as usize);
+        if !flat(u, vv) || !(0.3..=2.2).contains(&truth[vv * w + u]) {
+            continue;
+        }
+        surface += 1;
+        if let Some(z) = s[2].as_f64() {
+            shown += 1;
+            errors.push((z - f64::from(truth[vv * w + u])).abs());
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let q = |p: f64| errors[((errors.len() - 1) as f64 * p) as usize];
+    println!(
+        "viewer: {shown}/{surface} surface samples shown with depth, |error| median {:.4} m, p90 {:.4} m",
+        q(0.5),
+        q(0.9)
+    );
+    // the estimator keeps ≈ 85 % of pixels within ≈ 0.3 % (5 mm at 2 m); one colour step of
+    // the bar is 7.5 mm, so a shown depth is off by its error plus up to 3.7 mm of rounding
+    assert!(surface > 200 && shown as f64 > 0.7 * surface as f64, "{shown}/{surface} shown");
+    assert!(q(0.5) < 0.008 && q(0.9) < 0.03, "median {} p90 {}", q(0.5), q(0.9));
+
+    let mut launch = launch;
+    launch.signal("-INT");
+    let (code, text) = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("[launch] foxglove_bridge: exit 0"), "{text}");
 }
 
 fn depth_images(bag: &Path) -> Vec<Vec<u8>> {
@@ -425,4 +526,140 @@ fn coax_run_finishes_its_outputs_on_sigint() {
     let bag = coax_bag::BagReader::open(dir.path().join("run.mcap")).unwrap();
     assert!(bag.info().message_count > 0);
     assert!(std::fs::metadata(dir.path().join("points.ply")).unwrap().len() > 1000);
+}
+
+/// The short soak (issue 14): the live pipeline (looping bag source → estimator → merger, each
+/// its own process) at a rate it sustains, for 30 s in intervals of 10 s: no raw frame lost,
+/// clouds in every interval, and resident memory that does not grow (the full 10-minute soak is
+/// `coax bench live --variants tcp --no-floor --seconds 600 --snapshot-s 30`).
+#[test]
+fn short_soak_loses_nothing_and_holds_its_memory() {
+    calibration();
+    let out = ws().join("target/soak-test");
+    let run = coax()
+        .args([
+            "bench",
+            "live",
+            "--variants",
+            "tcp",
+            "--no-floor",
+            "--seconds",
+            "30",
+            "--warmup-s",
+            "5",
+            "--rate-hz",
+            "30",
+            "--snapshot-s",
+            "10",
+            "--endpoint",
+            "tcp/127.0.0.1:7487",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("live-single.json")).unwrap()).unwrap();
+    let r = &rows[0];
+    println!("{}", String::from_utf8_lossy(&run.stdout));
+    assert_eq!(r["raw_frames_lost"].as_u64(), Some(0), "{r}");
+    let snaps = r["snapshots"].as_array().unwrap();
+    assert!(snaps.len() >= 2, "{r}");
+    for s in snaps {
+        assert!(s["clouds_hz"].as_f64().unwrap() > 0.0, "an interval without clouds: {s}");
+        assert_eq!(s["raw_frames_lost"].as_u64(), Some(0), "{s}");
+    }
+    let rss = |s: &serde_json::Value| s["rss_mib"].as_f64().unwrap();
+    let (first, last) = (rss(&snaps[0]), rss(snaps.last().unwrap()));
+    assert!(first > 50.0, "the processes' memory was not read: {first} MiB");
+    assert!(last <= first * 1.25 + 64.0, "resident memory grew from {first:.0} to {last:.0} MiB");
+}
+
+/// Two hosts (issue 12): the sensor's nodes in one network namespace, a headset consumer (Python
+/// eclipse-zenoh, no Coax code) in another, joined by a veth pair and a zenoh TCP endpoint on it —
+/// what a robot and a headset on a LAN are. Skipped, saying why, where namespaces are not
+/// permitted (they need root or CAP_SYS_ADMIN).
+#[test]
+fn two_hosts_sensor_and_headset_in_separate_network_namespaces() {
+    struct Namespaces(Vec<String>);
+    impl Drop for Namespaces {
+        fn drop(&mut self) {
+            for n in &self.0 {
+                let _ = Command::new("ip").args(["netns", "del", n]).status();
+            }
+        }
+    }
+    let id = std::process::id() % 100_000;
+    let (sensor, headset) = (format!("coaxs{id}"), format!("coaxh{id}"));
+    let ok = |args: &[&str]| Command::new("ip").args(args).status().is_ok_and(|s| s.success());
+    if !ok(&["netns", "add", &sensor]) {
+        eprintln!("SKIPPED two_hosts: `ip netns add` is not permitted here (needs root or CAP_SYS_ADMIN)");
+        return;
+    }
+    let mut ns = Namespaces(vec![sensor.clone()]);
+    assert!(ok(&["netns", "add", &headset]));
+    ns.0.push(headset.clone());
+    let (va, vb) = (format!("cxa{id}"), format!("cxb{id}"));
+    for args in [
+        vec!["link", "add", &va, "type", "veth", "peer", "name", &vb],
+        vec!["link", "set", &va, "netns", &sensor],
+        vec!["link", "set", &vb, "netns", &headset],
+        vec!["-n", &sensor, "addr", "add", "10.231.0.1/24", "dev", &va],
+        vec!["-n", &headset, "addr", "add", "10.231.0.2/24", "dev", &vb],
+        vec!["-n", &sensor, "link", "set", &va, "up"],
+        vec!["-n", &headset, "link", "set", &vb, "up"],
+        vec!["-n", &sensor, "link", "set", "lo", "up"],
+        vec!["-n", &headset, "link", "set", "lo", "up"],
+    ] {
+        assert!(ok(&args), "ip {args:?} failed");
+    }
+    calibration();
+    let out = tempfile::tempdir().unwrap();
+    let mut cmd = Command::new("ip");
+    cmd.args(["netns", "exec", &sensor])
+        .arg(env!("CARGO_BIN_EXE_coax"))
+        .current_dir(ws())
+        .args([
+            "launch",
+            "launch/sim.toml",
+            "--endpoint",
+            "tcp/10.231.0.1:7447",
+            "--no-foxglove",
+            "--quiet",
+            "--out",
+        ])
+        .arg(out.path());
+    let launch = Launch::start_command(cmd);
+    assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
+    let headset_run = Command::new("ip")
+        .args(["netns", "exec", &headset])
+        .arg(python())
+        .arg(ws().join("tests/python/zenoh_headset_sub.py"))
+        .args(["--connect", "tcp/10.231.0.1:7447", "--clouds", "2"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&headset_run.stdout);
+    assert!(
+        headset_run.status.success(),
+        "{stdout}\n{}\n{}",
+        String::from_utf8_lossy(&headset_run.stderr),
+        launch.text()
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let c = &report["cloud"];
+    assert_eq!((c["width"].as_u64(), c["height"].as_u64()), (Some(1024), Some(544)), "{report}");
+    assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
+    // the headset's namespace has no route to the sensor's loopback: what it got came over the veth link
+    println!("two hosts: headset in {headset} got {report}");
+    let mut launch = launch;
+    launch.signal("-INT");
+    let (code, text) = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{text}");
+    drop(ns);
 }

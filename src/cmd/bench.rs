@@ -412,6 +412,47 @@ pub enum BenchWhat {
     /// (internal) the floor's subscriber process.
     #[command(hide = true)]
     Sink(SinkArgs),
+    /// What each product costs a consumer: messages/s, bytes, exposure → received latency and
+    /// decode time of every stream beside the raw product it stands in for, on a sim launch.
+    Streams(StreamsArgs),
+    /// What skipping buys, on against off: sub-range scheduling on near-only, far-only and
+    /// full-range scenes (merged depth rate, valid fraction, error), and the merger's CPU with
+    /// and without a subscriber on the cloud.
+    Skip(SkipArgs),
+}
+
+/// `coax bench skip`.
+#[derive(Debug, Args)]
+pub struct SkipArgs {
+    /// Measured seconds per run.
+    #[arg(long, default_value_t = 30.0)]
+    pub seconds: f64,
+    /// Seconds after the first depth image before measuring.
+    #[arg(long, default_value_t = 8.0)]
+    pub warmup_s: f64,
+    /// zenoh endpoint of the benchmark's launches.
+    #[arg(long, default_value = "tcp/127.0.0.1:7463")]
+    pub endpoint: String,
+    /// Output directory (scenes, launch files and logs, skip.md).
+    #[arg(long, default_value = "out/bench-skip")]
+    pub out: PathBuf,
+}
+
+/// `coax bench streams`.
+#[derive(Debug, Args)]
+pub struct StreamsArgs {
+    /// Measured seconds per topic.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// The launch whose products are measured.
+    #[arg(long, default_value = "launch/sim.toml")]
+    pub launch_file: PathBuf,
+    /// zenoh endpoint of the benchmark's launch.
+    #[arg(long, default_value = "tcp/127.0.0.1:7461")]
+    pub endpoint: String,
+    /// Output directory (launch log and outputs, streams.md).
+    #[arg(long, default_value = "out/bench-streams")]
+    pub out: PathBuf,
 }
 
 /// `coax bench live`.
@@ -451,6 +492,10 @@ pub struct LiveArgs {
     /// zenoh endpoint of the benchmark's launches.
     #[arg(long, default_value = "tcp/127.0.0.1:7460")]
     pub endpoint: String,
+    /// A soak: resident memory, cloud rate, latency and loss every this many seconds of the
+    /// measurement (e.g. `--variants tcp --no-floor --seconds 600 --snapshot-s 30`).
+    #[arg(long, value_name = "S")]
+    pub snapshot_s: Option<f64>,
 }
 
 /// `coax bench sink`.
@@ -470,6 +515,11 @@ pub fn live(a: LiveArgs) -> Result<()> {
     }
     if !(a.seconds > 0.0 && a.warmup_s >= 0.0) {
         anyhow::bail!("--seconds must be > 0 and --warmup-s >= 0");
+    }
+    if let Some(s) = a.snapshot_s
+        && !(s.is_finite() && s >= 1.0 && s <= a.seconds)
+    {
+        anyhow::bail!("--snapshot-s {s}: expected 1 s to --seconds ({})", a.seconds);
     }
     let mut variants = Vec::new();
     for v in &a.variants {
@@ -520,6 +570,7 @@ pub fn live(a: LiveArgs) -> Result<()> {
         measure_s: a.seconds,
         endpoint: a.endpoint.clone(),
         out: a.out.clone(),
+        snapshot_s: a.snapshot_s,
     };
     let rt = crate::runtime()?;
     let mut rows = Vec::new();
@@ -538,7 +589,52 @@ pub fn live(a: LiveArgs) -> Result<()> {
     print!("{table}");
     let path = a.out.join(format!("live-{}.md", a.mode));
     std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
-    eprintln!("coax bench live: wrote {}", path.display());
+    let json = a.out.join(format!("live-{}.json", a.mode));
+    std::fs::write(&json, serde_json::to_string_pretty(&rows)?)
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    eprintln!("coax bench live: wrote {} and {}", path.display(), json.display());
+    Ok(())
+}
+
+/// `coax bench streams`.
+pub fn streams(a: StreamsArgs) -> Result<()> {
+    if !(a.seconds.is_finite() && a.seconds >= 1.0 && a.seconds <= 3600.0) {
+        anyhow::bail!("--seconds {}: expected 1 to 3600", a.seconds);
+    }
+    let cfg = crate::streambench::StreamsConfig {
+        coax_exe: std::env::current_exe().context("cannot find this executable")?,
+        launch_file: a.launch_file,
+        endpoint: a.endpoint,
+        seconds: a.seconds,
+        out: a.out,
+    };
+    let rows = crate::streambench::run(&crate::runtime()?, &cfg)?;
+    let table = crate::streambench::table(&cfg, &rows);
+    print!("{table}");
+    let path = cfg.out.join("streams.md");
+    std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("coax bench streams: wrote {}", path.display());
+    Ok(())
+}
+
+/// `coax bench skip`.
+pub fn skip(a: SkipArgs) -> Result<()> {
+    if !(a.seconds.is_finite() && a.seconds >= 1.0 && a.warmup_s >= 0.0) {
+        anyhow::bail!("--seconds must be >= 1 and --warmup-s >= 0");
+    }
+    let cfg = crate::skipbench::SkipConfig {
+        coax_exe: std::env::current_exe().context("cannot find this executable")?,
+        endpoint: a.endpoint,
+        seconds: a.seconds,
+        warmup_s: a.warmup_s,
+        out: a.out,
+    };
+    let rows = crate::skipbench::run(&crate::runtime()?, &cfg)?;
+    let table = crate::skipbench::table(&cfg, &rows);
+    print!("{table}");
+    let path = cfg.out.join("skip.md");
+    std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("coax bench skip: wrote {}", path.display());
     Ok(())
 }
 

@@ -29,7 +29,11 @@ pub const NODES: &[&str] = &[
     "subrange_merger",
     "bag_recorder",
     "bag_player",
+    "foxglove_bridge",
 ];
+
+/// Params file of a foxglove_bridge that `coax launch --foxglove` adds.
+pub const BRIDGE_PARAMS: &str = "config/foxglove_bridge.toml";
 
 /// `[launch]`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -51,6 +55,10 @@ pub struct LaunchSection {
     pub stop_timeout_ms: u64,
     /// shared-memory pool of each node for large messages, MiB (0 = off: TCP loopback only)
     pub shm_pool_mib: u32,
+    /// the secure profile's certificate directory (`coax launch --secure DIR`, not a launch file
+    /// key): each node gets `--zenoh-config DIR/zenoh/<node>.json5`
+    #[serde(skip)]
+    pub secure_dir: Option<PathBuf>,
 }
 
 impl Default for LaunchSection {
@@ -64,6 +72,7 @@ impl Default for LaunchSection {
             max_respawns: 10,
             stop_timeout_ms: 5000,
             shm_pool_mib: 0,
+            secure_dir: None,
         }
     }
 }
@@ -189,6 +198,36 @@ impl LaunchFile {
     }
 }
 
+/// Apply `coax launch --foxglove / --no-foxglove / --viewer-port` to a loaded launch file.
+pub fn choose_bridge(f: &mut LaunchFile, add: bool, remove: bool, port: Option<u16>) -> Result<()> {
+    let listed = f.nodes.iter().any(|n| n.name == "foxglove_bridge");
+    if remove {
+        f.nodes.retain(|n| n.name != "foxglove_bridge");
+        if port.is_some() {
+            bail!("--viewer-port with --no-foxglove: the viewer is served by the foxglove_bridge");
+        }
+        return Ok(());
+    }
+    if add && !listed {
+        let params_file = Path::new(BRIDGE_PARAMS);
+        f.nodes.push(NodeSpec {
+            name: "foxglove_bridge".into(),
+            params_file: params_file.exists().then(|| params_file.to_path_buf()),
+            params: Vec::new(),
+            remap: Vec::new(),
+            args: Vec::new(),
+            respawn: None,
+        });
+    }
+    if let Some(port) = port {
+        let Some(n) = f.nodes.iter_mut().find(|n| n.name == "foxglove_bridge") else {
+            bail!("--viewer-port: this launch has no foxglove_bridge (add it with --foxglove)");
+        };
+        n.params.push(format!("port={port}"));
+    }
+    Ok(())
+}
+
 /// The command-line arguments `coax node NAME` gets for `spec` in this launch.
 pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String> {
     let mut a = vec![
@@ -199,6 +238,10 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
         "--domain-id".to_owned(),
         f.launch.domain_id.to_string(),
     ];
+    if let Some(dir) = &f.launch.secure_dir {
+        a.push("--zenoh-config".into());
+        a.push(crate::secure::config_path(dir, &spec.name).display().to_string());
+    }
     if f.launch.shm_pool_mib > 0 {
         a.push("--shm-pool-mib".into());
         a.push(f.launch.shm_pool_mib.to_string());
@@ -220,4 +263,47 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
     }
     a.extend(spec.args.iter().cloned());
     a
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn sim() -> LaunchFile {
+        LaunchFile::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/sim.toml")).unwrap()
+    }
+
+    #[test]
+    fn every_launch_file_loads_and_the_bridge_switches() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for name in ["sim", "headset", "replay", "hardware"] {
+            LaunchFile::load(&dir.join(format!("launch/{name}.toml"))).unwrap();
+        }
+        let bridged = |f: &LaunchFile| f.nodes.iter().filter(|n| n.name == "foxglove_bridge").count();
+        let mut f = sim();
+        assert_eq!(bridged(&f), 1, "the sim launch serves the viewer");
+        choose_bridge(&mut f, false, false, Some(0)).unwrap();
+        assert!(f.nodes.iter().any(|n| n.params.contains(&"port=0".to_owned())));
+        choose_bridge(&mut f, false, true, None).unwrap();
+        assert_eq!(bridged(&f), 0);
+        assert!(choose_bridge(&mut f, false, false, Some(1)).unwrap_err().to_string().contains("--foxglove"));
+        choose_bridge(&mut f, true, false, None).unwrap();
+        choose_bridge(&mut f, true, false, None).unwrap();
+        assert_eq!(bridged(&f), 1, "--foxglove adds it once");
+    }
+
+    #[test]
+    fn secure_nodes_get_their_own_zenoh_config() {
+        let mut f = sim();
+        let spec = f.nodes[0].clone();
+        let plain = node_args(&f, &spec, "tcp/127.0.0.1:7447");
+        assert!(!plain.iter().any(|a| a == "--zenoh-config"), "{plain:?}");
+        f.launch.secure_dir = Some(PathBuf::from("/certs"));
+        let secure = node_args(&f, &spec, "tls/127.0.0.1:7447");
+        let i = secure.iter().position(|a| a == "--zenoh-config").unwrap();
+        assert_eq!(secure[i + 1], format!("/certs/zenoh/{}.json5", spec.name));
+        let c = secure.iter().position(|a| a == "--connect").unwrap();
+        assert_eq!(secure[c + 1], "tls/127.0.0.1:7447");
+    }
 }
