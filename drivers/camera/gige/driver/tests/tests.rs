@@ -1,0 +1,13 @@
+//! Integration tests of the GigE Vision driver against an independent camera: aravis's
+//! `arv-fake-gv-camera-0.8` (Debian package `aravis-tools`, installed by `tests/run.sh`), served
+//! on loopback by each test. The emulator binds the fixed GVCP port 3956 on 127.0.0.1, so the
+//! tests take turns (`common::emulator_lock`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod it {
+    pub mod common;
+    pub mod control;
+    pub mod discovery;
+    pub mod reconnect;
+    pub mod stream;
+}
