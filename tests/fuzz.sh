@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Bounded fuzzing of every decoder of outside input: CDR of every message type, the MCAP reader
 # (strict and recovering), sensor/scene TOML, and the device reply parsers
-# (LD4 lens, DLPC350 projector), and what the foxglove_bridge reads from its web clients. Coverage-guided libFuzzer without a sanitizer, on the stable
+# (LD4 lens, DLPC350 projector, the GigE Vision decoders and coax-gige's loss counters), and what the foxglove_bridge reads from its web clients. Coverage-guided libFuzzer without a sanitizer, on the stable
 # toolchain (RUSTC_BOOTSTRAP lets it take cargo-fuzz's -Z flags). FUZZ_SECONDS per target
 # (default 15, what CI runs; one shared build directory, target/fuzz); findings stop the script with the crashing input under
 # <fuzz dir>/artifacts/. What each run finds new goes to <fuzz dir>/corpus/ (not checked in);
@@ -34,4 +34,5 @@ run() {
 for t in cdr_decode mcap_reader config_toml; do run msgs/fuzz "$t"; done
 for t in reply_parser request_parser; do run drivers/lens/fuzz "$t"; done
 run drivers/projector/fuzz reply_parser
+for t in gvcp_ack gvsp_packet genicam_xml frame_counters; do run drivers/camera/gige/fuzz "$t"; done
 for t in client_message http_head; do run nodes/foxglove_bridge/fuzz "$t"; done

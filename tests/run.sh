@@ -28,6 +28,20 @@ if ! command -v chromium >/dev/null 2>&1; then
 fi
 chromium --version
 
+step "GigE Vision camera emulator for the coax-gige tests (Debian's aravis-tools: arv-fake-gv-camera-0.8)"
+# aravis-tools-cli has arv-tool-0.8 (exploring a camera by hand); the emulator itself is in
+# aravis-tools. --no-install-recommends keeps the viewer's GStreamer plugins out.
+if ! command -v arv-fake-gv-camera-0.8 >/dev/null 2>&1 || ! command -v arv-tool-0.8 >/dev/null 2>&1; then
+    aravis=(aravis-tools aravis-tools-cli)
+    if [ "$(id -u)" = 0 ]; then
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${aravis[@]}" >/dev/null \
+            || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${aravis[@]}" >/dev/null; }
+    else
+        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${aravis[@]}" >/dev/null
+    fi
+fi
+command -v arv-fake-gv-camera-0.8
+
 step "cargo fmt --check"
 cargo fmt --all --check
 

@@ -55,22 +55,23 @@ impl FrameCounters {
         packet_size: u16,
     ) {
         match self.last_id.map(|prev| frames_skipped(prev, frame_id)) {
-            Some(Some(n)) => self.missing_frames += n,
-            Some(None) => self.out_of_order_frames += 1,
+            // saturating: the counters run for a node's lifetime and must never panic
+            Some(Some(n)) => self.missing_frames = self.missing_frames.saturating_add(n),
+            Some(None) => self.out_of_order_frames = self.out_of_order_frames.saturating_add(1),
             None => {}
         }
         if self.last_id.is_none_or(|prev| frames_skipped(prev, frame_id).is_some()) {
             self.last_id = Some(frame_id);
         }
         if complete {
-            self.complete_frames += 1;
+            self.complete_frames = self.complete_frames.saturating_add(1);
             return;
         }
-        self.incomplete_frames += 1;
+        self.incomplete_frames = self.incomplete_frames.saturating_add(1);
         let missing = expected_bytes.saturating_sub(received_bytes) as u64;
-        self.missing_bytes += missing;
+        self.missing_bytes = self.missing_bytes.saturating_add(missing);
         let per_packet = u64::from(packet_size.saturating_sub(GVSP_OVERHEAD_BYTES).max(1));
-        self.missing_packets += missing.div_ceil(per_packet);
+        self.missing_packets = self.missing_packets.saturating_add(missing.div_ceil(per_packet));
     }
 }
 
