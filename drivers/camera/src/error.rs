@@ -35,4 +35,13 @@ pub enum CameraError {
     /// A request the camera cannot serve.
     #[error("camera request: {0}")]
     Request(String),
+    /// A real camera failed (link lost, frame lost or incomplete); the grabber reports it and
+    /// keeps running, the driver reconnects on the next capture.
+    #[error("camera {id}: {message}")]
+    Device {
+        /// which camera (its hardware id)
+        id: String,
+        /// what went wrong
+        message: String,
+    },
 }

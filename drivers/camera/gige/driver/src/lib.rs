@@ -9,6 +9,9 @@
 //!   GVSP streaming: telegenic's counters (packets, resend requests, resent packets, failed
 //!   frames) plus [`FrameCounters`] (skipped block ids, incomplete frames, and the missing
 //!   packets their holes stand for), [`GigeCamera::reconnect`] after the link is lost.
+//! - [`GigeSource`]: the camera as the camera_grabber's `coax_camera::Camera` (software or
+//!   line trigger, frames refused rather than mislabelled when one was lost, reconnect on the
+//!   next capture).
 //!
 //! # Why telegenic and not our own protocol code
 //!
@@ -40,11 +43,15 @@ pub mod counters;
 mod discovery;
 mod error;
 pub mod features;
+#[cfg(feature = "grabber")]
+pub mod source;
 
 pub use camera::{Frame, FrameStatus, GigeCamera, GigeConfig, Identity, PixelFormat, Trigger};
 pub use counters::{FrameCounters, frames_skipped};
 pub use discovery::{DiscoverOn, FoundCamera, discover};
 pub use error::{ErrorKind, GigeError, Result};
 pub use features::{GainFeature, SfncFeatures};
+#[cfg(feature = "grabber")]
+pub use source::{GigeSource, SourceConfig};
 pub use telegenic;
 pub use telegenic::StreamStats;

@@ -9,5 +9,6 @@ mod it {
     pub mod control;
     pub mod discovery;
     pub mod reconnect;
+    pub mod source;
     pub mod stream;
 }
