@@ -7,7 +7,8 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GrabberParams {
-    /// `sim` (render the scene), `bag` (replay RawFrames from `bag`), or `genicam` (not built yet)
+    /// `sim` (render the scene), `bag` (replay RawFrames from `bag`), or `genicam` (a GigE
+    /// Vision camera, `genicam_*`)
     pub source: String,
     /// sensor config of the simulated camera
     pub sensor_config: PathBuf,
@@ -34,6 +35,20 @@ pub struct GrabberParams {
     pub lens_state_timeout_ms: f64,
     /// queue RawFrames for subscribers that block (lossless) rather than drop the oldest
     pub lossless: bool,
+    /// GigE Vision camera address (IPv4); empty: the first camera discovery finds on the host's
+    /// adapters
+    pub genicam_address: String,
+    /// how the camera's exposures start: `software` (TriggerSoftware per projector state),
+    /// `free-run`, or a trigger line name such as `Line1` (the projector's TRIG_OUT, hardware.md §4)
+    pub genicam_trigger: String,
+    /// exposure set at start, µs (0: leave the camera's)
+    pub genicam_exposure_us: f64,
+    /// pixel format set at start (empty: leave the camera's), e.g. `Mono12`
+    pub genicam_pixel_format: String,
+    /// 2×2 mosaic layout of the camera's sensor (not read from the device: hardware.md §3.1)
+    pub genicam_mosaic: String,
+    /// how long one exposure waits for its frame, ms
+    pub genicam_frame_timeout_ms: f64,
     /// JPEG quality of `/coax/camera/color/image_raw/compressed` (1–100; encoded only while
     /// subscribed)
     pub jpeg_quality: u8,
@@ -55,6 +70,12 @@ impl Default for GrabberParams {
             lens_state_timeout_ms: 200.0,
             lossless: true,
             jpeg_quality: 80,
+            genicam_address: String::new(),
+            genicam_trigger: "software".into(),
+            genicam_exposure_us: 0.0,
+            genicam_pixel_format: String::new(),
+            genicam_mosaic: "RGBN".into(),
+            genicam_frame_timeout_ms: 1000.0,
         }
     }
 }
@@ -62,7 +83,24 @@ impl Default for GrabberParams {
 impl Params for GrabberParams {
     fn validate(&self) -> Result<(), ParamError> {
         match self.source.as_str() {
-            "sim" | "genicam" => {}
+            "sim" => {}
+            "genicam" => {
+                if !self.genicam_address.is_empty()
+                    && self.genicam_address.parse::<std::net::Ipv4Addr>().is_err()
+                {
+                    return Err(ParamError::new("genicam_address", "not an IPv4 address (empty: discover)"));
+                }
+                if self.genicam_trigger.is_empty() {
+                    return Err(ParamError::new(
+                        "genicam_trigger",
+                        "software, free-run or a line name (Line1)",
+                    ));
+                }
+                coax_msgs::mosaic::MosaicLayout::parse(&self.genicam_mosaic)
+                    .map_err(|e| ParamError::new("genicam_mosaic", e.to_string()))?;
+                check_range("genicam_exposure_us", self.genicam_exposure_us, 0.0..=10_000_000.0)?;
+                check_range("genicam_frame_timeout_ms", self.genicam_frame_timeout_ms, 1.0..=60_000.0)?;
+            }
             "bag" if self.bag.as_os_str().is_empty() => {
                 return Err(ParamError::new("bag", "source = \"bag\" needs the bag's path"));
             }

@@ -197,6 +197,44 @@ fn free_worker(
     });
 }
 
+/// The GigE Vision camera of `source = "genicam"`: at `genicam_address`, or the first one
+/// discovery finds; "device not found" naming where it looked when there is none.
+fn open_genicam(p: &GrabberParams) -> Result<coax_gige::GigeSource> {
+    use coax_gige::{DiscoverOn, GigeConfig, GigeSource, SourceConfig, Trigger};
+    let address = if p.genicam_address.is_empty() {
+        let found = coax_gige::discover(&DiscoverOn::AllAdapters, Duration::from_secs(1))?;
+        let first = found.into_iter().find(|c| c.reachable).with_context(|| {
+            "camera source \"genicam\": device not found — no reachable GigE Vision camera answered discovery \
+             (set genicam_address to look at one address)"
+        })?;
+        tracing::info!(
+            "{NODE}: discovered {} {} serial {} at {}",
+            first.manufacturer,
+            first.model,
+            first.serial,
+            first.ip
+        );
+        first.ip
+    } else {
+        p.genicam_address.parse().context("genicam_address")?
+    };
+    let trigger = match p.genicam_trigger.as_str() {
+        "software" => Trigger::Software,
+        "free-run" => Trigger::FreeRun,
+        line => Trigger::Line(line.to_owned()),
+    };
+    let source = GigeSource::open(SourceConfig {
+        camera: GigeConfig::new(address),
+        trigger,
+        exposure_us: (p.genicam_exposure_us > 0.0).then_some(p.genicam_exposure_us),
+        pixel_format: (!p.genicam_pixel_format.is_empty()).then(|| p.genicam_pixel_format.clone()),
+        mosaic: p.genicam_mosaic.clone(),
+        frame_timeout_ms: p.genicam_frame_timeout_ms as u64,
+    })
+    .with_context(|| format!("camera source \"genicam\": device not found or not usable at {address}"))?;
+    Ok(source)
+}
+
 /// Run the node on `node` until `stop` (or, for a bag source, until the bag ends).
 pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Result<()> {
     let epoch_ns = system_time_ns();
@@ -254,9 +292,22 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             free_worker(source, params.bag_rate, loop_rate_hz, wants.clone(), ev_tx);
             (None, None, None, None, id)
         }
-        other => bail!(
-            "camera source {other:?}: device not found — GenICam cameras are not part of this build yet"
-        ),
+        "genicam" => {
+            let sensor = coax_sim::SensorConfig::from_toml_file(&params.sensor_config)
+                .with_context(|| format!("sensor_config {}", params.sensor_config.display()))?;
+            let n = u8::try_from(sensor.subranges.len()).unwrap_or(u8::MAX);
+            let cfg = params.clone();
+            // discovery and connect block for a second or two: off the async threads
+            let camera = tokio::task::spawn_blocking(move || open_genicam(&cfg)).await??;
+            let id = camera.hardware_id();
+            let triggers =
+                node.subscriber::<PatternState>(topics::PROJECTOR_STATE, Qos::reliable(100)).await?;
+            let lens = node.subscriber::<LensState>(topics::LENS_STATE, Qos::reliable(100)).await?;
+            let logic = TriggerLogic::new(n, params.keep_unsettled, params.lens_state_timeout_ms, epoch_ns);
+            let request = triggered_worker(Box::new(camera), wants.clone(), ev_tx);
+            (Some(triggers), Some(lens), Some(logic), Some(request), id)
+        }
+        other => bail!("camera source {other:?} is not one of sim, bag, genicam"),
     };
     tracing::info!("{NODE}: camera {hardware_id}");
     let mut diag_every = tokio::time::interval(Duration::from_secs(1));
