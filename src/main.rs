@@ -59,8 +59,8 @@ enum Command {
     /// The Optotune lens (`--port PATH`, or `--sim`): `info`, `get-power`, `set-power DPT`,
     /// `get-current`, `set-current MA`, `temperature`.
     Lens(cmd::device::LensArgs),
-    /// What is attached: serial ports, USB devices, and what Coax would use.
-    Devices,
+    /// What is attached: serial ports, USB devices, GigE Vision cameras, and what Coax would use.
+    Devices(cmd::device::DevicesArgs),
     /// Certificates of the secure zenoh profile: `init DIR` (see `coax launch --secure`).
     #[command(subcommand)]
     Certs(cmd::certs::CertsCommand),
@@ -85,7 +85,7 @@ fn main() -> ExitCode {
         Command::Topic(c) => cmd::topic::run(c),
         Command::Projector(a) => cmd::device::projector(a),
         Command::Lens(a) => cmd::device::lens(a),
-        Command::Devices => cmd::device::devices(),
+        Command::Devices(a) => cmd::device::devices(&a),
         Command::Certs(c) => cmd::certs::run(c),
     };
     if let Some(code) = out::quiet_exit(&result) {

@@ -95,5 +95,32 @@ fn devices_lists_and_says_what_coax_would_use() -> Result<()> {
     assert!(out.contains("serial ports:") && out.contains("USB devices:"), "{out}");
     assert!(out.lines().any(|l| l.starts_with("lens: ")), "{out}");
     assert!(out.lines().any(|l| l.starts_with("projector: ")), "{out}");
+    assert!(out.contains("GigE Vision cameras:"), "{out}");
+    assert!(out.lines().any(|l| l.starts_with("camera: ")), "{out}");
+    Ok(())
+}
+
+/// `coax devices --gige 127.0.0.1` lists aravis's GigE Vision emulator (Debian's aravis-tools,
+/// installed by tests/run.sh) found by unicast discovery, and would use it.
+#[test]
+fn devices_lists_a_gige_vision_camera_found_by_unicast() -> Result<()> {
+    let bin = "arv-fake-gv-camera-0.8";
+    if std::net::UdpSocket::bind(("127.0.0.1", 3956)).is_err() {
+        anyhow::bail!("127.0.0.1:3956 (GVCP) is in use: another GigE Vision emulator is running");
+    }
+    let mut emu = Command::new(bin)
+        .args(["-i", "127.0.0.1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .with_context(|| format!("cannot run {bin}: install Debian's aravis-tools (tests/run.sh does)"))?;
+    // it answers within a few hundred ms of starting; coax devices waits 1 s for answers
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let out = coax(&["devices", "--gige", "127.0.0.1"]);
+    let _ = emu.kill();
+    let _ = emu.wait();
+    let out = out?;
+    assert!(out.lines().any(|l| l.trim_start().starts_with("127.0.0.1 Aravis Fake serial GV01")), "{out}");
+    assert!(out.contains("camera: would use Aravis Fake serial GV01 at 127.0.0.1"), "{out}");
     Ok(())
 }

@@ -1,5 +1,5 @@
 //! Bench tools for the devices, like the vendors' own utilities: `coax projector`, `coax lens`
-//! and `coax devices`. Each prints what it read back from the device; the work is the driver
+//! and `coax devices` (GigE Vision cameras through `coax-gige`). Each prints what it read back from the device; the work is the driver
 //! crates' (`coax-projector`, `coax-lens`), `--sim` swaps in their simulated devices.
 
 use anyhow::{Context, Result, bail};
@@ -235,7 +235,70 @@ fn run_lens<C: LensConnector>(mut lens: LensDriver<C>, c: &LensCommand) -> Resul
 
 /// `coax devices`: serial ports with their USB description, USB devices by VID:PID, and what
 /// Coax would use for the lens and the projector.
-pub fn devices() -> Result<()> {
+/// `coax devices`.
+#[derive(Debug, Args)]
+pub struct DevicesArgs {
+    /// Also ask this address for a GigE Vision camera (unicast discovery: a camera behind a
+    /// router, or the emulator on 127.0.0.1); repeatable.
+    #[arg(long = "gige", value_name = "IPV4")]
+    pub gige: Vec<std::net::Ipv4Addr>,
+}
+
+/// The GigE Vision cameras that answer discovery (broadcast on every adapter, then unicast to
+/// each `--gige` address), and the one the camera_grabber's `source = "genicam"` would open.
+fn gige_cameras(unicast: &[std::net::Ipv4Addr]) {
+    use coax_gige::{DiscoverOn, discover};
+    let window = std::time::Duration::from_secs(1);
+    println!("GigE Vision cameras:");
+    let mut found = Vec::new();
+    for on in std::iter::once(DiscoverOn::AllAdapters).chain(unicast.iter().map(|a| DiscoverOn::Unicast(*a)))
+    {
+        match discover(&on, window) {
+            Ok(list) => {
+                for c in list {
+                    // A camera heard by broadcast and by unicast is one camera; keep the answer
+                    // that says it is reachable (the emulator on 127.0.0.1 also answers the
+                    // limited broadcast sent out of eth0, whose subnet it is not on).
+                    match found
+                        .iter_mut()
+                        .find(|f: &&mut coax_gige::FoundCamera| f.mac == c.mac && f.ip == c.ip)
+                    {
+                        Some(f) if c.reachable && !f.reachable => *f = c,
+                        Some(_) => {}
+                        None => found.push(c),
+                    }
+                }
+            }
+            Err(e) => println!("  (cannot discover {on:?}: {e})"),
+        }
+    }
+    if found.is_empty() {
+        println!("  (none)");
+    }
+    for c in &found {
+        println!(
+            "  {} {} {} serial {} MAC {} via {} ({}){}",
+            c.ip,
+            c.manufacturer,
+            c.model,
+            c.serial,
+            c.mac_string(),
+            c.adapter.0,
+            c.adapter.1,
+            if c.reachable { "" } else { " — not on the adapter's subnet (needs Force IP)" }
+        );
+    }
+    match found.iter().find(|c| c.reachable) {
+        Some(c) => println!(
+            "camera: would use {} {} serial {} at {} (source = \"genicam\")",
+            c.manufacturer, c.model, c.serial, c.ip
+        ),
+        None => println!("camera: none (no reachable GigE Vision camera; USB3 Vision is not supported yet)"),
+    }
+}
+
+/// `coax devices`.
+pub fn devices(args: &DevicesArgs) -> Result<()> {
     println!("serial ports:");
     let ports = coax_lens::serial::list_ports().unwrap_or_default();
     if ports.is_empty() {
@@ -274,5 +337,6 @@ pub fn devices() -> Result<()> {
         Some(d) => println!("projector: would use DLPC350 on bus {:03} device {:03}", d.bus, d.address),
         None => println!("projector: none (no USB device {USB_VID:04x}:{USB_PID:04x})"),
     }
+    gige_cameras(&args.gige);
     Ok(())
 }

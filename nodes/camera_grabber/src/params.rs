@@ -124,3 +124,31 @@ impl Params for GrabberParams {
         check_range("lens_state_timeout_ms", self.lens_state_timeout_ms, 1.0..=60_000.0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn genicam() -> GrabberParams {
+        GrabberParams { source: "genicam".into(), ..GrabberParams::default() }
+    }
+
+    #[test]
+    fn genicam_defaults_are_valid() {
+        assert_eq!(genicam().validate(), Ok(()));
+        let at = GrabberParams { genicam_address: "10.0.0.5".into(), ..genicam() };
+        assert_eq!(at.validate(), Ok(()));
+    }
+
+    #[test]
+    fn genicam_settings_are_checked_at_load() {
+        let bad_address = GrabberParams { genicam_address: "camera.local".into(), ..genicam() };
+        assert!(bad_address.validate().is_err());
+        let bad_mosaic = GrabberParams { genicam_mosaic: "RGGB".into(), ..genicam() };
+        assert!(bad_mosaic.validate().is_err());
+        let no_trigger = GrabberParams { genicam_trigger: String::new(), ..genicam() };
+        assert!(no_trigger.validate().is_err());
+        let negative = GrabberParams { genicam_exposure_us: -1.0, ..genicam() };
+        assert!(negative.validate().is_err());
+    }
+}

@@ -231,7 +231,12 @@ fn open_genicam(p: &GrabberParams) -> Result<coax_gige::GigeSource> {
         mosaic: p.genicam_mosaic.clone(),
         frame_timeout_ms: p.genicam_frame_timeout_ms as u64,
     })
-    .with_context(|| format!("camera source \"genicam\": device not found or not usable at {address}"))?;
+    .map_err(|e| match e.kind() {
+        coax_gige::ErrorKind::NoDevice => {
+            anyhow::anyhow!("camera source \"genicam\": device not found — {e}")
+        }
+        _ => anyhow::anyhow!("camera source \"genicam\": {e}"),
+    })?;
     Ok(source)
 }
 

@@ -120,7 +120,7 @@ impl GigeCamera {
         tcfg.retries = cfg.gvcp_retries;
         let mut cam = GenICamera::with_config(tcfg);
         let addr = IpAddr::V4(cfg.address);
-        cam.connect().map_err(|source| GigeError::Camera { addr, source })?;
+        cam.connect().map_err(|error| GigeError::Camera { addr, error })?;
         let features = SfncFeatures::resolve(&cam);
         let this = Self { cfg, cam, features, stream: None, counters: FrameCounters::default() };
         this.require(this.features.image_format, "image format", "Width, Height, PixelFormat, PayloadSize")?;
@@ -134,7 +134,7 @@ impl GigeCamera {
         self.stream = None;
         self.cam.disconnect(Duration::from_millis(200));
         let addr = self.addr();
-        self.cam.connect().map_err(|source| GigeError::Camera { addr, source })?;
+        self.cam.connect().map_err(|error| GigeError::Camera { addr, error })?;
         self.features = SfncFeatures::resolve(&self.cam);
         Ok(())
     }
@@ -164,8 +164,8 @@ impl GigeCamera {
         &mut self.cam
     }
 
-    fn err(&self, source: GenicamError) -> GigeError {
-        GigeError::Camera { addr: self.addr(), source }
+    fn err(&self, error: GenicamError) -> GigeError {
+        GigeError::Camera { addr: self.addr(), error }
     }
 
     fn require(&self, present: bool, role: &'static str, names: &str) -> Result<()> {

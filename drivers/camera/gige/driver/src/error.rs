@@ -37,14 +37,14 @@ pub enum GigeError {
         /// where it was looked for ("at 10.0.0.5", "on 192.168.1.2 with serial X")
         what: String,
     },
-    /// The camera at `addr` failed; `source` says how.
-    #[error("GigE Vision camera {addr}: {source}")]
+    /// The camera at `addr` failed; `error` says how. (Not a `source`: the message carries
+    /// it already, and an error chain would print it twice.)
+    #[error("GigE Vision camera {addr}: {error}")]
     Camera {
         /// the camera
         addr: IpAddr,
         /// what telegenic reported
-        #[source]
-        source: telegenic::GenicamError,
+        error: telegenic::GenicamError,
     },
     /// A feature Coax needs is absent under all of its SFNC names.
     #[error("GigE Vision camera {addr} has no {role} feature (looked for {names})")]
@@ -74,7 +74,7 @@ pub enum GigeError {
     },
     /// Discovery itself failed (no usable adapter, socket errors).
     #[error("GigE Vision discovery: {0}")]
-    Discovery(#[source] telegenic::CameraError),
+    Discovery(telegenic::CameraError),
 }
 
 impl GigeError {
@@ -87,7 +87,7 @@ impl GigeError {
             Self::Request { .. } => ErrorKind::Request,
             Self::FrameTimeout { .. } => ErrorKind::FrameTimeout,
             Self::Discovery(_) => ErrorKind::NoDevice,
-            Self::Camera { source, .. } => match source {
+            Self::Camera { error, .. } => match error {
                 G::NotFound(_) | G::WrongType(_) => ErrorKind::Unsupported,
                 G::NoSuchEntry(..) | G::OutOfRange { .. } | G::Access(_) => ErrorKind::Request,
                 G::FrameTimeout => ErrorKind::FrameTimeout,
