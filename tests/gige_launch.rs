@@ -1,0 +1,73 @@
+//! The sensor's trigger path on a real GigE Vision stack: `coax launch` with the simulated lens
+//! and projector and the camera_grabber on `source = "genicam"`, pointed at aravis's emulator
+//! (Debian's aravis-tools, installed by tests/run.sh). The projector's states trigger the
+//! camera in software; RawFrames must come out at the projector's rate and the nodes must stop
+//! cleanly.
+
+use anyhow::{Context, Result, bail};
+use std::process::{Command, Stdio};
+
+#[test]
+fn launch_with_the_emulated_gige_camera_publishes_raw_frames() -> Result<()> {
+    let bin = "arv-fake-gv-camera-0.8";
+    if std::net::UdpSocket::bind(("127.0.0.1", 3956)).is_err() {
+        bail!("127.0.0.1:3956 (GVCP) is in use: another GigE Vision emulator is running");
+    }
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let dir = tempfile::tempdir()?;
+    let launch = dir.path().join("gige.toml");
+    std::fs::write(
+        &launch,
+        format!(
+            r#"[launch]
+name = "gige_emulator"
+endpoint = "tcp/127.0.0.1:{port}"
+respawn = false
+
+[[node]]
+name = "lens_controller"
+params_file = "config/lens_controller.toml"
+
+[[node]]
+name = "pattern_projector"
+params_file = "config/pattern_projector.toml"
+params = ["frame_rate_hz=15"]
+
+[[node]]
+name = "camera_grabber"
+params_file = "config/camera_grabber.toml"
+params = ["source=genicam", "genicam_address=127.0.0.1", "genicam_exposure_us=2000"]
+"#
+        ),
+    )?;
+    let mut emu = Command::new(bin)
+        .args(["-i", "127.0.0.1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .with_context(|| format!("cannot run {bin}: install Debian's aravis-tools (tests/run.sh does)"))?;
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let out = Command::new(env!("CARGO_BIN_EXE_coax"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .arg("launch")
+        .arg(&launch)
+        .args(["--duration", "8", "--no-foxglove", "--out"])
+        .arg(dir.path().join("out"))
+        .env("RUST_LOG", "info,zenoh=warn")
+        .output();
+    let _ = emu.kill();
+    let _ = emu.wait();
+    let out = out?;
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "coax launch failed: {}\n{text}", out.status);
+    assert!(text.contains("camera gige:Aravis Fake GV01@127.0.0.1"), "{text}");
+    // the status line's RawFrame rate, sampled once a second
+    let rates: Vec<f64> = text
+        .split(['\r', '\n'])
+        .filter_map(|l| l.split("[status] raw ").nth(1)?.split(" Hz").next()?.trim().parse().ok())
+        .collect();
+    println!("RawFrame rates: {rates:?}");
+    assert!(rates.iter().any(|&r| r >= 10.0), "no RawFrames at the projector's 15 Hz: {rates:?}\n{text}");
+    assert!(text.contains("camera_grabber: exit 0"), "{text}");
+    Ok(())
+}
