@@ -45,6 +45,14 @@ fn features_resolve_and_sets_read_back() -> anyhow::Result<()> {
     cam.set_trigger(&Trigger::Software)?;
     assert_eq!(cam.genicam().get_enum("TriggerMode")?, "On");
     assert_eq!(cam.genicam().get_enum("TriggerSource")?, "Software");
+    // the hardware trigger of hardware.md §4 (the emulator's only line is Line0; it never
+    // sees an edge, so this checks the settings, not the timing)
+    cam.set_trigger(&Trigger::Line("Line0".into()))?;
+    assert_eq!(cam.genicam().get_enum("TriggerSelector")?, "FrameStart");
+    assert_eq!(cam.genicam().get_enum("TriggerSource")?, "Line0");
+    assert_eq!(cam.genicam().get_enum("TriggerMode")?, "On");
+    let no_line = cam.set_trigger(&Trigger::Line("Line7".into())).unwrap_err();
+    assert_eq!(no_line.kind(), ErrorKind::Request, "{no_line}");
     cam.set_trigger(&Trigger::FreeRun)?;
     assert_eq!(cam.genicam().get_enum("TriggerMode")?, "Off");
 
