@@ -188,7 +188,7 @@ pub fn write_outputs(seen: &Seen, out: &Path) -> Result<Vec<PathBuf>> {
         written.push(p);
     }
     if let Some(c) = &seen.color {
-        let rgb = coax_msgs::image::rgb8_bytes(c)?;
+        let rgb = coax_subrange_merger::preview::rgb_for_viewing(&coax_msgs::image::rgb8_bytes(c)?);
         let p = out.join("rgb.png");
         image::RgbImage::from_raw(c.width, c.height, rgb)
             .context("RGB image size")?

@@ -27,6 +27,7 @@ pub fn depth_rgb_preview(
 ) -> image::RgbImage {
     let d = depth_colormap(depth, w, h, range_m);
     let Some(rgb) = rgb.filter(|c| c.len() == w * h * 3) else { return d };
+    let rgb = &rgb_for_viewing(rgb);
     let mut img = image::RgbImage::new(2 * w as u32, h as u32);
     for (x, y, px) in d.enumerate_pixels() {
         img.put_pixel(x, y, *px);
@@ -34,6 +35,51 @@ pub fn depth_rgb_preview(
         img.put_pixel(w as u32 + x, y, image::Rgb([rgb[i], rgb[i + 1], rgb[i + 2]]));
     }
     img
+}
+
+/// An `rgb8` image balanced and exposed for a person to look at (the published RGB stays as
+/// the camera took it): grey-world white balance (each channel's mean to the grey mean, gains
+/// within 0.5–2, so a scene that really is one colour is not turned grey), then one gain so
+/// that the 99th percentile of luminance sits at 235 (at most 8×: a dim scene becomes visible,
+/// a black frame stays black, nothing already bright is pushed into clipping).
+pub fn rgb_for_viewing(rgb: &[u8]) -> Vec<u8> {
+    let n = rgb.len() / 3;
+    if n == 0 {
+        return rgb.to_vec();
+    }
+    let mut sum = [0f64; 3];
+    for px in rgb.chunks_exact(3) {
+        for c in 0..3 {
+            sum[c] += f64::from(px[c]);
+        }
+    }
+    let mean = sum.map(|s| s / n as f64);
+    let grey = (mean[0] + mean[1] + mean[2]) / 3.0;
+    if grey < 0.5 {
+        return rgb.to_vec();
+    }
+    let wb = mean.map(|m| if m > 0.0 { (grey / m).clamp(0.5, 2.0) } else { 1.0 });
+    let mut hist = [0usize; 256];
+    for px in rgb.chunks_exact(3) {
+        let y = 0.2126 * f64::from(px[0]) * wb[0]
+            + 0.7152 * f64::from(px[1]) * wb[1]
+            + 0.0722 * f64::from(px[2]) * wb[2];
+        hist[(y.round() as usize).min(255)] += 1;
+    }
+    let (mut seen, mut p99) = (0usize, 255usize);
+    for (level, &count) in hist.iter().enumerate() {
+        seen += count;
+        if seen as f64 >= 0.99 * n as f64 {
+            p99 = level;
+            break;
+        }
+    }
+    let exposure = (235.0 / (p99.max(1) as f64)).clamp(1.0, 8.0);
+    rgb.chunks_exact(3)
+        .flat_map(|px| {
+            (0..3).map(move |c| (f64::from(px[c]) * wb[c] * exposure).round().clamp(0.0, 255.0) as u8)
+        })
+        .collect()
 }
 
 /// ASCII PLY of the points of an organized x, y, z, rgb float32 cloud that have depth.
@@ -67,4 +113,29 @@ pub fn write_ply(path: &Path, c: &PointCloud2) -> std::io::Result<()> {
         )?;
     }
     f.into_inner().map_err(|e| e.into_error())?.sync_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rgb_for_viewing;
+
+    #[test]
+    fn a_dim_tinted_frame_comes_out_neutral_and_visible() {
+        // a grey card under dim, warm light: R > G > B, everything below 50 (within the 8× gain)
+        let px = [48u8, 32, 16];
+        let rgb: Vec<u8> = std::iter::repeat_n(px, 100).flatten().collect();
+        let out = rgb_for_viewing(&rgb);
+        let (r, g, b) = (out[0], out[1], out[2]);
+        assert!(r.abs_diff(g) <= 2 && g.abs_diff(b) <= 2, "not neutral: {r} {g} {b}");
+        assert!((200..=240).contains(&g), "not exposed for viewing: {g}");
+    }
+
+    #[test]
+    fn bright_frames_and_black_frames_are_left_alone() {
+        // neutral and already exposed (99th percentile at 240): nothing to do
+        let bright: Vec<u8> = (0..300).map(|i| (i / 3 % 5 * 10 + 200) as u8).collect();
+        assert_eq!(rgb_for_viewing(&bright), bright, "a bright neutral frame was changed");
+        let black = vec![0u8; 300];
+        assert_eq!(rgb_for_viewing(&black), black);
+    }
 }
