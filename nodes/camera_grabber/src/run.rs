@@ -259,7 +259,9 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     let wants = Arc::new(WantFlags::default());
     wants.jpeg_quality.store(params.jpeg_quality, Ordering::Relaxed);
     let (ev_tx, mut events) = mpsc::channel::<Event>(4);
-    let (mut triggers, mut lens, mut logic, request, hardware_id) = match params.source.as_str() {
+    // the simulated and GenICam cameras expose on each projector state (and its sub-range count
+    // labels the frames); the bag source paces itself
+    let (triggered, hardware_id): (Option<(Box<dyn Camera>, u8)>, _) = match params.source.as_str() {
         "sim" => {
             let sensor = coax_sim::SensorConfig::from_toml_file(&params.sensor_config)
                 .with_context(|| format!("sensor_config {}", params.sensor_config.display()))?;
@@ -268,12 +270,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             let n = u8::try_from(sensor.subranges.len()).unwrap_or(u8::MAX);
             let camera = SimCamera::new(sensor, scene, params.seed, epoch_ns.max(0) as u64)?;
             let id = camera.hardware_id();
-            let triggers =
-                node.subscriber::<PatternState>(topics::PROJECTOR_STATE, Qos::reliable(100)).await?;
-            let lens = node.subscriber::<LensState>(topics::LENS_STATE, Qos::reliable(100)).await?;
-            let logic = TriggerLogic::new(n, params.keep_unsettled, params.lens_state_timeout_ms, epoch_ns);
-            let request = triggered_worker(Box::new(camera), wants.clone(), ev_tx);
-            (Some(triggers), Some(lens), Some(logic), Some(request), id)
+            (Some((Box::new(camera) as Box<dyn Camera>, n)), id)
         }
         "bag" => {
             let source = if params.bag_loop {
@@ -294,8 +291,8 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             tracing::info!("{NODE}: {} RawFrames in {}", source.raw_frame_count(), params.bag.display());
             let loop_rate_hz =
                 (params.bag_loop && params.bag_loop_rate_hz > 0.0).then_some(params.bag_loop_rate_hz);
-            free_worker(source, params.bag_rate, loop_rate_hz, wants.clone(), ev_tx);
-            (None, None, None, None, id)
+            free_worker(source, params.bag_rate, loop_rate_hz, wants.clone(), ev_tx.clone());
+            (None, id)
         }
         "genicam" => {
             let sensor = coax_sim::SensorConfig::from_toml_file(&params.sensor_config)
@@ -305,14 +302,24 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             // discovery and connect block for a second or two: off the async threads
             let camera = tokio::task::spawn_blocking(move || open_genicam(&cfg)).await??;
             let id = camera.hardware_id();
+            (Some((Box::new(camera) as Box<dyn Camera>, n)), id)
+        }
+        other => bail!("camera source {other:?} is not one of sim, bag, genicam"),
+    };
+    let (mut triggers, mut lens, mut logic, request) = match triggered {
+        Some((camera, n)) => {
             let triggers =
                 node.subscriber::<PatternState>(topics::PROJECTOR_STATE, Qos::reliable(100)).await?;
             let lens = node.subscriber::<LensState>(topics::LENS_STATE, Qos::reliable(100)).await?;
             let logic = TriggerLogic::new(n, params.keep_unsettled, params.lens_state_timeout_ms, epoch_ns);
-            let request = triggered_worker(Box::new(camera), wants.clone(), ev_tx);
-            (Some(triggers), Some(lens), Some(logic), Some(request), id)
+            let request = triggered_worker(camera, wants.clone(), ev_tx);
+            (Some(triggers), Some(lens), Some(logic), Some(request))
         }
-        other => bail!("camera source {other:?} is not one of sim, bag, genicam"),
+        None => {
+            // the bag worker holds its own sender: the event stream ends when the bag does
+            drop(ev_tx);
+            (None, None, None, None)
+        }
     };
     tracing::info!("{NODE}: camera {hardware_id}");
     let mut diag_every = tokio::time::interval(Duration::from_secs(1));

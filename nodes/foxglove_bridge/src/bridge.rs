@@ -68,7 +68,7 @@ pub struct ClientCounters {
 struct Pending {
     subscription: SubscriptionId,
     log_time_ns: u64,
-    payload: Arc<[u8]>,
+    payload: Arc<Vec<u8>>,
 }
 
 #[derive(Debug, Default)]
@@ -268,9 +268,10 @@ impl Bridge {
         out
     }
 
-    /// A message arrived on `channel`: make it the pending one of every subscribed client.
-    /// Returns the clients to wake.
-    pub fn publish(&mut self, channel: ChannelId, log_time_ns: u64, payload: Arc<[u8]>) -> Vec<ClientId> {
+    /// A message arrived on `channel`: make it the pending one of every subscribed client (one
+    /// shared buffer: the payload, up to a 9 MB cloud, is not copied per client). Returns the
+    /// clients to wake.
+    pub fn publish(&mut self, channel: ChannelId, log_time_ns: u64, payload: Arc<Vec<u8>>) -> Vec<ClientId> {
         let Some(st) = self.channels.get_mut(&channel) else { return Vec::new() };
         st.messages_in += 1;
         let mut wake = Vec::new();
@@ -357,7 +358,7 @@ mod tests {
         let (c, _) = b.connect("slow");
         sub(&mut b, c, 9, 1);
         for i in 0..5u8 {
-            assert_eq!(b.publish(1, u64::from(i), Arc::from(vec![i])), vec![c]);
+            assert_eq!(b.publish(1, u64::from(i), Arc::new(vec![i])), vec![c]);
         }
         let f = b.next_frame(c).unwrap();
         assert_eq!(f, protocol::message_data(9, 4, &[4]));
@@ -379,7 +380,7 @@ mod tests {
         let mut served = Vec::new();
         for round in 0..3u64 {
             for ch in 1..=3 {
-                b.publish(ch, round, Arc::from(vec![ch as u8]));
+                b.publish(ch, round, Arc::new(vec![ch as u8]));
             }
             // the client takes one frame per round: every channel gets its turn
             served.push(b.next_frame(c).unwrap()[protocol::MESSAGE_DATA_HEADER_LEN]);
@@ -404,7 +405,7 @@ mod tests {
         let e = b.client_text(c, r#"{"op":"advertise","channels":[]}"#);
         assert!(matches!(&e[..], [Effect::Text { text, .. }] if text.contains("advertise is not supported")));
         assert_eq!(b.clients().next().unwrap().2.refused, 4);
-        assert_eq!(b.publish(1, 0, Arc::from(vec![0u8])), vec![c], "the good subscription still works");
+        assert_eq!(b.publish(1, 0, Arc::new(vec![0u8])), vec![c], "the good subscription still works");
     }
 
     #[test]
@@ -413,7 +414,7 @@ mod tests {
         b.add_topic(spec("/a")).unwrap();
         let (c, _) = b.connect("c");
         sub(&mut b, c, 0, 1);
-        b.publish(1, 0, Arc::from(vec![0u8]));
+        b.publish(1, 0, Arc::new(vec![0u8]));
         let e = b.remove_topic("/a");
         assert_eq!(e[0], Effect::StopTopic { channel: 1, topic: "/a".into() });
         assert!(matches!(&e[1], Effect::Text { text, .. } if text.contains("unadvertise")));

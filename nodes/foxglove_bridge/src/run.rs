@@ -348,7 +348,7 @@ async fn forward(
             s = sub.recv() => match s {
                 Ok(sample) => {
                     let now = system_time_ns().max(0) as u64;
-                    let wake = shared.bridge().publish(channel, now, Arc::from(sample.payload));
+                    let wake = shared.bridge().publish(channel, now, Arc::new(sample.payload));
                     shared.wake(&wake);
                 }
                 Err(_) => break,

@@ -25,7 +25,7 @@ fuzz_target!(|data: &[u8]| {
         }
         match i % 4 {
             0 => {
-                b.publish(1 + (i as u32 % 3), i as u64, Arc::from(vec![i as u8; 3]));
+                b.publish(1 + (i as u32 % 3), i as u64, Arc::new(vec![i as u8; 3]));
             }
             1 => {
                 if let Some(f) = b.next_frame(c) {
