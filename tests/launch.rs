@@ -142,7 +142,10 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
         .output()
         .unwrap();
     let hz = String::from_utf8_lossy(&hz.stdout).to_string();
-    assert!(hz.contains("/coax/projector/state:") && hz.contains("0 lost in sequence gaps"), "{hz}");
+    assert!(
+        hz.contains("/coax/projector/state:") && hz.contains("publisher(s), 0 lost in sequence gaps"),
+        "{hz}"
+    );
 
     // SIGKILL the estimator: respawned, consumers see a gap, not a crash
     let pgrep = Command::new("pgrep")

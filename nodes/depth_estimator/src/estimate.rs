@@ -855,10 +855,14 @@ impl Estimator {
     /// The single-shot window for a frame's pattern: `window_px`, raised to span
     /// `min_window_periods` periods of the longer grating.
     pub fn effective_window(&self, frame: &RawFrame) -> usize {
+        self.window_for(frame.subrange, frame.pattern_id, frame.pattern_shift)
+    }
+
+    fn window_for(&self, subrange: u8, pattern_id: u16, pattern_shift: u8) -> usize {
         let period = self
             .cal
-            .pattern(frame.subrange, frame.pattern_id)
-            .and_then(|pc| pc.shifts.iter().find(|s| s.shift == frame.pattern_shift))
+            .pattern(subrange, pattern_id)
+            .and_then(|pc| pc.shifts.iter().find(|s| s.shift == pattern_shift))
             .map_or(0.0, |s| s.grating_x.period_px().max(s.grating_y.period_px()));
         let w = self.cfg.window_px.max((self.cfg.min_window_periods * period).ceil() as usize);
         w.min(self.cal.sensor.nir_width().min(self.cal.sensor.nir_height()))
@@ -874,27 +878,77 @@ impl Estimator {
     }
 
     fn prepared(&mut self, frame: &RawFrame, window: usize) -> Result<(Arc<Prepared>, usize), DepthError> {
-        let key = (frame.subrange, frame.pattern_id, frame.pattern_shift, window);
+        self.prepared_for((frame.subrange, frame.pattern_id, frame.pattern_shift), window, frame.sequence)
+    }
+
+    /// The precomputation of one (sub-range, pattern, shift) at one window, built on first use.
+    fn prepared_for(
+        &mut self,
+        (subrange, pattern_id, pattern_shift): (u8, u16, u8),
+        window: usize,
+        sequence: u64,
+    ) -> Result<(Arc<Prepared>, usize), DepthError> {
+        let key = (subrange, pattern_id, pattern_shift, window);
         let not_cal = || DepthError::NotCalibrated {
-            sequence: frame.sequence,
-            subrange: frame.subrange,
-            pattern_id: frame.pattern_id,
-            pattern_shift: frame.pattern_shift,
+            sequence,
+            subrange,
+            pattern_id,
+            pattern_shift,
             calibrated: self.cal.describe(),
         };
-        let pc = self.cal.pattern(frame.subrange, frame.pattern_id).ok_or_else(not_cal)?;
-        let shift = pc.shifts.iter().position(|s| s.shift == frame.pattern_shift).ok_or_else(not_cal)?;
+        let pc = self.cal.pattern(subrange, pattern_id).ok_or_else(not_cal)?;
+        let shift = pc.shifts.iter().position(|s| s.shift == pattern_shift).ok_or_else(not_cal)?;
         if let Some(p) = self.prepared.get(&key) {
             return Ok((p.clone(), shift));
         }
         let curves = self
             .zone_curves
-            .entry((frame.subrange, frame.pattern_id))
+            .entry((subrange, pattern_id))
             .or_insert_with(|| Arc::new(ZoneCurves::new(&pc.curves)))
             .clone();
         let p = Arc::new(Prepared::new(pc, curves, shift, &self.cal, &self.cfg, window));
         self.prepared.insert(key, p.clone());
         Ok((p, shift))
+    }
+
+    /// Build, before the first frame, what the first frames of every calibrated (sub-range,
+    /// pattern, shift) would otherwise build on arrival: the basis planes at the single-shot and
+    /// multi-shot windows, and the single-shot Gram inverses when `single_shot`. A live node
+    /// calls this at start, so its first cycle is not seconds late (and not estimated from a
+    /// backlog). Returns how many precomputations were built. The larger window tried on dark
+    /// surfaces is still built on first use.
+    pub fn warm_up(&mut self, single_shot: bool, multi_shot: bool) -> usize {
+        let keys: Vec<(u8, u16, u8)> = self
+            .cal
+            .subranges
+            .iter()
+            .flat_map(|s| {
+                s.patterns
+                    .iter()
+                    .flat_map(move |p| p.shifts.iter().map(move |sh| (s.subrange, p.pattern_id, sh.shift)))
+            })
+            .collect();
+        let mut built = 0;
+        for key in keys {
+            let mut windows = Vec::new();
+            if single_shot {
+                windows.push(self.window_for(key.0, key.1, key.2));
+            }
+            if multi_shot {
+                windows.push(self.cfg.multishot_window_px);
+            }
+            windows.dedup();
+            for (n, window) in windows.into_iter().enumerate() {
+                let fresh = !self.prepared.contains_key(&(key.0, key.1, key.2, window));
+                if let Ok((prep, _)) = self.prepared_for(key, window, 0) {
+                    built += usize::from(fresh);
+                    if single_shot && n == 0 {
+                        prep.inverses();
+                    }
+                }
+            }
+        }
+        built
     }
 
     /// Raw per-cell fits of a frame (no curve): used by calibration and diagnostics.

@@ -125,6 +125,19 @@ impl DepthEstimatorNode {
         &self.stats
     }
 
+    /// Build the estimator's per-pattern precomputation for this mode before the first frame
+    /// (see [`Estimator::warm_up`]); returns how many were built.
+    pub fn warm_up(&mut self) -> usize {
+        let (single, multi) = match self.mode {
+            // a visit that lost frames falls back to single-shot, built then: warming that too
+            // doubles the start (≈ 2.3 s → 4.5 s on one core) for what a lossless link rarely needs
+            Mode::Auto => (false, true),
+            Mode::Single => (true, false),
+            Mode::Multi => (false, true),
+        };
+        self.est.warm_up(single, multi)
+    }
+
     /// Take one raw frame; returns the estimates of the visits it ended.
     pub fn step(&mut self, frame: RawFrame) -> EstimatorStep {
         self.stats.frames_in += 1;

@@ -81,7 +81,18 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
     let cal = Calibration::load(&params.calibration)
         .with_context(|| format!("calibration {}", params.calibration.display()))?;
     let est = Estimator::new(Arc::new(cal), params.estimator.clone())?;
-    let mut logic = DepthEstimatorNode::new(est, params.mode);
+    let logic = DepthEstimatorNode::new(est, params.mode);
+    // before subscribing: otherwise the first frames of each pattern wait for it, seconds on a
+    // loaded machine, and the first cycles come out of a backlog
+    let t0 = Instant::now();
+    let (mut logic, built) = tokio::task::spawn_blocking(move || {
+        let mut logic = logic;
+        let built = logic.warm_up();
+        (logic, built)
+    })
+    .await
+    .context("the warm-up thread failed")?;
+    tracing::info!("{NODE}: {built} pattern precomputations built in {:.2} s", t0.elapsed().as_secs_f64());
     let qos = if params.lossless {
         Qos { reliability: Reliability::Reliable, history: History::KeepAll, ..Qos::default() }
     } else {

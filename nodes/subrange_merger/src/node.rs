@@ -5,7 +5,10 @@
 //!
 //! A cycle is complete when every sub-range of the current schedule has reported since the last
 //! merge, or when a sub-range reports a second time (one that was scheduled never came: its
-//! estimate failed or the lens skipped it). Each product is built once per cycle, and only the
+//! estimate failed or the lens skipped it). At start, such an incomplete cycle is held back
+//! (its maps are kept, nothing is published) until every scheduled sub-range has reported once,
+//! for at most `startup_wait_ns`: a sensor joined mid-sequence otherwise opens with a depth
+//! image of one sub-range. Each product is built once per cycle, and only the
 //! ones asked for ([`Wants`]): a cloud nobody subscribes to is never computed.
 
 use crate::cloud::{PinholeModel, points_from_fused, points_from_fused_decimated};
@@ -92,6 +95,10 @@ pub struct MergerNodeConfig {
     pub coverage_max_depth_m: f32,
     /// compressed and decimated streams
     pub streams: StreamsConfig,
+    /// at start, an incomplete cycle is not published until every scheduled sub-range has
+    /// reported once, for at most this long after the first estimate (stamp time, ns; 0 =
+    /// publish from the first estimate on)
+    pub startup_wait_ns: u64,
 }
 
 impl Default for MergerNodeConfig {
@@ -103,6 +110,7 @@ impl Default for MergerNodeConfig {
             coverage_bins: 32,
             coverage_max_depth_m: 4.0,
             streams: StreamsConfig::default(),
+            startup_wait_ns: 5_000_000_000,
         }
     }
 }
@@ -232,6 +240,8 @@ pub struct MergerStats {
     pub cycles_out: u64,
     /// cycles that ended because a sub-range reported twice before the schedule was complete
     pub incomplete_cycles: u64,
+    /// incomplete cycles at start not published (waiting for every sub-range's first estimate)
+    pub held_back_cycles: u64,
     /// compressed streams that could not be encoded (the last reason is in `last_stream_error`)
     pub stream_errors: u64,
     /// why the last stream failed to encode
@@ -253,6 +263,9 @@ pub struct SubrangeMergerNode {
     /// the schedule in force, and the cycles since each sub-range was last scheduled
     schedule: Vec<u8>,
     since_visit: Vec<u32>,
+    /// stamp of the first estimate, and whether a cycle has been published since
+    first_stamp_ns: Option<u64>,
+    started: bool,
     stats: MergerStats,
 }
 
@@ -270,6 +283,8 @@ impl SubrangeMergerNode {
             rgb: std::collections::VecDeque::new(),
             cycle: Vec::new(),
             sequences: (u64::MAX, 0),
+            first_stamp_ns: None,
+            started: false,
             stats: MergerStats::default(),
         })
     }
@@ -287,6 +302,15 @@ impl SubrangeMergerNode {
     /// The schedule in force.
     pub fn schedule(&self) -> &[u8] {
         &self.schedule
+    }
+
+    /// Before the first published cycle: the scheduled sub-ranges that have not reported yet.
+    pub fn waiting_for(&self) -> Vec<u8> {
+        if self.started {
+            return Vec::new();
+        }
+        let held = self.merger.subranges();
+        self.schedule.iter().copied().filter(|s| !held.contains(s)).collect()
     }
 
     /// Take one input; returns a merged cycle when it completes one. A refused estimate is an
@@ -316,9 +340,20 @@ impl SubrangeMergerNode {
     fn push_depth(&mut self, d: &SubrangeDepth, wants: Wants) -> Result<Option<MergedCycle>, MergeError> {
         self.stats.estimates_in += 1;
         let mut out = None;
+        let first = *self.first_stamp_ns.get_or_insert(d.stamp_ns());
         if self.cycle.contains(&d.subrange) {
             self.stats.incomplete_cycles += 1;
-            out = self.merge(wants);
+            let held = self.merger.subranges();
+            let waiting = !self.started
+                && !self.schedule.iter().all(|s| held.contains(s))
+                && d.stamp_ns().saturating_sub(first) < self.cfg.startup_wait_ns;
+            if waiting {
+                self.stats.held_back_cycles += 1;
+                self.cycle.clear();
+                self.sequences = (u64::MAX, 0);
+            } else {
+                out = self.merge(wants);
+            }
         }
         if let Err(e) = self.merger.push(d) {
             self.stats.refused += 1;
@@ -335,6 +370,7 @@ impl SubrangeMergerNode {
 
     fn merge(&mut self, wants: Wants) -> Option<MergedCycle> {
         self.cycle.clear();
+        self.started = true;
         let sequences = std::mem::replace(&mut self.sequences, (u64::MAX, 0));
         let fused = self.merger.fuse()?;
         let header = Header::new(fused.stamp_ns, FRAME_OPTICAL);
@@ -474,6 +510,42 @@ mod tests {
             &vec![0.002; cells],
         );
         node.step(MergerInput::Depth(d), wants).unwrap().unwrap()
+    }
+
+    fn estimate(subrange: u8, stamp_ns: u64) -> SubrangeDepth {
+        let (w, h, stride) = (8u32, 8u32, 4u16);
+        let depth = vec![0.5 + f32::from(subrange); 4];
+        SubrangeDepth::from_cells(
+            Header::new(stamp_ns, FRAME_OPTICAL),
+            subrange,
+            (w, h, stride),
+            &depth,
+            &[0.002; 4],
+        )
+    }
+
+    #[test]
+    fn a_sensor_joined_mid_sequence_opens_with_every_subrange_or_after_the_startup_wait() {
+        let cfg = MergerNodeConfig { startup_wait_ns: 1_000, ..MergerNodeConfig::default() };
+        let mut node = SubrangeMergerNode::new(cfg.clone(), PinholeModel::CONTRACT_V1).unwrap();
+        let mut step = |sub, t| node.step(MergerInput::Depth(estimate(sub, t)), Wants::RAW).unwrap();
+        // joined during sub-range 2's visit, which reports twice (two single-shot frames)
+        assert!(step(2, 10).is_none());
+        assert!(step(2, 20).is_none(), "a depth image of sub-range 2 alone was published");
+        assert!(step(0, 30).is_none());
+        let first = step(1, 40).expect("the first complete cycle");
+        assert_eq!(first.fused.used_subranges, vec![0, 1, 2]);
+        assert_eq!(node.stats().held_back_cycles, 1);
+
+        // a sub-range that never reports holds back no longer than startup_wait_ns
+        let mut node = SubrangeMergerNode::new(cfg, PinholeModel::CONTRACT_V1).unwrap();
+        let mut step = |sub, t| node.step(MergerInput::Depth(estimate(sub, t)), Wants::RAW).unwrap();
+        assert!(step(0, 0).is_none());
+        assert!(step(1, 100).is_none());
+        assert!(step(0, 500).is_none());
+        assert!(step(1, 600).is_none());
+        let late = step(0, 1_100).expect("sub-range 2 never came: what there is is published");
+        assert_eq!(late.fused.used_subranges, vec![0, 1]);
     }
 
     #[test]

@@ -102,6 +102,7 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                     .kv("estimates_in", st.estimates_in)
                     .kv("cycles_out", st.cycles_out)
                     .kv("incomplete_cycles", st.incomplete_cycles)
+                    .kv("held_back_cycles", st.held_back_cycles)
                     .kv("refused", st.refused)
                     .kv("schedule", format!("{:?}", logic.schedule()))
                     .kv("depth_subscribed", depth_pub.is_matched())
@@ -119,6 +120,10 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                         s = s.kv(&format!("subrange_{sub}_occupancy"), format!("{:.4}", c.occupancy[i]));
                         s = s.kv(&format!("subrange_{sub}_signal_without_depth"), format!("{:.4}", c.signal_without_depth[i]));
                     }
+                }
+                let waiting = logic.waiting_for();
+                if st.estimates_in > 0 && !waiting.is_empty() {
+                    s = s.warn(format!("starting: no cycle published until sub-ranges {waiting:?} report (at most startup_wait_ns)"));
                 }
                 if st.stream_errors > 0 {
                     s = s.warn(format!("{} streams not encoded: {}", st.stream_errors, st.last_stream_error));
