@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 mod support;
-use support::{Launch, calibration, coax, python, ws};
+use support::{Launch, calibration, coax, python, whole_machine, ws};
 
 fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
     assert_eq!((cloud.width, cloud.height, cloud.point_step), (1024, 544, 16));
@@ -37,6 +37,7 @@ fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
 /// (eclipse-zenoh, rosbags, Pillow) and compared with the uncompressed products of the same stamp.
 #[test]
 fn sim_launch_serves_compressed_and_decimated_streams() {
+    let _machine = whole_machine();
     calibration();
     let endpoint = "tcp/127.0.0.1:7483";
     let out = tempfile::tempdir().unwrap();
@@ -66,6 +67,7 @@ fn sim_launch_serves_compressed_and_decimated_streams() {
 
 #[test]
 fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_sigint() {
+    let _machine = whole_machine();
     calibration();
     let endpoint = "tcp/127.0.0.1:7481";
     let out = tempfile::tempdir().unwrap();
@@ -197,6 +199,7 @@ fn sim_launch_serves_robot_and_headset_consumers_survives_sigkill_and_stops_on_s
 /// through an independent Turbo table, shows the simulator's true depth.
 #[test]
 fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
+    let _machine = whole_machine();
     calibration();
     let endpoint = "tcp/127.0.0.1:7485";
     let out = tempfile::tempdir().unwrap();
@@ -204,7 +207,6 @@ fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
         "launch/sim.toml",
         "--endpoint",
         endpoint,
-        "--quiet",
         "--viewer-port",
         "0",
         "--out",
@@ -349,7 +351,7 @@ fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
                 (u.saturating_sub(6)..(u + 7).min(w)).all(|x| (truth[y * w + x] - z0).abs() < 0.02 * z0)
             })
     };
-    let (mut shown, mut surface, mut errors) = (0usize, 0usize, Vec::new());
+    let (mut shown, mut surface, mut errors, mut grey) = (0usize, 0usize, Vec::new(), 0usize);
     for s in v["samples"].as_array().unwrap() {
         let (u, vv) = (s[0].as_u64().unwrap() as usize, s[1].as_u64().unwrap() as usize);
         if !flat(u, vv) || !(0.3..=2.2).contains(&truth[vv * w + u]) {
@@ -359,6 +361,8 @@ fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
         if let Some(z) = s[2].as_f64() {
             shown += 1;
             errors.push((z - f64::from(truth[vv * w + u])).abs());
+        } else if s[2].as_str() == Some("invalid") {
+            grey += 1;
         }
     }
     errors.sort_by(f64::total_cmp);
@@ -370,7 +374,11 @@ fn sim_launch_serves_foxglove_clients_and_the_browser_viewer() {
     );
     // the estimator keeps ≈ 85 % of pixels within ≈ 0.3 % (5 mm at 2 m); one colour step of
     // the bar is 7.5 mm, so a shown depth is off by its error plus up to 3.7 mm of rounding
-    assert!(surface > 200 && shown as f64 > 0.7 * surface as f64, "{shown}/{surface} shown");
+    assert!(
+        surface > 200 && shown as f64 > 0.7 * surface as f64,
+        "{shown}/{surface} shown ({grey} grey: no depth; the rest not a colour of the map)\n{}",
+        launch.text()
+    );
     assert!(q(0.5) < 0.008 && q(0.9) < 0.03, "median {} p90 {}", q(0.5), q(0.9));
 
     let mut launch = launch;
@@ -388,6 +396,7 @@ fn depth_images(bag: &Path) -> Vec<Vec<u8>> {
 
 #[test]
 fn replay_launch_reproduces_coax_depth_bit_for_bit() {
+    let _machine = whole_machine();
     let cal = calibration();
     let dir = tempfile::tempdir().unwrap();
     let cap = dir.path().join("cap.mcap");
@@ -478,6 +487,7 @@ params = ["source=bag", "bag={cap}", "bag_rate=0"]
 /// outputs (a bag with its summary, the cloud's PLY) and exits 0.
 #[test]
 fn coax_run_finishes_its_outputs_on_sigint() {
+    let _machine = whole_machine();
     let cal = calibration();
     let dir = tempfile::tempdir().unwrap();
     let mut child = coax()
@@ -537,6 +547,7 @@ fn coax_run_finishes_its_outputs_on_sigint() {
 /// `coax bench live --variants tcp --no-floor --seconds 600 --snapshot-s 30`).
 #[test]
 fn short_soak_loses_nothing_and_holds_its_memory() {
+    let _machine = whole_machine();
     calibration();
     let out = ws().join("target/soak-test");
     let run = coax()
@@ -590,6 +601,7 @@ fn short_soak_loses_nothing_and_holds_its_memory() {
 /// permitted (they need root or CAP_SYS_ADMIN).
 #[test]
 fn two_hosts_sensor_and_headset_in_separate_network_namespaces() {
+    let _machine = whole_machine();
     struct Namespaces(Vec<String>);
     impl Drop for Namespaces {
         fn drop(&mut self) {

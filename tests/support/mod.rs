@@ -35,6 +35,14 @@ pub fn calibration() -> PathBuf {
     .clone()
 }
 
+/// Held by a test that runs a whole sensor: one at a time in a test binary. The simulated
+/// sensor is specified for two cores; two of them plus a browser on two cores starve the
+/// simulated camera, which then skips exposures, and a test would measure the machine.
+pub fn whole_machine() -> std::sync::MutexGuard<'static, ()> {
+    static MACHINE: Mutex<()> = Mutex::new(());
+    MACHINE.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// A running launch whose output lines are collected.
 pub struct Launch {
     pub child: Child,

@@ -107,7 +107,8 @@ pub(crate) struct HeldMap {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MergerConfig {
-    /// inputs older than this relative to the newest are ignored (moving scenes), ns
+    /// inputs older than this relative to the newest are ignored (moving scenes), ns; a
+    /// merged cycle's own inputs are fused whatever their age ([`Merger::fuse_cycle`])
     pub max_age_ns: u64,
     /// estimates agree when |z_i − z_j| ≤ this × sqrt(σ_i² + σ_j²)
     pub agreement_sigma: f64,
@@ -280,9 +281,21 @@ impl Merger {
 
     /// Fuse the fresh maps (None when nothing is held).
     pub fn fuse(&self) -> Option<FusedDepth> {
+        self.fuse_cycle(&[])
+    }
+
+    /// Fuse the maps of `cycle` (the sub-ranges visited in the cycle being merged, whatever
+    /// their age: a cycle that took longer than `max_age_ns` on a loaded machine still gives
+    /// every sub-range it measured) and the other held maps that are fresh.
+    pub fn fuse_cycle(&self, cycle: &[u8]) -> Option<FusedDepth> {
         let newest = self.latest.iter().map(|m| m.stamp_ns).max()?;
-        let fresh: Vec<&HeldMap> =
-            self.latest.iter().filter(|m| newest.saturating_sub(m.stamp_ns) <= self.cfg.max_age_ns).collect();
+        let fresh: Vec<&HeldMap> = self
+            .latest
+            .iter()
+            .filter(|m| {
+                cycle.contains(&m.subrange) || newest.saturating_sub(m.stamp_ns) <= self.cfg.max_age_ns
+            })
+            .collect();
         let layout = fresh.first()?.layout;
         Some(fuse_maps(&fresh, layout, newest, self.cfg.agreement_sigma))
     }
@@ -376,6 +389,16 @@ mod tests {
         assert_eq!(f.depth_m[2], 2.0);
         assert_eq!(f.depth_m[3], 0.5);
         assert_eq!((f.conflicts, f.valid_pixels), (1, 3));
+    }
+
+    #[test]
+    fn a_slow_cycle_keeps_its_own_maps_but_not_older_ones() {
+        let mut m = Merger::new(MergerConfig { max_age_ns: 50, ..Default::default() });
+        m.push(&map(0, 0, &[1.0, f32::NAN, f32::NAN], &[0.01, f32::NAN, f32::NAN])).unwrap();
+        m.push(&map(1, 100, &[f32::NAN, 1.5, f32::NAN], &[f32::NAN, 0.01, f32::NAN])).unwrap();
+        m.push(&map(2, 200, &[f32::NAN, f32::NAN, 1.8], &[f32::NAN, f32::NAN, 0.01])).unwrap();
+        assert_eq!(m.fuse_cycle(&[1, 2]).unwrap().used_subranges, vec![1, 2]);
+        assert_eq!(m.fuse().unwrap().used_subranges, vec![2]);
     }
 
     #[test]

@@ -369,10 +369,10 @@ impl SubrangeMergerNode {
     }
 
     fn merge(&mut self, wants: Wants) -> Option<MergedCycle> {
-        self.cycle.clear();
+        let cycle = std::mem::take(&mut self.cycle);
         self.started = true;
         let sequences = std::mem::replace(&mut self.sequences, (u64::MAX, 0));
-        let fused = self.merger.fuse()?;
+        let fused = self.merger.fuse_cycle(&cycle)?;
         let header = Header::new(fused.stamp_ns, FRAME_OPTICAL);
         let depth = wants.depth.then(|| fused.depth_msg(header.clone()));
         let sigma = wants.sigma.then(|| fused.sigma_msg(header.clone()));
