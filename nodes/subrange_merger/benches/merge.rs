@@ -14,6 +14,7 @@ fn benches(c: &mut Criterion) {
     let (w, h, stride) = (1024usize, 544usize, 4usize);
     let (cols, rows) = (w / stride, h / stride);
     let mut merger = Merger::new(MergerConfig::default());
+    let mut no_edge_test = Merger::new(MergerConfig { edge_max_slope_deg: 0.0, ..MergerConfig::default() });
     for s in 0..3u8 {
         // Overlapping coverage: each sub-range holds depth on 60 % of the cells, NaN elsewhere.
         let depth: Vec<f32> = (0..cols * rows)
@@ -30,11 +31,17 @@ fn benches(c: &mut Criterion) {
         let map =
             SubrangeDepth::from_cells(Header::new(0, "coax_optical_frame"), s, geometry, &depth, &sigma);
         merger.push(&map).expect("push");
+        no_edge_test.push(&map).expect("push");
     }
     let rgb = vec![128u8; w * h * 3];
     let fused = merger.fuse().expect("fuse");
     let header = || Header::new(0, "coax_optical_frame");
+    // the sub-ranges interleave every 7 cells at 0.5, 1.0 and 1.5 m: edges everywhere, the edge
+    // test's worst case
     c.bench_function("fuse_3_subranges_cells", |b| b.iter(|| black_box(&merger).fuse()));
+    c.bench_function("fuse_3_subranges_cells_without_edge_test", |b| {
+        b.iter(|| black_box(&no_edge_test).fuse())
+    });
     c.bench_function("depth_and_sigma_images", |b| {
         b.iter(|| {
             let f = black_box(&fused);

@@ -204,6 +204,7 @@ mod tests {
             depth_m: vec![1.0, f32::NAN, 2.0, 0.5, 0.7, 3.0],
             sigma_m: vec![0.01; 6],
             conflicts: 0,
+            mixed: 0,
             valid_pixels: 0,
             used_subranges: vec![0],
         };
@@ -225,6 +226,7 @@ mod tests {
             depth_m: cells,
             sigma_m: vec![0.01; layout.cols() * layout.rows()],
             conflicts: 0,
+            mixed: 0,
             valid_pixels: 0,
             used_subranges: vec![0],
         };

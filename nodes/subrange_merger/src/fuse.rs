@@ -7,6 +7,11 @@
 //! relative to the newest input) are fused when they agree within `agreement_sigma` combined
 //! standard deviations; when they disagree, the pixel is "no depth": two confident answers that
 //! contradict each other mean at least one of them is wrong, and a wrong depth is worse than none.
+//!
+//! Then mixed cells are removed ([`reject_mixed_cells`]): an estimator window that straddles a
+//! depth edge mixes the two surfaces' signals and answers a depth that belongs to neither (a
+//! "flying pixel"), with a σ that only knows the noise. Only the fused map has both sides of
+//! every edge (they are often in different sub-ranges), so the test runs here.
 
 use coax_msgs::coax_msgs::SubrangeDepth;
 use coax_msgs::sensor_msgs::Image;
@@ -112,11 +117,29 @@ pub struct MergerConfig {
     pub max_age_ns: u64,
     /// estimates agree when |z_i − z_j| ≤ this × sqrt(σ_i² + σ_j²)
     pub agreement_sigma: f64,
+    /// depth edges: between two cells on opposite sides of a cell, a depth change steeper than
+    /// a surface at this angle to the image plane (degrees) counts as an edge, and the cell
+    /// between must belong to one side; 0 = keep mixed cells
+    pub edge_max_slope_deg: f64,
+    /// how far the edge test looks on each side, cells (the estimator's window in cells: a
+    /// window reaches this far)
+    pub edge_reach_cells: usize,
+    /// a cell beside a gap without depth, with a surface on the far side of an edge within
+    /// this many cells across the gap, is rejected too: where the edge lies is uncertain by the
+    /// window and the defocus blur, and the cell at the gap is the one most likely to see the
+    /// other side (0 = off)
+    pub edge_gap_cells: usize,
 }
 
 impl Default for MergerConfig {
     fn default() -> Self {
-        Self { max_age_ns: 200_000_000, agreement_sigma: 3.0 }
+        Self {
+            max_age_ns: 200_000_000,
+            agreement_sigma: 3.0,
+            edge_max_slope_deg: 70.0,
+            edge_reach_cells: 4,
+            edge_gap_cells: 6,
+        }
     }
 }
 
@@ -129,6 +152,16 @@ impl MergerConfig {
         }
         if self.max_age_ns == 0 {
             return Err("fusion.max_age_ns must be > 0".into());
+        }
+        let a = self.edge_max_slope_deg;
+        if !(a == 0.0 || (a > 0.0 && a < 90.0)) {
+            return Err(format!("fusion.edge_max_slope_deg must be 0 (off) or in (0, 90), got {a}"));
+        }
+        if !(1..=32).contains(&self.edge_reach_cells) {
+            return Err(format!("fusion.edge_reach_cells must be in 1..=32, got {}", self.edge_reach_cells));
+        }
+        if self.edge_gap_cells > 32 {
+            return Err(format!("fusion.edge_gap_cells must be in 0..=32, got {}", self.edge_gap_cells));
         }
         Ok(())
     }
@@ -182,6 +215,8 @@ pub struct FusedDepth {
     pub sigma_m: Vec<f32>,
     /// pixels where sub-ranges disagreed (rejected)
     pub conflicts: u32,
+    /// pixels whose depth mixed the two sides of a depth edge (rejected)
+    pub mixed: u32,
     /// pixels with depth
     pub valid_pixels: u32,
     /// sub-ranges that contributed
@@ -225,17 +260,27 @@ impl FusedDepth {
 pub struct Merger {
     cfg: MergerConfig,
     latest: Vec<HeldMap>,
+    /// focal length, pixels (the edge test's slopes)
+    focal_px: f64,
 }
 
 impl Merger {
     /// A merger with knobs.
     pub fn new(cfg: MergerConfig) -> Self {
-        Self { cfg, latest: Vec::new() }
+        Self { cfg, latest: Vec::new(), focal_px: crate::PinholeModel::CONTRACT_V1.fx_px }
     }
 
     /// The knobs.
     pub fn config(&self) -> &MergerConfig {
         &self.cfg
+    }
+
+    /// The camera's focal length in pixels (default: the contract v1 model's), which turns the
+    /// edge test's angle into a depth change per cell.
+    pub fn set_focal_px(&mut self, focal_px: f64) {
+        if focal_px.is_finite() && focal_px > 0.0 {
+            self.focal_px = focal_px;
+        }
     }
 
     /// Replace the latest map of the message's sub-range.
@@ -297,7 +342,113 @@ impl Merger {
             })
             .collect();
         let layout = fresh.first()?.layout;
-        Some(fuse_maps(&fresh, layout, newest, self.cfg.agreement_sigma))
+        let mut fused = fuse_maps(&fresh, layout, newest, self.cfg.agreement_sigma);
+        if self.cfg.edge_max_slope_deg > 0.0 {
+            let slope = self.cfg.edge_max_slope_deg.to_radians().tan();
+            let per_cell = (slope * layout.stride_px.max(1) as f64 / self.focal_px) as f32;
+            let edges = EdgeTest {
+                jump_per_cell: per_cell,
+                reach_cells: self.cfg.edge_reach_cells,
+                gap_cells: self.cfg.edge_gap_cells,
+                agreement_sigma: self.cfg.agreement_sigma as f32,
+            };
+            reject_mixed_cells(&mut fused, &edges);
+        }
+        Some(fused)
+    }
+}
+
+/// The edge test's constants.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeTest {
+    /// relative depth change per cell of lateral distance above which two cells are on two
+    /// sides of an edge rather than on one steep surface (tan(slope) × stride / focal length)
+    pub jump_per_cell: f32,
+    /// farthest probe, cells
+    pub reach_cells: usize,
+    /// farthest surface looked for across a gap without depth, cells (0 = no gap test)
+    pub gap_cells: usize,
+    /// noise allowance, combined σ
+    pub agreement_sigma: f32,
+}
+
+/// Remove the cells that mix the two sides of a depth edge. For each valid cell and each of four
+/// directions, cells `k` = 1 … `reach_cells` away on both sides are probed; where the two probes
+/// differ by more than a surface steeper than the limit and more than their noise (an edge
+/// between them), the cell must agree with one of them within its noise plus what a face of
+/// half that steepness changes over `k` cells. A cell that belongs to neither side at some scale
+/// is rejected, and so is a cell beside a gap without depth that has, within `gap_cells` across
+/// the gap, a surface on the other side of an edge (the edge's place is uncertain by the window
+/// and the defocus blur, and the cell at the gap most likely sees the other side). The decision reads the map as fused (a cell's verdict does not depend on which
+/// neighbours were rejected before it).
+pub fn reject_mixed_cells(f: &mut FusedDepth, t: &EdgeTest) {
+    let (cols, rows) = (f.layout.cols() as isize, f.layout.rows() as isize);
+    let (z, s) = (&f.depth_m, &f.sigma_m);
+    let at = |i: isize, j: isize| -> Option<(f32, f32)> {
+        if i < 0 || j < 0 || i >= cols || j >= rows {
+            return None;
+        }
+        let c = (j * cols + i) as usize;
+        z[c].is_finite().then(|| (z[c], s[c]))
+    };
+    let n2 = t.agreement_sigma * t.agreement_sigma;
+    let mut mixed = Vec::new();
+    for j in 0..rows {
+        for i in 0..cols {
+            let Some((zc, sc)) = at(i, j) else { continue };
+            let diagonal =
+                |di: isize, dj: isize| if di != 0 && dj != 0 { std::f32::consts::SQRT_2 } else { 1.0 };
+            let beside_gap = || {
+                [(1isize, 0isize), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)].iter().any(
+                    |&(di, dj)| {
+                        if t.gap_cells < 2 || at(i + di, j + dj).is_some() {
+                            return false;
+                        }
+                        let Some((k, (zo, so))) = (2..=t.gap_cells as isize)
+                            .find_map(|k| at(i + k * di, j + k * dj).map(|o| (k, o)))
+                        else {
+                            return false;
+                        };
+                        let jump = (zc - zo).abs();
+                        jump > t.jump_per_cell * k as f32 * diagonal(di, dj) * zc.min(zo)
+                            && jump * jump > n2 * (sc * sc + so * so)
+                    },
+                )
+            };
+            let is_mixed = [(1isize, 0isize), (0, 1), (1, 1), (1, -1)].iter().any(|&(di, dj)| {
+                (1..=t.reach_cells as isize).any(|k| {
+                    let (Some((za, sa)), Some((zb, sb))) =
+                        (at(i + k * di, j + k * dj), at(i - k * di, j - k * dj))
+                    else {
+                        return false;
+                    };
+                    // diagonal probes are √2 farther
+                    let dist = k as f32 * diagonal(di, dj);
+                    let jump = (za - zb).abs();
+                    let edge = jump > t.jump_per_cell * 2.0 * dist * za.min(zb)
+                        && jump * jump > n2 * (sa * sa + sb * sb);
+                    if !edge {
+                        return false;
+                    }
+                    let face = 0.5 * t.jump_per_cell * dist * zc;
+                    let agrees = |zo: f32, so: f32| {
+                        let d = (zc - zo).abs() - face;
+                        d <= 0.0 || d * d <= n2 * (sc * sc + so * so)
+                    };
+                    !agrees(za, sa) && !agrees(zb, sb)
+                })
+            });
+            if is_mixed || beside_gap() {
+                mixed.push((j * cols + i) as usize);
+            }
+        }
+    }
+    for c in mixed {
+        let px = f.layout.block_pixels(c) as u32;
+        f.depth_m[c] = f32::NAN;
+        f.sigma_m[c] = f32::NAN;
+        f.valid_pixels = f.valid_pixels.saturating_sub(px);
+        f.mixed += px;
     }
 }
 
@@ -356,6 +507,7 @@ pub(crate) fn fuse_maps(maps: &[&HeldMap], layout: CellLayout, stamp_ns: u64, k:
         depth_m: depth,
         sigma_m: sigma,
         conflicts,
+        mixed: 0,
         valid_pixels: valid,
         used_subranges: maps.iter().map(|m| m.subrange).collect(),
     }
@@ -376,7 +528,8 @@ mod tests {
 
     #[test]
     fn fuses_agreeing_and_rejects_disagreeing() {
-        let mut m = Merger::new(MergerConfig::default());
+        // (four cells 1 px apart holding 0.5–2 m would all be "edges")
+        let mut m = Merger::new(MergerConfig { edge_max_slope_deg: 0.0, ..MergerConfig::default() });
         let nan = f32::NAN;
         m.push(&map(0, 100, &[1.0, 1.0, nan, 0.5], &[0.01, 0.01, nan, 0.01])).unwrap();
         m.push(&map(1, 110, &[1.01, 1.5, 2.0, nan], &[0.02, 0.02, 0.05, nan])).unwrap();
@@ -389,6 +542,42 @@ mod tests {
         assert_eq!(f.depth_m[2], 2.0);
         assert_eq!(f.depth_m[3], 0.5);
         assert_eq!((f.conflicts, f.valid_pixels), (1, 3));
+    }
+
+    /// A row of cells (stride 4 px, so one cell is 4 / 1762.5 rad at the default focal length).
+    fn row_map(z: &[f32]) -> SubrangeDepth {
+        let n = z.len();
+        let sg: Vec<f32> = z.iter().map(|v| if v.is_finite() { 0.002 } else { f32::NAN }).collect();
+        msg(0, 0, (4 * n as u32, 4, 4), z, &sg)
+    }
+
+    #[test]
+    fn cells_mixing_the_two_sides_of_an_edge_are_rejected_a_steep_plane_is_not() {
+        let fused = |z: &[f32]| {
+            let mut m = Merger::new(MergerConfig::default());
+            m.push(&row_map(z)).unwrap();
+            m.fuse().unwrap()
+        };
+        // a step 1.0 → 2.0 m with two flying cells between
+        let step = [1.0, 1.0, 1.0, 1.0, 1.0, 1.3, 1.7, 2.0, 2.0, 2.0, 2.0, 2.0];
+        let f = fused(&step);
+        let kept: Vec<bool> = f.depth_m.iter().map(|z| z.is_finite()).collect();
+        assert!(!kept[5] && !kept[6], "flying cells kept: {:?}", f.depth_m);
+        assert!(kept[..5].iter().all(|&k| k) && kept[7..].iter().all(|&k| k), "{:?}", f.depth_m);
+        assert_eq!((f.mixed, f.valid_pixels), (2 * 16, 10 * 16));
+        // a plane at 60° to the image plane: 1.73 × 4 / 1762.5 of z per cell
+        let plane: Vec<f32> = (0..12).map(|i| 1.0 * (1.0 + 0.00393 * i as f32)).collect();
+        assert_eq!(fused(&plane).mixed, 0, "a 60° plane is not an edge");
+        // the cell beside a gap at an edge sees the other side: rejected; the rest kept
+        let nan = f32::NAN;
+        let gap = [1.0, 1.0, 1.0, 1.0, 1.02, nan, nan, 2.0, 2.0, 2.0, 2.0, 2.0];
+        let f = fused(&gap);
+        assert!(f.depth_m[4].is_nan() && f.depth_m[7].is_nan(), "{:?}", f.depth_m);
+        assert!(f.depth_m[3].is_finite() && f.depth_m[8].is_finite(), "{:?}", f.depth_m);
+        // and off means off
+        let mut m = Merger::new(MergerConfig { edge_max_slope_deg: 0.0, ..MergerConfig::default() });
+        m.push(&row_map(&step)).unwrap();
+        assert_eq!(m.fuse().unwrap().mixed, 0);
     }
 
     #[test]

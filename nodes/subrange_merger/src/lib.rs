@@ -13,7 +13,7 @@ pub mod run;
 
 pub use cloud::{PinholeModel, points_from_depth, points_from_fused, points_from_fused_decimated};
 pub use coverage::Coverage;
-pub use fuse::{CellLayout, FusedDepth, MergeError, Merger, MergerConfig};
+pub use fuse::{CellLayout, EdgeTest, FusedDepth, MergeError, Merger, MergerConfig, reject_mixed_cells};
 pub use node::{
     MergedCycle, MergerInput, MergerNodeConfig, MergerStats, ScheduleConfig, SubrangeMergerNode, Wants,
 };

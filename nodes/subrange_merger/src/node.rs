@@ -274,8 +274,10 @@ impl SubrangeMergerNode {
     pub fn new(cfg: MergerNodeConfig, model: PinholeModel) -> Result<Self, MergeError> {
         cfg.validate().map_err(|reason| MergeError::Config { reason })?;
         let all: Vec<u8> = (0..cfg.subrange_count).collect();
+        let mut merger = Merger::new(cfg.fusion.clone());
+        merger.set_focal_px(model.fx_px);
         Ok(Self {
-            merger: Merger::new(cfg.fusion.clone()),
+            merger,
             since_visit: vec![0; all.len()],
             schedule: all,
             cfg,
@@ -326,6 +328,7 @@ impl SubrangeMergerNode {
             }
             MergerInput::CameraInfo(info) => {
                 self.model = PinholeModel::from_camera_info(&info)?;
+                self.merger.set_focal_px(self.model.fx_px);
                 Ok(None)
             }
             MergerInput::Depth(d) => self.push_depth(&d, wants),

@@ -84,6 +84,8 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
     let mut latency = Latency::default();
     let (mut refused, mut last_refusal) = (0u64, String::new());
     let mut last_coverage = None;
+    // the last cycle's pixels rejected as sub-range conflicts and as mixed at depth edges
+    let mut last_rejected = (0u32, 0u32);
     loop {
         let input = tokio::select! {
             _ = stop.wait() => break,
@@ -104,6 +106,8 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                     .kv("incomplete_cycles", st.incomplete_cycles)
                     .kv("held_back_cycles", st.held_back_cycles)
                     .kv("refused", st.refused)
+                    .kv("last_cycle_conflict_pixels", last_rejected.0)
+                    .kv("last_cycle_edge_mixed_pixels", last_rejected.1)
                     .kv("schedule", format!("{:?}", logic.schedule()))
                     .kv("depth_subscribed", depth_pub.is_matched())
                     .kv("points_subscribed", points_pub.is_matched())
@@ -168,6 +172,7 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                 let now = system_time_ns();
                 latency.add(now - m.stamp_ns() as i64);
                 rate.tick(now);
+                last_rejected = (m.fused.conflicts, m.fused.mixed);
                 last_coverage = Some(m.coverage);
             }
             Err(e) => {
