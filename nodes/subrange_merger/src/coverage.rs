@@ -17,16 +17,30 @@ pub struct Coverage {
     pub max_depth_m: f32,
 }
 
+/// Share of the image by which a sub-range's signal without depth may exceed the depth other
+/// sub-ranges measured and still count as explained by it (their fields and rejections differ
+/// by a few %: 1.8 % for a 1.5 m wall seen by the near sub-range). An object smaller than this
+/// in an unscheduled sub-range is found at its next revisit.
+pub const EXPLAINED_MARGIN: f32 = 0.05;
+
 impl Coverage {
-    /// Sub-ranges worth visiting: those whose occupancy or signal-without-depth fraction exceeds
-    /// `min_fraction` (a sub-range with only signal but no depth may hold a surface just outside
-    /// its calibrated interval, so it is kept too).
+    /// Sub-ranges worth visiting: those whose occupancy exceeds `min_fraction`, and those whose
+    /// signal without depth does beyond what the other sub-ranges' depth explains (a sub-range
+    /// with signal but no depth may hold a surface just outside its calibrated interval; but a
+    /// far wall is seen by the near sub-ranges too, as signal without depth, and the far ones
+    /// measure it). The other sub-ranges' depth is taken as their largest occupancy (they overlap
+    /// and see the same surfaces), less [`EXPLAINED_MARGIN`] for what each one's field and
+    /// rejections leave out.
     pub fn needed(&self, min_fraction: f32) -> Vec<u8> {
-        self.subranges
-            .iter()
-            .zip(self.occupancy.iter().zip(&self.signal_without_depth))
-            .filter(|(_, (o, s))| **o > min_fraction || **s > min_fraction)
-            .map(|(s, _)| *s)
+        let n = self.subranges.len();
+        (0..n)
+            .filter(|&i| {
+                let explained = (0..n).filter(|&j| j != i).map(|j| self.occupancy[j]).fold(0.0f32, f32::max);
+                let unexplained = self.signal_without_depth[i] - explained - EXPLAINED_MARGIN;
+                self.occupancy[i] > min_fraction
+                    || (self.signal_without_depth[i] > min_fraction && unexplained > min_fraction)
+            })
+            .map(|i| self.subranges[i])
             .collect()
     }
 }
@@ -87,7 +101,11 @@ mod tests {
         assert_eq!(c.occupancy, vec![1.0, 0.0]);
         assert_eq!(c.needed(0.01), vec![0]);
         assert_eq!(c.histograms[0][1], 4); // 0.4 m in bin [0.3, 0.6)
+        // signal without depth where sub-range 0 measured every pixel: its surface, out of range
         m.push(&msg(1, f32::NAN, 2)).unwrap();
-        assert_eq!(m.coverage(10, 3.0).needed(0.01), vec![0, 1], "signal without depth keeps a sub-range");
+        assert_eq!(m.coverage(10, 3.0).needed(0.01), vec![0], "signal explained by sub-range 0's depth");
+        // signal without depth that no sub-range explains keeps its sub-range
+        m.push(&msg(0, f32::NAN, 0)).unwrap();
+        assert_eq!(m.coverage(10, 3.0).needed(0.01), vec![1], "signal without depth keeps a sub-range");
     }
 }
