@@ -47,14 +47,23 @@ params = ["source=genicam", "genicam_address=127.0.0.1", "genicam_exposure_us=20
         .spawn()
         .with_context(|| format!("cannot run {bin}: install Debian's aravis-tools (tests/run.sh does)"))?;
     std::thread::sleep(std::time::Duration::from_millis(500));
-    let out = Command::new(env!("CARGO_BIN_EXE_coax"))
+    let launched = Command::new(env!("CARGO_BIN_EXE_coax"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .arg("launch")
         .arg(&launch)
-        .args(["--duration", "8", "--no-foxglove", "--out"])
+        .args(["--duration", "10", "--no-foxglove", "--out"])
         .arg(dir.path().join("out"))
         .env("RUST_LOG", "info,zenoh=warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn();
+    // the grabber's /diagnostics carry the GigE link's frame counters
+    std::thread::sleep(std::time::Duration::from_secs(6));
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let diagnostics = Command::new("timeout")
+        .args(["3", env!("CARGO_BIN_EXE_coax"), "topic", "echo", "/diagnostics", "--connect", &endpoint])
         .output();
+    let out = launched.and_then(|c| c.wait_with_output());
     let _ = emu.kill();
     let _ = emu.wait();
     let out = out?;
@@ -69,5 +78,14 @@ params = ["source=genicam", "genicam_address=127.0.0.1", "genicam_exposure_us=20
     println!("RawFrame rates: {rates:?}");
     assert!(rates.iter().any(|&r| r >= 10.0), "no RawFrames at the projector's 15 Hz: {rates:?}\n{text}");
     assert!(text.contains("camera_grabber: exit 0"), "{text}");
+    let diagnostics = String::from_utf8_lossy(&diagnostics?.stdout).to_string();
+    let complete: Vec<u64> = diagnostics
+        .split("\"link_complete_frames\"")
+        .skip(1)
+        .filter_map(|t| t.split('"').nth(1)?.parse().ok())
+        .collect();
+    println!("link_complete_frames in /diagnostics: {complete:?}");
+    assert!(complete.iter().any(|&n| n > 0), "no GigE frame counters in /diagnostics:\n{diagnostics}");
+    assert!(diagnostics.contains("\"link_missing_packets\""), "{diagnostics}");
     Ok(())
 }

@@ -58,6 +58,11 @@ pub trait Camera: Send {
     fn intrinsics(&self) -> Option<Intrinsics>;
     /// What the camera is, for diagnostics ("sim", a bag path, a serial number).
     fn hardware_id(&self) -> String;
+    /// Counters of the camera's link since it opened, for diagnostics (a GigE Vision camera:
+    /// complete and incomplete frames, missing packets); none by default.
+    fn link_counters(&self) -> Vec<(&'static str, u64)> {
+        Vec::new()
+    }
 }
 
 /// Pinhole intrinsics of the NIR/RGB grid (contract v1 convention: pixel centres at u + 0.5).

@@ -49,6 +49,8 @@ struct WantFlags {
 enum Event {
     Frame(Box<Products>),
     Failed(String),
+    /// the camera's link counters after a capture (cameras that keep them)
+    Link(Vec<(&'static str, u64)>),
     /// a finite source (a bag) has ended
     Ended,
 }
@@ -122,6 +124,10 @@ fn triggered_worker(
                 Ok(None) => Event::Ended,
                 Err(e) => Event::Failed(e.to_string()),
             };
+            let link = camera.link_counters();
+            if !link.is_empty() && out.blocking_send(Event::Link(link)).is_err() {
+                return;
+            }
             if out.blocking_send(ev).is_err() {
                 return;
             }
@@ -328,6 +334,8 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     let mut capture_ms = coax_wire::diag::Latency::default();
     let (mut jpeg_failed, mut last_jpeg_failure) = (0u64, String::new());
     let mut ended = false;
+    // the camera's link counters, and the incomplete frames already warned about
+    let (mut link, mut link_warned) = (Vec::<(&'static str, u64)>::new(), 0u64);
     loop {
         tokio::select! {
             _ = stop.wait() => break,
@@ -377,6 +385,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                         None => {}
                     }
                 }
+                Some(Event::Link(l)) => link = l,
                 Some(Event::Failed(e)) => {
                     failed += 1;
                     tracing::warn!("{NODE}: capture failed: {e}");
@@ -414,6 +423,20 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                     if st.triggers == 0 {
                         s = s.warn("no triggers from the projector");
                     }
+                }
+                for (k, v) in &link {
+                    s = s.kv(&format!("link_{k}"), v);
+                }
+                let counter = |name: &str| link.iter().find(|(k, _)| *k == name).map_or(0, |&(_, v)| v);
+                let incomplete = counter("incomplete_frames") + counter("missing_frames");
+                if incomplete > link_warned {
+                    s = s.warn(format!(
+                        "camera link: {} incomplete and {} missing frames, {} packets missing in all",
+                        counter("incomplete_frames"),
+                        counter("missing_frames"),
+                        counter("missing_packets")
+                    ));
+                    link_warned = incomplete;
                 }
                 s = s.kv("jpeg_subscribed", jpeg_pub.is_matched());
                 if jpeg_failed > 0 {

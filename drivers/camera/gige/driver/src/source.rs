@@ -122,6 +122,18 @@ pub fn samples_from_frame(f: &Frame) -> Result<(Vec<u16>, u8), String> {
 }
 
 impl Camera for GigeSource {
+    fn link_counters(&self) -> Vec<(&'static str, u64)> {
+        let c = self.cam.frame_counters();
+        vec![
+            ("complete_frames", c.complete_frames),
+            ("incomplete_frames", c.incomplete_frames),
+            ("missing_frames", c.missing_frames),
+            ("out_of_order_frames", c.out_of_order_frames),
+            ("missing_packets", c.missing_packets),
+            ("missing_bytes", c.missing_bytes),
+        ]
+    }
+
     fn capture(&mut self, e: &Exposure) -> Result<Option<RawFrame>, CameraError> {
         let f = self.frame().map_err(|err| self.device(err.to_string()))?;
         let now = self.cam.frame_counters();
