@@ -58,10 +58,41 @@ pub trait Camera: Send {
     fn intrinsics(&self) -> Option<Intrinsics>;
     /// What the camera is, for diagnostics ("sim", a bag path, a serial number).
     fn hardware_id(&self) -> String;
-    /// Counters of the camera's link since it opened, for diagnostics (a GigE Vision camera:
-    /// complete and incomplete frames, missing packets); none by default.
-    fn link_counters(&self) -> Vec<(&'static str, u64)> {
-        Vec::new()
+    /// Counters of the camera's link since it opened, for diagnostics (a GigE Vision camera);
+    /// `None` for a camera without a streaming link.
+    fn link_counters(&self) -> Option<LinkCounters> {
+        None
+    }
+}
+
+/// Frames and packets of a streaming camera link since it opened.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// frames that arrived whole
+    pub complete_frames: u64,
+    /// frames that arrived with packets missing
+    pub incomplete_frames: u64,
+    /// frame ids skipped (frames that never arrived)
+    pub missing_frames: u64,
+    /// frames that arrived after a later one
+    pub out_of_order_frames: u64,
+    /// packets that did not arrive
+    pub missing_packets: u64,
+    /// payload bytes that did not arrive
+    pub missing_bytes: u64,
+}
+
+impl LinkCounters {
+    /// The counters with their names, for diagnostics.
+    pub fn by_name(&self) -> [(&'static str, u64); 6] {
+        [
+            ("complete_frames", self.complete_frames),
+            ("incomplete_frames", self.incomplete_frames),
+            ("missing_frames", self.missing_frames),
+            ("out_of_order_frames", self.out_of_order_frames),
+            ("missing_packets", self.missing_packets),
+            ("missing_bytes", self.missing_bytes),
+        ]
     }
 }
 

@@ -5,7 +5,7 @@
 
 use crate::{ColorPicker, GrabberParams, Skip, TriggerLogic};
 use anyhow::{Context, Result, bail};
-use coax_camera::{BagSource, Camera, Exposure, SimCamera};
+use coax_camera::{BagSource, Camera, Exposure, LinkCounters, SimCamera};
 use coax_msgs::coax_msgs::{LensState, PatternState, RawFrame};
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::mosaic::RawMosaic;
@@ -50,7 +50,7 @@ enum Event {
     Frame(Box<Products>),
     Failed(String),
     /// the camera's link counters after a capture (cameras that keep them)
-    Link(Vec<(&'static str, u64)>),
+    Link(LinkCounters),
     /// a finite source (a bag) has ended
     Ended,
 }
@@ -124,8 +124,9 @@ fn triggered_worker(
                 Ok(None) => Event::Ended,
                 Err(e) => Event::Failed(e.to_string()),
             };
-            let link = camera.link_counters();
-            if !link.is_empty() && out.blocking_send(Event::Link(link)).is_err() {
+            if let Some(link) = camera.link_counters()
+                && out.blocking_send(Event::Link(link)).is_err()
+            {
                 return;
             }
             if out.blocking_send(ev).is_err() {
@@ -335,7 +336,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     let (mut jpeg_failed, mut last_jpeg_failure) = (0u64, String::new());
     let mut ended = false;
     // the camera's link counters, and the incomplete frames already warned about
-    let (mut link, mut link_warned) = (Vec::<(&'static str, u64)>::new(), 0u64);
+    let (mut link, mut link_warned) = (None::<LinkCounters>, 0u64);
     loop {
         tokio::select! {
             _ = stop.wait() => break,
@@ -385,7 +386,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                         None => {}
                     }
                 }
-                Some(Event::Link(l)) => link = l,
+                Some(Event::Link(l)) => link = Some(l),
                 Some(Event::Failed(e)) => {
                     failed += 1;
                     tracing::warn!("{NODE}: capture failed: {e}");
@@ -424,19 +425,18 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                         s = s.warn("no triggers from the projector");
                     }
                 }
-                for (k, v) in &link {
-                    s = s.kv(&format!("link_{k}"), v);
-                }
-                let counter = |name: &str| link.iter().find(|(k, _)| *k == name).map_or(0, |&(_, v)| v);
-                let incomplete = counter("incomplete_frames") + counter("missing_frames");
-                if incomplete > link_warned {
-                    s = s.warn(format!(
-                        "camera link: {} incomplete and {} missing frames, {} packets missing in all",
-                        counter("incomplete_frames"),
-                        counter("missing_frames"),
-                        counter("missing_packets")
-                    ));
-                    link_warned = incomplete;
+                if let Some(c) = &link {
+                    for (k, v) in c.by_name() {
+                        s = s.kv(&format!("link_{k}"), v);
+                    }
+                    let lost = c.incomplete_frames + c.missing_frames;
+                    if lost > link_warned {
+                        s = s.warn(format!(
+                            "camera link: {} incomplete and {} missing frames, {} packets missing in all",
+                            c.incomplete_frames, c.missing_frames, c.missing_packets
+                        ));
+                        link_warned = lost;
+                    }
                 }
                 s = s.kv("jpeg_subscribed", jpeg_pub.is_matched());
                 if jpeg_failed > 0 {

@@ -928,27 +928,19 @@ impl Estimator {
                     .flat_map(move |p| p.shifts.iter().map(move |sh| (s.subrange, p.pattern_id, sh.shift)))
             })
             .collect();
-        let mut built = 0;
+        let before = self.prepared.len();
         for key in keys {
-            let mut windows = Vec::new();
-            if single_shot {
-                windows.push(self.window_for(key.0, key.1, key.2));
+            // the keys come from the calibration, so these cannot be "not calibrated"
+            if single_shot
+                && let Ok((prep, _)) = self.prepared_for(key, self.window_for(key.0, key.1, key.2), 0)
+            {
+                prep.inverses();
             }
             if multi_shot {
-                windows.push(self.cfg.multishot_window_px);
-            }
-            windows.dedup();
-            for (n, window) in windows.into_iter().enumerate() {
-                let fresh = !self.prepared.contains_key(&(key.0, key.1, key.2, window));
-                if let Ok((prep, _)) = self.prepared_for(key, window, 0) {
-                    built += usize::from(fresh);
-                    if single_shot && n == 0 {
-                        prep.inverses();
-                    }
-                }
+                let _ = self.prepared_for(key, self.cfg.multishot_window_px, 0);
             }
         }
-        built
+        self.prepared.len() - before
     }
 
     /// Raw per-cell fits of a frame (no curve): used by calibration and diagnostics.

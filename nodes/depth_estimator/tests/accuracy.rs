@@ -182,12 +182,7 @@ fn textured_scene_single_shot_rejects_multishot_recovers() {
     let mut single = Merger::new(MergerConfig::default());
     let mut multi = Merger::new(MergerConfig::default());
     for sub in 0..sensor.subranges.len() {
-        let pid = sensor.subranges[sub].pattern_id;
-        let k = sensor.patterns[usize::from(pid)].shift_count;
-        let t0 = sub as f64;
-        let frames: Vec<_> = (0..k)
-            .map(|s| settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s)))
-            .collect();
+        let frames = support::shift_set(&mut sim, &sensor, sub, sub as f64);
         let r1 = est.estimate(&frames[0]).unwrap();
         let refs: Vec<_> = frames.iter().collect();
         let rk = est.estimate_multishot(&refs).unwrap();
@@ -460,12 +455,7 @@ fn multishot_fast_path_matches_its_reference() {
     {
         let mut sim = Simulator::new(sensor.clone(), scene, 31).unwrap();
         for sub in 0..sensor.subranges.len() {
-            let pid = sensor.subranges[sub].pattern_id;
-            let k = sensor.patterns[usize::from(pid)].shift_count;
-            let t0 = 2.0 * sub as f64;
-            let frames: Vec<_> = (0..k)
-                .map(|s| settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s)))
-                .collect();
+            let frames = support::shift_set(&mut sim, &sensor, sub, 2.0 * sub as f64);
             let refs: Vec<_> = frames.iter().collect();
             let fast = support::cells(&est.estimate_multishot(&refs).unwrap());
             let fast_rejects = est.last_rejects;
@@ -638,10 +628,7 @@ fn multishot_rejects_windows_with_clipped_samples() {
     let sensor = support::sensor();
     let mut est = estimator(EstimatorConfig::default());
     let mut sim = Simulator::new(sensor.clone(), Scene::flat_target(0.7, 0.8), 51).unwrap();
-    let pid = sensor.subranges[1].pattern_id;
-    let k = sensor.patterns[usize::from(pid)].shift_count;
-    let mut frames: Vec<_> =
-        (0..k).map(|s| settled_frame(&mut sim, 1, pid, s, 0.01 * f64::from(s), u64::from(s))).collect();
+    let mut frames = support::shift_set(&mut sim, &sensor, 1, 0.0);
     let (w, h) = (frames[0].image.width as usize, frames[0].image.height as usize);
     let mut samples = coax_msgs::image::mono16_samples(&frames[0].image).unwrap();
     samples[..w * h / 2].iter_mut().for_each(|s| *s = 4095);

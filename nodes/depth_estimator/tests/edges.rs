@@ -9,7 +9,6 @@ mod support;
 use coax_depth_estimator::{Estimator, EstimatorConfig};
 use coax_sim::{Scene, Simulator};
 use coax_subrange_merger::{FusedDepth, Merger, MergerConfig};
-use support::settled_frame;
 
 /// Pixels within `radius` px of a truth discontinuity (neighbours differing by > 3 %, or one of
 /// them without a surface).
@@ -111,12 +110,7 @@ fn merged(scene: Scene, seed: u64, fusions: &[MergerConfig]) -> (Vec<(FusedDepth
     let mut mergers: Vec<(Merger, Merger)> =
         fusions.iter().map(|c| (Merger::new(c.clone()), Merger::new(c.clone()))).collect();
     for sub in 0..sensor.subranges.len() {
-        let pid = sensor.subranges[sub].pattern_id;
-        let k = sensor.patterns[usize::from(pid)].shift_count;
-        let t0 = sub as f64;
-        let frames: Vec<_> = (0..k)
-            .map(|s| settled_frame(&mut sim, sub, pid, s, t0 + 0.01 * f64::from(s), u64::from(s)))
-            .collect();
+        let frames = support::shift_set(&mut sim, &sensor, sub, sub as f64);
         let one = support::for_merger(est.estimate(&frames[0]).unwrap());
         let refs: Vec<_> = frames.iter().collect();
         let set = support::for_merger(est.estimate_multishot(&refs).unwrap());

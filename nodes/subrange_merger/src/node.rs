@@ -346,9 +346,7 @@ impl SubrangeMergerNode {
         let first = *self.first_stamp_ns.get_or_insert(d.stamp_ns());
         if self.cycle.contains(&d.subrange) {
             self.stats.incomplete_cycles += 1;
-            let held = self.merger.subranges();
-            let waiting = !self.started
-                && !self.schedule.iter().all(|s| held.contains(s))
+            let waiting = !self.waiting_for().is_empty()
                 && d.stamp_ns().saturating_sub(first) < self.cfg.startup_wait_ns;
             if waiting {
                 self.stats.held_back_cycles += 1;

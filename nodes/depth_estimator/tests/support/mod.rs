@@ -135,6 +135,14 @@ pub fn settled_frame(
     to_raw_frame(&f, sub as u8, seq)
 }
 
+/// Every phase shift of sub-range `sub`'s pattern, settled, 10 ms apart from `t0_s` (a
+/// multi-shot set; sequence numbers are the shifts).
+pub fn shift_set(sim: &mut Simulator, sensor: &SensorConfig, sub: usize, t0_s: f64) -> Vec<RawFrame> {
+    let pid = sensor.subranges[sub].pattern_id;
+    let k = sensor.patterns[usize::from(pid)].shift_count;
+    (0..k).map(|s| settled_frame(sim, sub, pid, s, t0_s + 0.01 * f64::from(s), u64::from(s))).collect()
+}
+
 /// Shot-noise (Cramér–Rao) bound on σ_z for a fronto-parallel plane at `z_m` seen in sub-range
 /// `sub` through an `n × n` window, from the simulator's optics and noise settings alone
 /// (`coax_sim::bound`, independent of the estimator under test). Use on the central field.

@@ -11,7 +11,7 @@
 
 use crate::counters::FrameCounters;
 use crate::{Frame, FrameStatus, GigeCamera, GigeConfig, GigeError, PixelFormat, Trigger};
-use coax_camera::{Camera, CameraError, Exposure, Intrinsics};
+use coax_camera::{Camera, CameraError, Exposure, Intrinsics, LinkCounters};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::image::mono16;
 use coax_msgs::mosaic::MosaicLayout;
@@ -122,16 +122,16 @@ pub fn samples_from_frame(f: &Frame) -> Result<(Vec<u16>, u8), String> {
 }
 
 impl Camera for GigeSource {
-    fn link_counters(&self) -> Vec<(&'static str, u64)> {
+    fn link_counters(&self) -> Option<LinkCounters> {
         let c = self.cam.frame_counters();
-        vec![
-            ("complete_frames", c.complete_frames),
-            ("incomplete_frames", c.incomplete_frames),
-            ("missing_frames", c.missing_frames),
-            ("out_of_order_frames", c.out_of_order_frames),
-            ("missing_packets", c.missing_packets),
-            ("missing_bytes", c.missing_bytes),
-        ]
+        Some(LinkCounters {
+            complete_frames: c.complete_frames,
+            incomplete_frames: c.incomplete_frames,
+            missing_frames: c.missing_frames,
+            out_of_order_frames: c.out_of_order_frames,
+            missing_packets: c.missing_packets,
+            missing_bytes: c.missing_bytes,
+        })
     }
 
     fn capture(&mut self, e: &Exposure) -> Result<Option<RawFrame>, CameraError> {
