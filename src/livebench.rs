@@ -539,7 +539,7 @@ pub async fn sink(args: CommonArgs, seconds: f64) -> Result<()> {
     Ok(())
 }
 
-fn first_raw_frame(capture: &Path) -> Result<RawFrame> {
+pub(crate) fn first_raw_frame(capture: &Path) -> Result<RawFrame> {
     let mut source = coax_camera::BagSource::open(capture, false)?;
     source.next_frame().context("the capture holds no RawFrame")?.map_err(Into::into)
 }

@@ -9,6 +9,7 @@ mod output_file;
 mod pipeline;
 mod plot;
 mod products;
+mod recordbench;
 mod secure;
 mod simcal;
 mod skipbench;
@@ -82,6 +83,7 @@ fn main() -> ExitCode {
             Some(cmd::bench::BenchWhat::Sink(s)) => cmd::bench::sink(s),
             Some(cmd::bench::BenchWhat::Streams(s)) => cmd::bench::streams(s),
             Some(cmd::bench::BenchWhat::Skip(s)) => cmd::bench::skip(s),
+            Some(cmd::bench::BenchWhat::Record(r)) => cmd::bench::record(r),
             None => cmd::bench::bench(a),
         },
         Command::Launch(a) => cmd::launch::launch(a),

@@ -8,12 +8,14 @@
 //! DIR/ca.pem  ca.key                   the CA (keep ca.key offline once the certificates exist)
 //! DIR/<name>.pem  <name>.key           one per name in [`cert_names`], common name = <name>
 //! DIR/zenoh/<name>.json5               that certificate's zenoh session config
+//! DIR/hosts.txt                        the names every certificate carries, one per line
 //! ```
 //!
 //! Keys are PKCS#8 ECDSA P-256 with mode 0600, the directory 0700. Every leaf certificate has the
-//! SANs `localhost`, `127.0.0.1` and `::1` (the profile's endpoints are loopback, and zenoh's TLS
-//! link checks the server name on connect) and both the serverAuth and clientAuth extended key
-//! usages, since a peer uses one certificate for its listener and for its outgoing links.
+//! SANs `localhost`, `127.0.0.1` and `::1` plus the hosts given with `--host` (zenoh's TLS link
+//! checks the server name on connect, so a sensor reached at 192.168.1.20 needs that name in its
+//! certificates) and both the serverAuth and clientAuth extended key usages, since a peer uses
+//! one certificate for its listener and for its outgoing links.
 
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
@@ -39,8 +41,11 @@ pub fn cert_names() -> Vec<&'static str> {
     crate::launch::file::NODES.iter().copied().chain([CLI, CONSUMER]).collect()
 }
 
-/// Subject alternative names of every leaf certificate.
+/// Subject alternative names of every leaf certificate (the loopback names; `--host` adds more).
 pub const SANS: &[&str] = &["localhost", "127.0.0.1", "::1"];
+
+/// The file listing the names the directory's certificates carry.
+pub const HOSTS_FILE: &str = "hosts.txt";
 
 /// What can go wrong making or using a certificate directory.
 #[derive(Debug, thiserror::Error)]
@@ -83,6 +88,32 @@ pub enum SecureError {
         /// the directory
         dir: PathBuf,
     },
+    /// A `--host` that is neither an IP address nor a DNS name.
+    #[error("--host {host:?}: {why}")]
+    BadHost {
+        /// as given
+        host: String,
+        /// what is wrong with it
+        why: &'static str,
+    },
+    /// The launch's endpoint names a host the certificates do not carry: every TLS link to it
+    /// would fail its name check.
+    #[error(
+        "--secure: the endpoint's host {host} is not a name of the certificates in {} ({}): every \
+         TLS link to it would fail the name check; make certificates for it with `coax certs init \
+         {} --force --host {host}`",
+        dir.display(),
+        names.join(", "),
+        dir.display()
+    )]
+    HostNotInCertificates {
+        /// the endpoint's host
+        host: String,
+        /// the names the certificates carry
+        names: Vec<String>,
+        /// the directory
+        dir: PathBuf,
+    },
     /// The directory's path is not valid UTF-8 (it goes into the json5 configs).
     #[error("{}: the certificate directory's path must be valid UTF-8", path.display())]
     NotUtf8 {
@@ -101,7 +132,12 @@ pub fn render(certs_dir: &str, name: &str) -> String {
     // JSON string escaping without the quotes: the placeholders sit inside json5 strings
     let quoted = serde_json::Value::from(certs_dir).to_string();
     let escaped = &quoted[1..quoted.len() - 1];
-    TEMPLATE.replace("${CERTS_DIR}", escaped).replace("${NAME}", name)
+    let (mode, listen) = if name == CONSUMER { ("client", "[]") } else { ("peer", r#"["tls/127.0.0.1:0"]"#) };
+    TEMPLATE
+        .replace("${CERTS_DIR}", escaped)
+        .replace("${NAME}", name)
+        .replace("${MODE}", mode)
+        .replace("${LISTEN}", listen)
 }
 
 /// The zenoh config file of certificate `name` in `dir`.
@@ -132,6 +168,81 @@ pub struct Written {
     pub names: Vec<String>,
     /// validity of every certificate, days from now
     pub valid_days: u32,
+    /// the subject alternative names of every leaf certificate
+    pub sans: Vec<String>,
+}
+
+/// Check one `--host`: an IP address, or a DNS name (letters, digits, hyphens; dot-separated
+/// labels of 1 to 63 characters, none starting or ending with a hyphen).
+pub fn check_host(host: &str) -> Result<(), SecureError> {
+    let bad = |why| Err(SecureError::BadHost { host: host.to_owned(), why });
+    if host.parse::<std::net::IpAddr>().is_ok() {
+        return Ok(());
+    }
+    if host.is_empty() || host.len() > 253 {
+        return bad("expected an IP address or a DNS name of 1 to 253 characters");
+    }
+    for label in host.trim_end_matches('.').split('.') {
+        if label.is_empty() || label.len() > 63 {
+            return bad("each dot-separated part of a DNS name has 1 to 63 characters");
+        }
+        if !label.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-') {
+            return bad("a DNS name has only letters, digits, hyphens and dots (or give an IP address)");
+        }
+        if label.starts_with('-') || label.ends_with('-') {
+            return bad("a part of a DNS name may not start or end with a hyphen");
+        }
+    }
+    if host.parse::<std::net::Ipv4Addr>().is_err()
+        && host.split('.').all(|l| l.bytes().all(|b| b.is_ascii_digit()))
+    {
+        return bad("looks like an IPv4 address but is not one");
+    }
+    Ok(())
+}
+
+/// The names the certificates in `dir` carry (its [`HOSTS_FILE`]); `None` for a directory made
+/// before the file existed (its certificates carry [`SANS`]).
+pub fn certificate_hosts(dir: &Path) -> Result<Option<Vec<String>>, SecureError> {
+    let path = dir.join(HOSTS_FILE);
+    match std::fs::read_to_string(&path) {
+        Ok(text) => Ok(Some(
+            text.lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                .map(str::to_owned)
+                .collect(),
+        )),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(SecureError::Io { what: "cannot read", path, source }),
+    }
+}
+
+/// The host of a zenoh locator `proto/HOST:PORT` (`[v6]:port` gives `v6`), metadata after `?`
+/// or `#` ignored.
+pub fn endpoint_host(endpoint: &str) -> Option<&str> {
+    let addr = endpoint.split_once('/')?.1;
+    let addr = addr.split(['?', '#']).next()?;
+    if let Some(rest) = addr.strip_prefix('[') {
+        return rest.split_once(']').map(|(h, _)| h);
+    }
+    addr.rsplit_once(':').map(|(h, _)| h)
+}
+
+/// Refuse a launch endpoint whose host the certificates of `dir` do not name (the TLS name check
+/// on every link to it would fail, as a hang of retried connections rather than an error).
+pub fn check_endpoint_named(dir: &Path, endpoint: &str) -> Result<(), SecureError> {
+    let Some(host) = endpoint_host(endpoint) else { return Ok(()) };
+    let names = certificate_hosts(dir)?.unwrap_or_else(|| SANS.iter().map(|s| (*s).to_owned()).collect());
+    let same = |n: &String| match (n.parse::<std::net::IpAddr>(), host.parse::<std::net::IpAddr>()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => n.trim_end_matches('.').eq_ignore_ascii_case(host.trim_end_matches('.')),
+    };
+    if names.iter().any(same) {
+        Ok(())
+    } else {
+        Err(SecureError::HostNotInCertificates { host: host.to_owned(), names, dir: dir.to_path_buf() })
+    }
 }
 
 fn distinguished_name(common_name: &str) -> DistinguishedName {
@@ -162,11 +273,19 @@ fn write_file(path: &Path, contents: &str, mode: u32) -> Result<(), SecureError>
     f.sync_all().map_err(io("cannot write", path))
 }
 
-/// `coax certs init DIR`: make the CA, the certificates of [`cert_names`] and their zenoh
-/// configs in `dir`. An existing `dir` is refused unless `force`; then it is replaced whole.
-pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureError> {
+/// `coax certs init DIR`: make the CA, the certificates of [`cert_names`] (named [`SANS`] and
+/// `hosts`) and their zenoh configs in `dir`. An existing `dir` is refused unless `force`; then
+/// it is replaced whole.
+pub fn init(dir: &Path, force: bool, valid_days: u32, hosts: &[String]) -> Result<Written, SecureError> {
     if !(1..=36500).contains(&valid_days) {
         return Err(SecureError::ValidDays { days: valid_days });
+    }
+    let mut sans: Vec<String> = SANS.iter().map(|s| (*s).to_owned()).collect();
+    for h in hosts {
+        check_host(h)?;
+        if !sans.iter().any(|s| s.eq_ignore_ascii_case(h)) {
+            sans.push(h.clone());
+        }
     }
     let exists = std::fs::symlink_metadata(dir).is_ok();
     if exists && !force {
@@ -217,8 +336,7 @@ pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureE
 
     for name in cert_names() {
         let key = KeyPair::generate().map_err(cert_err(name))?;
-        let mut params = CertificateParams::new(SANS.iter().map(|s| (*s).to_owned()).collect::<Vec<_>>())
-            .map_err(cert_err(name))?;
+        let mut params = CertificateParams::new(sans.clone()).map_err(cert_err(name))?;
         params.distinguished_name = distinguished_name(name);
         params.is_ca = IsCa::ExplicitNoCa;
         params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
@@ -231,6 +349,11 @@ pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureE
         write_file(&build.join(format!("{name}.key")), &key.serialize_pem(), 0o600)?;
         write_file(&config_path(build, name), &render(target_str, name), 0o644)?;
     }
+    let hosts_text = format!(
+        "# the names every certificate here carries (coax certs init --host adds to them)\n{}\n",
+        sans.join("\n")
+    );
+    write_file(&build.join(HOSTS_FILE), &hosts_text, 0o644)?;
 
     let build = temp.keep();
     if exists {
@@ -246,7 +369,12 @@ pub fn init(dir: &Path, force: bool, valid_days: u32) -> Result<Written, SecureE
     } else {
         std::fs::rename(&build, &target).map_err(io("cannot rename into place", &target))?;
     }
-    Ok(Written { dir: target, names: cert_names().iter().map(|s| (*s).to_owned()).collect(), valid_days })
+    Ok(Written {
+        dir: target,
+        names: cert_names().iter().map(|s| (*s).to_owned()).collect(),
+        valid_days,
+        sans,
+    })
 }
 
 #[cfg(test)]
@@ -265,7 +393,15 @@ mod tests {
             assert_eq!(get("transport/link/tls/enable_mtls"), true);
             assert_eq!(get("access_control/enabled"), true);
             assert_eq!(get("access_control/default_permission"), "deny");
-            assert_eq!(get("listen/endpoints"), serde_json::json!(["tls/127.0.0.1:0"]));
+            // the sensor's sessions are loopback peers; a consumer (maybe on another host) is a
+            // client of the launch's router
+            let (mode, listen) = if name == CONSUMER {
+                ("client", serde_json::json!([]))
+            } else {
+                ("peer", serde_json::json!(["tls/127.0.0.1:0"]))
+            };
+            assert_eq!(get("mode"), mode, "{name}");
+            assert_eq!(get("listen/endpoints"), listen, "{name}");
         }
     }
 
@@ -291,7 +427,7 @@ mod tests {
     fn init_writes_private_keys_and_refuses_to_overwrite() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("certs");
-        let w = init(&dir, false, 30).unwrap();
+        let w = init(&dir, false, 30, &[]).unwrap();
         assert_eq!(w.names.len(), cert_names().len());
         let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode(&dir), 0o700);
@@ -301,13 +437,61 @@ mod tests {
             require(&dir, name).unwrap();
         }
         let before = std::fs::read(dir.join("ca.pem")).unwrap();
-        assert!(matches!(init(&dir, false, 30), Err(SecureError::Exists { .. })));
+        assert!(matches!(init(&dir, false, 30, &[]), Err(SecureError::Exists { .. })));
         assert_eq!(std::fs::read(dir.join("ca.pem")).unwrap(), before, "refused, yet changed");
-        init(&dir, true, 30).unwrap();
+        init(&dir, true, 30, &[]).unwrap();
         assert_ne!(std::fs::read(dir.join("ca.pem")).unwrap(), before, "--force must make a new CA");
-        assert!(matches!(init(&dir, true, 0), Err(SecureError::ValidDays { days: 0 })));
+        assert!(matches!(init(&dir, true, 0, &[]), Err(SecureError::ValidDays { days: 0 })));
         // nothing left behind next to it
         let names: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, vec![std::ffi::OsString::from("certs")]);
+    }
+
+    #[test]
+    fn hosts_are_checked_and_carried_by_every_certificate() {
+        for good in ["10.231.0.1", "fe80::1", "sensor", "sensor-7.lab.example.org", "robot.local."] {
+            check_host(good).unwrap();
+        }
+        for bad in ["", "-x", "x-", "a..b", "under_score", "10.0.0.300", "http://x", &"a".repeat(64)] {
+            assert!(matches!(check_host(bad), Err(SecureError::BadHost { .. })), "{bad:?} accepted");
+        }
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("certs");
+        let w =
+            init(&dir, false, 30, &["10.231.0.1".into(), "sensor.lab".into(), "LOCALHOST".into()]).unwrap();
+        assert_eq!(w.sans, ["localhost", "127.0.0.1", "::1", "10.231.0.1", "sensor.lab"]);
+        assert_eq!(certificate_hosts(&dir).unwrap().unwrap(), w.sans);
+        // the SANs are in the certificate itself, not only in hosts.txt (read by openssl)
+        let out = std::process::Command::new("openssl")
+            .args(["x509", "-noout", "-ext", "subjectAltName", "-in"])
+            .arg(dir.join("consumer.pem"))
+            .output()
+            .expect("openssl (Debian's openssl package) reads the certificate");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout);
+        let in_cert: Vec<&str> = text.lines().skip(1).flat_map(|l| l.split(',')).map(str::trim).collect();
+        assert_eq!(
+            in_cert,
+            [
+                "DNS:localhost",
+                "IP Address:127.0.0.1",
+                "IP Address:0:0:0:0:0:0:0:1",
+                "IP Address:10.231.0.1",
+                "DNS:sensor.lab"
+            ],
+            "{text}"
+        );
+        check_endpoint_named(&dir, "tls/10.231.0.1:7447").unwrap();
+        check_endpoint_named(&dir, "tls/[::1]:7447").unwrap();
+        check_endpoint_named(&dir, "tls/Sensor.Lab:7447").unwrap();
+        let e = check_endpoint_named(&dir, "tls/10.231.0.2:7447").unwrap_err().to_string();
+        assert!(
+            e.contains("10.231.0.2") && e.contains("--host 10.231.0.2") && e.contains("sensor.lab"),
+            "{e}"
+        );
+        assert!(matches!(init(&dir, true, 30, &["a b".into()]), Err(SecureError::BadHost { .. })));
+        assert!(dir.join("consumer.pem").is_file(), "a refused --host must leave the old directory");
+        assert_eq!(endpoint_host("tls/127.0.0.1:7447#iface=lo"), Some("127.0.0.1"));
+        assert_eq!(endpoint_host("nonsense"), None);
     }
 }

@@ -1332,3 +1332,112 @@ async fn r14_disk_full_during_record_is_a_clear_error_and_keeps_the_complete_chu
     );
     Ok(())
 }
+
+/// One recording of `n` 1 MiB images published at `hz`, by a recorder whose disk is `limit`
+/// (`--max-write-mib-s`) with `--queue-depth` `depth`: (image index of each message in the bag by
+/// its sequence number, the recorder's stdout, the bag's loss metadata).
+async fn record_images(
+    n: u32,
+    hz: f64,
+    limit: Option<&str>,
+    depth: &str,
+) -> Result<(BTreeMap<u32, u32>, String, BTreeMap<String, String>)> {
+    let dir = tempfile::tempdir()?;
+    let bag = dir.path().join("slow.mcap");
+    let port = free_port()?;
+    let ep = endpoint(port);
+    let mut args =
+        vec!["bag", "record", topics::DEPTH_IMAGE, "-o", bag.to_str().context("path")?, "--listen", &ep];
+    args.extend(["--queue-depth", depth]);
+    if let Some(l) = limit {
+        args.extend(["--max-write-mib-s", l]);
+    }
+    let mut rec = Proc::spawn(&args)?;
+    rec.wait_for_stderr("recording to", STARTUP).await?;
+    let node = open_node("test_slow_disk_pub", Some(port), None).await?;
+    let images = node.publisher::<Image>(topics::DEPTH_IMAGE, Qos::reliable(10)).await?;
+    wait_matched(|| images.is_matched(), "images").await?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // 512 × 1024 mono16: 1 MiB of data, every byte the image's index
+    let payload = |i: u32| {
+        let mut im = mono16(i);
+        (im.width, im.height, im.step) = (512, 1024, 1024);
+        im.data = vec![i as u8; 1024 * 1024];
+        encode(&im)
+    };
+    let t0 = tokio::time::Instant::now();
+    for i in 0..n {
+        tokio::time::sleep_until(t0 + Duration::from_secs_f64(f64::from(i) / hz)).await;
+        images.publish_encoded(payload(i)).await?;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    rec.signal("INT")?;
+    let out = rec.finish(Duration::from_secs(60)).await?;
+    node.close().await?;
+    ensure!(out.status.success(), "the recorder failed:\n{}\n{}", out.stdout, out.stderr);
+    let mut in_bag = BTreeMap::new();
+    let r = coax_bag::BagReader::open(&bag).context("the bag")?;
+    for m in r.messages(&coax_bag::MessageFilter::default()) {
+        let m = m?;
+        let im: Image = decode(&m.data)?;
+        let i = u32::from(im.data[0]);
+        ensure!(m.data[..] == payload(i)[..], "bag message with sequence {} is not image {i}", m.sequence);
+        ensure!(in_bag.insert(m.sequence, i).is_none(), "sequence {} twice in the bag", m.sequence);
+    }
+    // the loss metadata, read with the mcap crate's own reader
+    let bytes = std::fs::read(&bag)?;
+    let summary = mcap::read::Summary::read(&bytes)?.context("no summary")?;
+    let loss = summary
+        .metadata_indexes
+        .iter()
+        .map(|i| mcap::read::metadata(&bytes, i))
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .find(|m| m.name == coax_bag_recorder::LOSS_METADATA)
+        .context("no loss metadata in the bag")?;
+    Ok((in_bag, out.stdout, loss.metadata))
+}
+
+/// Finding 4's class, end to end: a recorder whose disk cannot keep up (its writes paced to
+/// 10 MiB/s, for a 50 MiB/s stream) loses frames, and every frame it lost is one it counted:
+/// published = in the bag + missing, with the missing count the same in its summary and in the
+/// bag's loss metadata, and the bag's own sequence numbers (against the 1..=N published) agreeing.
+/// The same stream on the disk as it is loses nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn r14_a_slow_disk_loses_frames_and_counts_every_one() -> Result<()> {
+    let _serial = SERIAL.lock().await;
+    const N: u32 = 100;
+    let topic = topics::DEPTH_IMAGE;
+    let (bag, stdout, loss) = record_images(N, 50.0, None, "64").await?;
+    ensure!(bag.len() == N as usize, "the disk as it is: {} of {N} images in the bag\n{stdout}", bag.len());
+    ensure!(loss[&format!("{topic}/missing")] == "0", "{loss:?}");
+    ensure!(stdout.contains("dropped 0 samples; the bag is missing 0 messages"), "{stdout}");
+
+    let (bag, stdout, loss) = record_images(N, 50.0, Some("10"), "4").await?;
+    let in_bag = bag.len() as u32;
+    // the published sequence numbers are 1..=N, image i with sequence i + 1
+    for (seq, i) in &bag {
+        ensure!(*seq == i + 1, "sequence {seq} holds image {i}");
+    }
+    let absent = (1..=N).filter(|s| !bag.contains_key(s)).count() as u32;
+    let missing: u32 = loss[&format!("{topic}/missing")].parse()?;
+    // 2 s at 10 MiB/s takes ≈ 20 of the 100 images, plus what the queues hold at the stop
+    ensure!(in_bag < 60, "{in_bag} of {N} images in the bag: the paced disk kept up?\n{stdout}");
+    ensure!(
+        in_bag + missing == N && absent == missing,
+        "{in_bag} in the bag + {missing} counted missing ≠ {N} published ({absent} absent by sequence)\n{stdout}"
+    );
+    ensure!(
+        stdout.contains(&format!("dropped {missing} samples; the bag is missing {missing} messages")),
+        "the summary does not state the same loss:\n{stdout}"
+    );
+    ensure!(
+        bag.contains_key(&1) && bag.contains_key(&N),
+        "the first or last image is missing: loss at the ends is not counted by sequence gaps\n{stdout}"
+    );
+    ensure!(stdout.contains("writes paced to 10 MiB/s"), "{stdout}");
+    println!(
+        "paced disk: {in_bag} of {N} images in the bag, {missing} counted missing, {absent} absent by sequence"
+    );
+    Ok(())
+}

@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 mod support;
-use support::{Launch, calibration, coax, python, whole_machine, ws};
+use support::{Launch, TwoHosts, calibration, coax, python, whole_machine, ws};
 
 fn cloud_z_against_truth(cloud: &PointCloud2, truth: &[f32]) -> (usize, f64) {
     assert_eq!((cloud.width, cloud.height, cloud.point_step), (1024, 544, 16));
@@ -602,59 +602,24 @@ fn short_soak_loses_nothing_and_holds_its_memory() {
 #[test]
 fn two_hosts_sensor_and_headset_in_separate_network_namespaces() {
     let _machine = whole_machine();
-    struct Namespaces(Vec<String>);
-    impl Drop for Namespaces {
-        fn drop(&mut self) {
-            for n in &self.0 {
-                let _ = Command::new("ip").args(["netns", "del", n]).status();
-            }
-        }
-    }
-    let id = std::process::id() % 100_000;
-    let (sensor, headset) = (format!("coaxs{id}"), format!("coaxh{id}"));
-    let ok = |args: &[&str]| Command::new("ip").args(args).status().is_ok_and(|s| s.success());
-    if !ok(&["netns", "add", &sensor]) {
-        eprintln!("SKIPPED two_hosts: `ip netns add` is not permitted here (needs root or CAP_SYS_ADMIN)");
-        return;
-    }
-    let mut ns = Namespaces(vec![sensor.clone()]);
-    assert!(ok(&["netns", "add", &headset]));
-    ns.0.push(headset.clone());
-    let (va, vb) = (format!("cxa{id}"), format!("cxb{id}"));
-    for args in [
-        vec!["link", "add", &va, "type", "veth", "peer", "name", &vb],
-        vec!["link", "set", &va, "netns", &sensor],
-        vec!["link", "set", &vb, "netns", &headset],
-        vec!["-n", &sensor, "addr", "add", "10.231.0.1/24", "dev", &va],
-        vec!["-n", &headset, "addr", "add", "10.231.0.2/24", "dev", &vb],
-        vec!["-n", &sensor, "link", "set", &va, "up"],
-        vec!["-n", &headset, "link", "set", &vb, "up"],
-        vec!["-n", &sensor, "link", "set", "lo", "up"],
-        vec!["-n", &headset, "link", "set", "lo", "up"],
-    ] {
-        assert!(ok(&args), "ip {args:?} failed");
-    }
+    let Some(hosts) = TwoHosts::new("cx", 0) else { return };
     calibration();
     let out = tempfile::tempdir().unwrap();
-    let mut cmd = Command::new("ip");
-    cmd.args(["netns", "exec", &sensor])
-        .arg(env!("CARGO_BIN_EXE_coax"))
-        .current_dir(ws())
-        .args([
-            "launch",
-            "launch/sim.toml",
-            "--endpoint",
-            "tcp/10.231.0.1:7447",
-            "--no-foxglove",
-            "--quiet",
-            "--out",
-        ])
-        .arg(out.path());
+    let mut cmd = hosts.on_sensor(Path::new(env!("CARGO_BIN_EXE_coax")));
+    cmd.args([
+        "launch",
+        "launch/sim.toml",
+        "--endpoint",
+        "tcp/10.231.0.1:7447",
+        "--no-foxglove",
+        "--quiet",
+        "--out",
+    ])
+    .arg(out.path());
     let launch = Launch::start_command(cmd);
     assert!(launch.wait_for("[launch] launch/sim.toml", Duration::from_secs(60)), "{}", launch.text());
-    let headset_run = Command::new("ip")
-        .args(["netns", "exec", &headset])
-        .arg(python())
+    let headset_run = hosts
+        .on_headset(&python())
         .arg(ws().join("tests/python/zenoh_headset_sub.py"))
         .args(["--connect", "tcp/10.231.0.1:7447", "--clouds", "2"])
         .output()
@@ -671,10 +636,10 @@ fn two_hosts_sensor_and_headset_in_separate_network_namespaces() {
     assert_eq!((c["width"].as_u64(), c["height"].as_u64()), (Some(1024), Some(544)), "{report}");
     assert!(c["z_q05"].as_f64().unwrap() > 0.35 && c["z_q95"].as_f64().unwrap() < 2.1, "{report}");
     // the headset's namespace has no route to the sensor's loopback: what it got came over the veth link
-    println!("two hosts: headset in {headset} got {report}");
+    println!("two hosts: headset in {} got {report}", hosts.headset);
     let mut launch = launch;
     launch.signal("-INT");
     let (code, text) = launch.wait(Duration::from_secs(60));
     assert_eq!(code, 0, "{text}");
-    drop(ns);
+    drop(hosts);
 }

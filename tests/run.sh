@@ -17,14 +17,19 @@ if ! .venv/bin/python -c 'import zenoh, rosbags, mcap, mcap_ros2, numpy, PIL, we
 fi
 export COAX_PYTHON="$ROOT/.venv/bin/python"
 
+# Debian packages the tests use, installed when missing (as root, or through sudo)
+apt_install() {
+    if [ "$(id -u)" = 0 ]; then
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -q "$@" >/dev/null \
+            || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "$@" >/dev/null; }
+    else
+        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -q "$@" >/dev/null
+    fi
+}
+
 step "Chromium for the viewer test (Debian's chromium package)"
 if ! command -v chromium >/dev/null 2>&1; then
-    if [ "$(id -u)" = 0 ]; then
-        DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null \
-            || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; }
-    else
-        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null
-    fi
+    apt_install chromium
 fi
 chromium --version
 
@@ -32,15 +37,15 @@ step "GigE Vision camera emulator for the coax-gige tests (Debian's aravis-tools
 # aravis-tools-cli has arv-tool-0.8 (exploring a camera by hand); the emulator itself is in
 # aravis-tools. --no-install-recommends keeps the viewer's GStreamer plugins out.
 if ! command -v arv-fake-gv-camera-0.8 >/dev/null 2>&1 || ! command -v arv-tool-0.8 >/dev/null 2>&1; then
-    aravis=(aravis-tools aravis-tools-cli)
-    if [ "$(id -u)" = 0 ]; then
-        DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${aravis[@]}" >/dev/null \
-            || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${aravis[@]}" >/dev/null; }
-    else
-        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${aravis[@]}" >/dev/null
-    fi
+    apt_install --no-install-recommends aravis-tools aravis-tools-cli
 fi
 command -v arv-fake-gv-camera-0.8
+
+step "openssl (reads the secure profile's certificates) and iproute2 (the two-host tests' namespaces)"
+if ! command -v openssl >/dev/null 2>&1 || ! command -v ip >/dev/null 2>&1; then
+    apt_install --no-install-recommends openssl iproute2
+fi
+openssl version
 
 step "cargo fmt --check"
 cargo fmt --all --check

@@ -4,9 +4,13 @@
 //!     while the same client with the `consumer` certificate can;
 //! (b) an independent consumer (Python eclipse-zenoh, `consumer` certificate) receives clouds but
 //!     nothing of the internal topics, and its `LensCommand`s never reach the lens (the lens's own
-//!     counters in `/diagnostics` count only the authorised commands);
+//!     counters in `/diagnostics` count only the authorised commands), and the session that
+//!     refused them says so in its `/diagnostics` (`transport_refused_by_acl_from`, a WARN);
 //! (c) an authorised sender's (`coax` certificate) out-of-range command is refused by the lens,
-//!     with the reason in its `/diagnostics`, while its in-range command moves the lens.
+//!     with the reason in its `/diagnostics`, while its in-range command moves the lens;
+//! (d) across hosts (two network namespaces): certificates made with `--host` carry the sensor's
+//!     address, a consumer on the other host gets clouds over TLS with the name check on, and a
+//!     launch on an address its certificates do not name is refused before it starts.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use coax_msgs::coax_msgs::{LensCommand, LensState};
@@ -19,11 +23,37 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 mod support;
-use support::{Launch, coax, python, ws};
+use support::{Launch, TwoHosts, calibration, coax, python, whole_machine, ws};
 
 fn certs_init(dir: &Path) {
-    let out = coax().args(["certs", "init", dir.to_str().unwrap()]).output().unwrap();
+    certs_init_for(dir, &[]);
+}
+
+fn certs_init_for(dir: &Path, hosts: &[&str]) {
+    let mut c = coax();
+    c.args(["certs", "init", dir.to_str().unwrap()]);
+    for h in hosts {
+        c.args(["--host", h]);
+    }
+    let out = c.output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Messages refused by access control from the `consumer` certificate, summed over every
+/// session's latest `/diagnostics` status (`transport_refused_by_acl_from`: "consumer: 3 put").
+fn refused_from_consumer(diags: &[DiagnosticArray]) -> u64 {
+    let mut latest = std::collections::BTreeMap::new();
+    for s in diags.iter().flat_map(|d| d.status.iter()) {
+        latest.insert(s.name.clone(), s);
+    }
+    latest
+        .values()
+        .filter_map(|s| s.values.iter().find(|kv| kv.key == "transport_refused_by_acl_from"))
+        .flat_map(|kv| kv.value.split("; ").map(str::to_owned).collect::<Vec<_>>())
+        .filter_map(|part| part.strip_prefix("consumer: ").map(str::to_owned))
+        .flat_map(|kinds| kinds.split(", ").map(str::to_owned).collect::<Vec<_>>())
+        .filter_map(|k| k.strip_suffix(" put").and_then(|n| n.parse::<u64>().ok()))
+        .sum()
 }
 
 /// A loopback port nobody listens on now (the launch binds it a moment later).
@@ -83,6 +113,7 @@ fn certs_init_refuses_to_overwrite_and_keeps_keys_private() {
 
 #[test]
 fn secure_launch_admits_only_certificates_of_its_ca_and_enforces_the_acl() {
+    let _machine = whole_machine();
     let tmp = tempfile::tempdir().unwrap();
     let certs = tmp.path().join("certs");
     let other_ca = tmp.path().join("other");
@@ -206,6 +237,29 @@ fn secure_launch_admits_only_certificates_of_its_ca_and_enforces_the_acl() {
     assert_eq!(report["sent"], 3, "{report}");
     // it knew of the lens's subscriber, so its zenoh did send the commands: the sensor dropped them
     assert_eq!(report["matched"], true, "the consumer's commands were never sent: {report}");
+    // ... and the session that dropped them says so
+    wait_until("the access control's refusal of the consumer's commands in /diagnostics", &|| {
+        refused_from_consumer(&diags.lock().unwrap()) >= 3
+    });
+    let warned = diags.lock().unwrap().iter().flat_map(|d| d.status.iter()).any(|s| {
+        s.level == coax_msgs::diagnostic_msgs::DiagnosticStatus::WARN
+            && s.message.contains("access control refused")
+            && s.message.contains("consumer: ")
+    });
+    assert!(warned, "no WARN status for the access control's refusal");
+    let mut shown = std::collections::BTreeMap::new();
+    for s in diags.lock().unwrap().iter().flat_map(|d| d.status.iter()) {
+        if let Some(kv) = s.values.iter().find(|kv| kv.key == "transport_refused_by_acl_from") {
+            shown.insert(s.name.clone(), kv.value.clone());
+        }
+    }
+    println!("transport_refused_by_acl_from in /diagnostics (latest per status): {shown:?}");
+    // exactly the puts it sent, counted once (by the session whose access control refused them)
+    assert_eq!(refused_from_consumer(&diags.lock().unwrap()), 3, "{shown:?}");
+    println!(
+        "access control refusals in /diagnostics: {} puts from consumer",
+        refused_from_consumer(&diags.lock().unwrap())
+    );
 
     // (c) the authorised sender: out of range refused with a reason, then in range applied
     rt.block_on(async {
@@ -293,6 +347,57 @@ fn secure_launch_refuses_plain_endpoints_shared_memory_and_missing_certificates(
         &["launch/sim.toml", "--secure", dir, "--shm-pool-mib", "64"],
         "shared memory (64 MiB) bypasses TLS",
     );
+    refused(
+        &["launch/sim.toml", "--secure", dir, "--endpoint", "tls/10.231.9.9:7599"],
+        "the endpoint's host 10.231.9.9 is not a name of the certificates",
+    );
     std::fs::remove_file(certs.join("depth_estimator.key")).unwrap();
     refused(&["launch/sim.toml", "--secure", dir], "depth_estimator.key: missing");
+}
+
+/// (d) The secure profile across hosts: the sensor in one network namespace, a consumer (Python
+/// eclipse-zenoh, `consumer` certificate) in another, over the veth link. The certificates are
+/// made with `--host` the sensor's address, so the TLS name check stays on across the link.
+#[test]
+fn secure_launch_across_hosts_with_certificates_naming_the_sensor_host() {
+    let _machine = whole_machine();
+    let Some(hosts) = TwoHosts::new("cs", 1) else { return };
+    calibration();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = tmp.path().join("certs");
+    certs_init_for(&certs, &[&hosts.sensor_addr]);
+    let endpoint = format!("tls/{}:7447", hosts.sensor_addr);
+    let out = tmp.path().join("out");
+    let mut cmd = hosts.on_sensor(Path::new(env!("CARGO_BIN_EXE_coax")));
+    cmd.args(["launch", "launch/sim.toml", "--secure", certs.to_str().unwrap(), "--endpoint", &endpoint])
+        .args(["--no-foxglove", "--quiet", "--duration", "240", "--out", out.to_str().unwrap()]);
+    let mut launch = Launch::start_command(cmd);
+    assert!(launch.wait_for("secure: mutual TLS", Duration::from_secs(180)), "{}", launch.text());
+    let lens_key = coax_wire::names::topic_key(0, topics::LENS_COMMAND, &TopicType::of::<LensCommand>());
+    let run = hosts
+        .on_headset(&python())
+        .arg(ws().join("tests/python/zenoh_secure_consumer.py"))
+        .args(["--config", certs.join("zenoh/consumer.json5").to_str().unwrap(), "--connect", &endpoint])
+        .args(["--clouds", "2", "--lens-key", &lens_key, "--power-dpt", "2.375", "--count", "1"])
+        .args(["--msg-file", ws().join("msgs/ros2/coax_msgs/msg/LensCommand.msg").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "consumer on the other host: {stdout}\n{}\n{}",
+        String::from_utf8_lossy(&run.stderr),
+        launch.text()
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
+    println!("consumer in {} over {endpoint}: {report}", hosts.headset);
+    assert!(report["clouds"].as_u64().unwrap() >= 2, "{report}");
+    assert!(report["last_cloud_bytes"].as_u64().unwrap() > 1024 * 544 * 16, "{report}");
+    for internal in ["lens_state", "raw_frames", "everything"] {
+        assert_eq!(report["internal"][internal], 0, "the consumer read {internal}: {report}");
+    }
+    let (code, text) = launch.stop();
+    assert_eq!(code, 0, "{text}");
+    assert!(!text.contains("nodes that did not stop cleanly"), "{text}");
+    drop(hosts);
 }

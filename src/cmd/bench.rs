@@ -419,6 +419,116 @@ pub enum BenchWhat {
     /// full-range scenes (merged depth rate, valid fraction, error), and the merger's CPU with
     /// and without a subscriber on the cloud.
     Skip(SkipArgs),
+    /// What `bag record` keeps of raw frames at the sensor's rate: nothing lost while the disk
+    /// keeps up, and on a disk paced below the stream's bandwidth every frame not in the bag
+    /// counted by the recorder (published = in bag + counted missing).
+    Record(RecordArgs),
+}
+
+/// `coax bench record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Raw frames per second (the sensor runs at 170).
+    #[arg(long, default_value_t = 170.0)]
+    pub rate_hz: f64,
+    /// Seconds published per run (each second of raw frames at 170 Hz is 760 MB of bag).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Disk bandwidths to record at besides the disk as it is, MiB/s (the recorder's
+    /// --max-write-mib-s); `none` for the unpaced disk alone.
+    #[arg(long, value_delimiter = ',', default_value = "400")]
+    pub write_limits: Vec<String>,
+    /// Shared-memory pool of the publisher and the recorder, MiB (0: TCP loopback, which tops
+    /// out below 170 Hz of 4.5 MB frames on a 2-core machine).
+    #[arg(long, default_value_t = 512)]
+    pub shm_pool_mib: u32,
+    /// The recorder's --queue-depth.
+    #[arg(long, default_value_t = 64)]
+    pub queue_depth: u32,
+    /// Scene of the capture whose raw frame is published.
+    #[arg(long, default_value = "config/scenes/five_objects.toml")]
+    pub scene: PathBuf,
+    /// Simulated sensor parameters.
+    #[arg(long, default_value = "config/sensor.toml")]
+    pub sensor: PathBuf,
+    /// zenoh endpoint of the publisher.
+    #[arg(long, default_value = "tcp/127.0.0.1:7465")]
+    pub endpoint: String,
+    /// Keep the recorded bags (they are read back and deleted by default: gigabytes each).
+    #[arg(long)]
+    pub keep_bags: bool,
+    /// Output directory (capture, logs, record.md, record.json).
+    #[arg(long, default_value = "out/bench-record")]
+    pub out: PathBuf,
+}
+
+/// `coax bench record`.
+pub fn record(a: RecordArgs) -> Result<()> {
+    if !(a.rate_hz.is_finite() && a.rate_hz > 0.0 && a.rate_hz <= 10_000.0) {
+        anyhow::bail!("--rate-hz {}: expected 0 < Hz <= 10000", a.rate_hz);
+    }
+    if !(a.seconds.is_finite() && a.seconds > 0.0 && a.seconds <= 3600.0) {
+        anyhow::bail!("--seconds {}: expected 0 < s <= 3600", a.seconds);
+    }
+    if a.queue_depth == 0 {
+        anyhow::bail!("--queue-depth must be > 0");
+    }
+    let mut limits = vec![None];
+    for l in &a.write_limits {
+        if l == "none" {
+            continue;
+        }
+        let v: f64 = l.parse().map_err(|_| anyhow::anyhow!("--write-limits: {l:?} is not MiB/s or none"))?;
+        limits.push(Some(coax_bag_recorder::throttle::check_limit(v).map_err(anyhow::Error::msg)?));
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let exe = std::env::current_exe().context("cannot find this executable")?;
+    let capture = a
+        .out
+        .join(format!("capture-{}.mcap", a.scene.file_stem().and_then(|s| s.to_str()).unwrap_or("scene")));
+    if !capture.exists() {
+        let s = std::process::Command::new(&exe)
+            .args(["sim", "capture", "--cycles", "1", "--sensor"])
+            .arg(&a.sensor)
+            .arg("--scene")
+            .arg(&a.scene)
+            .arg("-o")
+            .arg(&capture)
+            .status()
+            .context("cannot run coax sim capture")?;
+        if !s.success() {
+            anyhow::bail!("coax sim capture failed ({s})");
+        }
+    }
+    let cfg = crate::recordbench::RecordBenchConfig {
+        coax_exe: exe,
+        capture,
+        rate_hz: a.rate_hz,
+        seconds: a.seconds,
+        endpoint: a.endpoint,
+        shm_pool_mib: a.shm_pool_mib,
+        queue_depth: a.queue_depth,
+        out: a.out.clone(),
+        keep_bags: a.keep_bags,
+    };
+    let rt = crate::runtime()?;
+    let mut rows = Vec::new();
+    for l in limits {
+        eprintln!(
+            "coax bench record: {} …",
+            l.map_or_else(|| "the disk as it is".to_owned(), |l| format!("disk paced to {l} MiB/s"))
+        );
+        rows.push(crate::recordbench::run_one(&rt, &cfg, l)?);
+    }
+    let table = crate::recordbench::table(&cfg, &rows);
+    print!("{table}");
+    let path = a.out.join("record.md");
+    std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;
+    let json = a.out.join("record.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&rows)?)
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    eprintln!("coax bench record: wrote {} and {}", path.display(), json.display());
+    Ok(())
 }
 
 /// `coax bench skip`.

@@ -24,19 +24,24 @@ pub struct InitArgs {
     /// Validity of the CA and every certificate, days from now.
     #[arg(long, value_name = "DAYS", default_value_t = 365)]
     pub valid_days: u32,
+    /// A host name or IP address the sensor is reached at besides loopback, e.g. the robot's LAN
+    /// address for a headset on Wi-Fi (repeatable; every certificate carries every name).
+    #[arg(long = "host", value_name = "HOST")]
+    pub hosts: Vec<String>,
 }
 
 /// Run a `coax certs` subcommand.
 pub fn run(c: CertsCommand) -> Result<()> {
     match c {
         CertsCommand::Init(a) => {
-            let w = crate::secure::init(&a.dir, a.force, a.valid_days)?;
+            let w = crate::secure::init(&a.dir, a.force, a.valid_days, &a.hosts)?;
             println!(
-                "[certs] wrote {}: CA, {} certificates ({}), valid {} days; keys are mode 0600",
+                "[certs] wrote {}: CA, {} certificates ({}), valid {} days, names {}; keys are mode 0600",
                 w.dir.display(),
                 w.names.len(),
                 w.names.join(", "),
-                w.valid_days
+                w.valid_days,
+                w.sans.join(", ")
             );
             println!(
                 "[certs] start the sensor with `coax launch --secure {}`; consumers use {}",

@@ -70,6 +70,7 @@ fn secure_launch(f: &mut LaunchFile, dir: &std::path::Path, endpoint_flag: bool)
             f.launch.endpoint
         );
     }
+    crate::secure::check_endpoint_named(dir, &f.launch.endpoint)?;
     if f.launch.shm_pool_mib > 0 {
         anyhow::bail!(
             "--secure: shared memory ({} MiB) bypasses TLS and the access control; leave it at 0",

@@ -81,6 +81,7 @@ pub async fn watch(
     let mut depth = node.subscriber::<Image>(topics::DEPTH_IMAGE, Qos::reliable(2)).await?;
     let mut color = node.subscriber::<Image>(topics::CAMERA_COLOR, Qos::reliable(2)).await?;
     let diag_pub = node.publisher::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::default()).await?;
+    let drops = node.watch_drops();
     let mut every = tokio::time::interval(Duration::from_secs(1));
     let (mut r_points, mut r_depth) = (RateMeter::new(3.0), RateMeter::new(3.0));
     let mut recent = Latency::default();
@@ -122,7 +123,7 @@ pub async fn watch(
             _ = every.tick() => {
                 let now = system_time_ns();
                 let nodes = table.lock().map(|t| t.clone()).unwrap_or_default();
-                let mut s = Status::new("launch", "");
+                let mut s = Status::new("launch", "").transport(&drops.latest());
                 for n in &nodes {
                     s = s.kv(&format!("{}_state", n.name), n.state).kv(&format!("{}_respawns", n.name), n.respawns);
                     if let Some(e) = &n.last_exit {

@@ -128,3 +128,74 @@ impl Launch {
         }
     }
 }
+
+/// Two hosts on one machine: network namespaces `<tag>s<pid>` (the sensor, 10.231.`subnet`.1) and
+/// `<tag>h<pid>` (the headset, .2) joined by a veth pair, both with loopback up; deleted on drop.
+/// What a robot and a headset on a LAN are, as far as zenoh can tell.
+pub struct TwoHosts {
+    pub sensor: String,
+    pub headset: String,
+    pub sensor_addr: String,
+}
+
+impl TwoHosts {
+    /// `None`, saying why, where namespaces are not permitted (they need root or CAP_SYS_ADMIN).
+    pub fn new(tag: &str, subnet: u8) -> Option<Self> {
+        let id = std::process::id() % 100_000;
+        let ok = |args: &[&str]| Command::new("ip").args(args).status().is_ok_and(|s| s.success());
+        let (sensor, headset) = (format!("{tag}s{id}"), format!("{tag}h{id}"));
+        if !ok(&["netns", "add", &sensor]) {
+            eprintln!("SKIPPED: `ip netns add` is not permitted here (needs root or CAP_SYS_ADMIN)");
+            return None;
+        }
+        let mut hosts = Self {
+            sensor: sensor.clone(),
+            headset: String::new(),
+            sensor_addr: format!("10.231.{subnet}.1"),
+        };
+        assert!(ok(&["netns", "add", &headset]));
+        hosts.headset = headset.clone();
+        let (va, vb) = (format!("{tag}a{id}"), format!("{tag}b{id}"));
+        let (addr_a, addr_b) = (format!("10.231.{subnet}.1/24"), format!("10.231.{subnet}.2/24"));
+        for args in [
+            vec!["link", "add", &va, "type", "veth", "peer", "name", &vb],
+            vec!["link", "set", &va, "netns", &sensor],
+            vec!["link", "set", &vb, "netns", &headset],
+            vec!["-n", &sensor, "addr", "add", &addr_a, "dev", &va],
+            vec!["-n", &headset, "addr", "add", &addr_b, "dev", &vb],
+            vec!["-n", &sensor, "link", "set", &va, "up"],
+            vec!["-n", &headset, "link", "set", &vb, "up"],
+            vec!["-n", &sensor, "link", "set", "lo", "up"],
+            vec!["-n", &headset, "link", "set", "lo", "up"],
+        ] {
+            assert!(ok(&args), "ip {args:?} failed");
+        }
+        Some(hosts)
+    }
+
+    fn exec(ns: &str, program: &Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns]).arg(program).current_dir(ws());
+        c
+    }
+
+    /// `program` run on the sensor's host.
+    pub fn on_sensor(&self, program: &Path) -> Command {
+        Self::exec(&self.sensor, program)
+    }
+
+    /// `program` run on the headset's host.
+    pub fn on_headset(&self, program: &Path) -> Command {
+        Self::exec(&self.headset, program)
+    }
+}
+
+impl Drop for TwoHosts {
+    fn drop(&mut self) {
+        for n in [&self.sensor, &self.headset] {
+            if !n.is_empty() {
+                let _ = Command::new("ip").args(["netns", "del", n]).status();
+            }
+        }
+    }
+}

@@ -6,5 +6,6 @@
 
 mod recorder;
 pub mod run;
+pub mod throttle;
 
 pub use recorder::{LOSS_METADATA, Recorder, Sample, TopicCounters};

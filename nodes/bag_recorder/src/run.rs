@@ -29,6 +29,7 @@ use coax_wire::{
 };
 use tokio::sync::{mpsc, oneshot};
 
+use crate::throttle::LimitedWrite;
 use crate::{Recorder, Sample};
 
 /// Chunk compression of a recording.
@@ -77,9 +78,27 @@ pub struct RecordArgs {
     /// Overwrite the output file if it exists.
     #[arg(long)]
     pub force: bool,
+    /// Pace the bag's file writes to this bandwidth, as a disk that takes only so many MiB/s
+    /// would (the writer thread blocks in write; queues fill and drops are counted as on a real
+    /// slow disk). For testing loss accounting (`coax bench record`); off by default.
+    #[arg(long, value_name = "MIB_S", value_parser = parse_write_limit)]
+    pub max_write_mib_s: Option<f64>,
+    /// Seconds to keep writing, after a stop, the samples already received and queued (a second
+    /// SIGINT/SIGTERM stops at once); what is still queued then is counted as dropped.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub drain_s: f64,
     #[command(flatten)]
     pub common: CommonArgs,
 }
+
+fn parse_write_limit(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    crate::throttle::check_limit(v)
+}
+
+/// The recording's sink: 1 MiB of buffering in front of the file (small messages go out in few
+/// syscalls; large frames pass straight through), the file's writes paced by `--max-write-mib-s`.
+type BagSink = std::io::BufWriter<LimitedWrite<std::fs::File>>;
 
 /// A positive duration from seconds, or an error naming the flag.
 pub fn seconds(name: &str, s: f64) -> Result<Duration> {
@@ -116,6 +135,8 @@ struct WriterOutcome {
     counters: HashMap<String, crate::TopicCounters>,
     stats: coax_bag::WriteStats,
     skipped: Skipped,
+    /// time the writes spent blocked by `--max-write-mib-s`
+    write_limit_waited: Duration,
 }
 
 fn non_negative(ns: i64) -> u64 {
@@ -166,7 +187,7 @@ impl Output {
 }
 
 fn writer_loop(
-    mut recorder: Recorder<std::io::BufWriter<std::fs::File>>,
+    mut recorder: Recorder<BagSink>,
     mut rx: mpsc::Receiver<WriterMsg>,
     max_messages: Option<u64>,
     done: oneshot::Sender<()>,
@@ -256,16 +277,20 @@ fn writer_loop(
         }
     }
     let stats = recorder.write_stats().clone();
-    let (counters, rosbag2) = match rosbag2 {
-        None => (recorder.finish(extra).context("cannot finish the bag")?.1, None),
+    let (counters, rosbag2, sink) = match rosbag2 {
+        None => {
+            let (sink, counters) = recorder.finish(extra).context("cannot finish the bag")?;
+            (counters, None, sink)
+        }
         Some((dir, name)) => {
-            let (meta, _, counters) =
+            let (meta, sink, counters) =
                 recorder.finish_rosbag2(&name, extra).context("cannot finish the bag")?;
             let path = meta.write_to_dir(&dir).context("cannot write the rosbag2 metadata")?;
-            (counters, Some(path))
+            (counters, Some(path), sink)
         }
     };
-    Ok(WriterOutcome { rosbag2, counters, stats, skipped })
+    let write_limit_waited = sink.get_ref().waited();
+    Ok(WriterOutcome { rosbag2, counters, stats, skipped, write_limit_waited })
 }
 
 /// Key expressions to subscribe to: the topic with any type, or the defaults.
@@ -301,6 +326,9 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     if a.queue_depth == 0 {
         bail!("--queue-depth must be > 0");
     }
+    if !(a.drain_s.is_finite() && a.drain_s >= 0.0) {
+        bail!("--drain-s {}: expected seconds >= 0", a.drain_s);
+    }
     let mut signals = StopSignals::install().context("cannot handle SIGINT/SIGTERM")?;
     let compression = match a.compression {
         CompressionArg::None => Compression::None,
@@ -310,11 +338,16 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     let node = Node::open("bag_recorder", &a.common).await.context("cannot open the zenoh session")?;
     let keys = record_keys(&node, &a.topics)?;
     let output = Output::prepare(&a.output, a.rosbag2, a.force)?;
-    let writer = coax_bag::BagWriter::create(
+    let file = std::fs::File::create(&output.mcap)
+        .with_context(|| format!("cannot create {}", output.mcap.display()))?;
+    let sink: BagSink =
+        std::io::BufWriter::with_capacity(1 << 20, LimitedWrite::new(file, a.max_write_mib_s));
+    let writer = coax_bag::BagWriter::new(
+        sink,
         &output.mcap,
         WriterOptions { max_chunk_age_ns, compression, ..WriterOptions::default() },
     )
-    .with_context(|| format!("cannot create {}", output.mcap.display()))?;
+    .with_context(|| format!("cannot start the bag {}", output.mcap.display()))?;
     let recorder = Recorder::new(writer);
     let qos = Qos {
         reliability: Reliability::Reliable,
@@ -339,13 +372,32 @@ pub async fn record(a: RecordArgs) -> Result<()> {
 
     let mut tasks = Vec::new();
     let mut drop_counters: Vec<(String, CountersHandle)> = Vec::new();
+    // on a stop the subscriptions stop taking samples and hand the writer what they still hold
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     for key in &keys {
         let mut sub =
             node.raw_subscriber(key, qos).await.with_context(|| format!("cannot subscribe to {key}"))?;
         drop_counters.push((key.clone(), sub.counters_handle()));
         let tx = tx.clone();
+        let mut stop = stop_rx.clone();
         tasks.push(tokio::spawn(async move {
-            while let Ok(sample) = sub.recv().await {
+            let mut stopping = false;
+            loop {
+                let next = if stopping {
+                    sub.recv().await
+                } else {
+                    tokio::select! {
+                        r = sub.recv() => r,
+                        _ = stop.changed() => {
+                            stopping = true;
+                            if let Err(e) = sub.stop_receiving().await {
+                                tracing::warn!("stopping a subscription: {e}");
+                            }
+                            continue;
+                        }
+                    }
+                };
+                let Ok(sample) = next else { break };
                 let recv_ns = non_negative(system_time_ns());
                 if tx.send(WriterMsg::Sample { sample, recv_ns }).await.is_err() {
                     break;
@@ -357,7 +409,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     }
     let tick_every = Duration::from_nanos((max_chunk_age_ns / 4).max(10_000_000));
     let tick_tx = tx.clone();
-    tasks.push(tokio::spawn(async move {
+    let ticker = tokio::spawn(async move {
         let mut interval = tokio::time::interval(tick_every);
         interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
@@ -367,7 +419,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
                 break;
             }
         }
-    }));
+    });
 
     eprintln!(
         "coax bag record: recording to {} from {} (compression {}); SIGINT/SIGTERM stops",
@@ -394,13 +446,41 @@ pub async fn record(a: RecordArgs) -> Result<()> {
         },
     };
     let elapsed = started.elapsed();
+    // what was received before the stop is written: the queues drain into the bag
+    let _ = stop_tx.send(true);
+    let drain_limit = Duration::try_from_secs_f64(a.drain_s).unwrap_or(Duration::ZERO);
+    let drain_started = Instant::now();
+    let all_drained = async {
+        for t in tasks.iter_mut() {
+            // a task that ended on an error has nothing left to hand over
+            let _ = t.await;
+        }
+    };
+    let drain_cut_short = tokio::select! {
+        () = all_drained => None,
+        () = tokio::time::sleep(drain_limit) => Some(format!("--drain-s {} elapsed", a.drain_s)),
+        s = signals.recv() => Some(format!("a second {s}")),
+    };
+    if let Some(why) = &drain_cut_short {
+        tracing::warn!(
+            "stopped writing the queued samples after {:.1} s ({why}): up to {} samples per \
+             subscription were still queued and are not in the bag",
+            drain_started.elapsed().as_secs_f64(),
+            a.queue_depth
+        );
+    }
     for t in &tasks {
         t.abort();
     }
     for t in tasks {
-        // an aborted task returns a cancellation error: expected here
-        let _ = t.await;
+        // a handle the drain already saw finish must not be polled again; an aborted task
+        // returns a cancellation error: expected here
+        if !t.is_finished() {
+            let _ = t.await;
+        }
     }
+    ticker.abort();
+    let _ = ticker.await;
     let drops: Vec<(String, SubscriberCounters)> =
         drop_counters.into_iter().map(|(k, h)| (k, h.get())).collect();
     // the writer may have stopped on an error: then the send fails and its error is reported below
@@ -433,6 +513,12 @@ fn print_record_summary(
         a.output.display(),
         elapsed.as_secs_f64()
     );
+    if let Some(limit) = a.max_write_mib_s {
+        println!(
+            "  writes paced to {limit} MiB/s (--max-write-mib-s): {:.3} s spent waiting on the limit",
+            o.write_limit_waited.as_secs_f64()
+        );
+    }
     if let Some(m) = &o.rosbag2 {
         println!("  rosbag2 metadata: {}", m.display());
     }

@@ -249,6 +249,7 @@ fn open_genicam(p: &GrabberParams) -> Result<coax_gige::GigeSource> {
 
 /// Run the node on `node` until `stop` (or, for a bag source, until the bag ends).
 pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Result<()> {
+    let drops = node.watch_drops();
     let epoch_ns = system_time_ns();
     let raw_qos = if params.lossless {
         Qos { reliability: Reliability::Reliable, history: History::KeepAll, ..Qos::default() }
@@ -402,6 +403,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                 let now = system_time_ns();
                 let hz = rate.hz(now);
                 let mut s = Status::new(NODE, &hardware_id)
+                    .transport(&drops.latest())
                     .kv("raw_rate_hz", format!("{hz:.1}"))
                     .kv("frames", rate.total())
                     .kv("capture_ms_median", format!("{:.2}", capture_ms.quantile_ms(0.5)))

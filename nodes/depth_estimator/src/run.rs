@@ -78,6 +78,7 @@ struct Outcome {
 
 /// Run the node on `node` until `stop`.
 pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Result<()> {
+    let drops = node.watch_drops();
     let cal = Calibration::load(&params.calibration)
         .with_context(|| format!("calibration {}", params.calibration.display()))?;
     let est = Estimator::new(Arc::new(cal), params.estimator.clone())?;
@@ -168,6 +169,7 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                 let now = system_time_ns();
                 let c = frames.counters();
                 let mut s = Status::new(NODE, "")
+                    .transport(&drops.latest())
                     .kv("raw_rate_hz", format!("{:.1}", rate_in.hz(now)))
                     .kv("estimate_rate_hz", format!("{:.1}", rate_out.hz(now)))
                     .kv("step_ms_median", format!("{:.2}", step_ms.quantile_ms(0.5)))

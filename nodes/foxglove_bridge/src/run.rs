@@ -114,6 +114,7 @@ struct GraphTopic {
 
 /// Run the node on `node` until `stop`.
 pub async fn run(node: Node, params: BridgeConfig, mut stop: Shutdown) -> Result<()> {
+    let drops = node.watch_drops();
     let addr: SocketAddr = format!("{}:{}", params.bind_address, params.port)
         .parse()
         .with_context(|| format!("bind_address {:?} with port {}", params.bind_address, params.port))?;
@@ -226,7 +227,8 @@ pub async fn run(node: Node, params: BridgeConfig, mut stop: Shutdown) -> Result
             }
             _ = diag_every.tick() => {
                 let now = system_time_ns().max(0) as u64;
-                let status = diagnostics(&shared, local, http_scheme, refused_connections, &last_error);
+                let status = diagnostics(&shared, local, http_scheme, refused_connections, &last_error)
+                    .transport(&drops.latest());
                 diag_pub.publish(&status.array(now)).await?;
             }
         }

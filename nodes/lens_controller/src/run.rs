@@ -36,6 +36,7 @@ pub async fn main(args: Args) -> Result<()> {
 
 /// Run the node on `node` until `stop`.
 pub async fn run(node: Node, params: LensParams, mut stop: Shutdown) -> Result<()> {
+    let drops = node.watch_drops();
     let sensor = coax_sim::SensorConfig::from_toml_file(&params.sensor_config)
         .with_context(|| format!("sensor_config {}", params.sensor_config.display()))?;
     let powers: Vec<f64> = sensor.subranges.iter().map(|s| s.tl_power_dpt).collect();
@@ -63,6 +64,7 @@ pub async fn run(node: Node, params: LensParams, mut stop: Shutdown) -> Result<(
                 let now = system_time_ns();
                 let st = logic.stats().clone();
                 let mut s = Status::new(NODE, &logic.hardware_id())
+                    .transport(&drops.latest())
                     .kv("state_rate_hz", format!("{:.1}", rate.hz(now)))
                     .kv("schedule", format!("{:?}", logic.schedule()))
                     .kv("switches", st.switches)

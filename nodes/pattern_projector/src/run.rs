@@ -66,6 +66,7 @@ pub async fn main(args: Args) -> Result<()> {
 
 /// Run the node on `node` until `stop`.
 pub async fn run(node: Node, params: ProjectorParams, mut stop: Shutdown) -> Result<()> {
+    let drops = node.watch_drops();
     let sensor = SensorConfig::from_toml_file(&params.sensor_config)
         .with_context(|| format!("sensor_config {}", params.sensor_config.display()))?;
     let projector = open_projector(&params, &sensor)?;
@@ -90,6 +91,7 @@ pub async fn run(node: Node, params: ProjectorParams, mut stop: Shutdown) -> Res
                 let st = logic.stats().clone();
                 let hz = rate.hz(now);
                 let mut s = Status::new(NODE, &logic.hardware_id())
+                    .transport(&drops.latest())
                     .kv("trigger_rate_hz", format!("{hz:.1}"))
                     .kv("frame_rate_hz", params.frame_rate_hz)
                     .kv("patterns_shown", st.shown)

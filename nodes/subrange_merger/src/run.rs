@@ -55,6 +55,7 @@ pub async fn main(args: Args) -> Result<()> {
 
 /// Run the node on `node` until `stop`.
 pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Result<()> {
+    let drops = node.watch_drops();
     let mut logic = SubrangeMergerNode::new(params, PinholeModel::CONTRACT_V1)?;
     let mut depths = node.subscriber::<SubrangeDepth>(topics::DEPTH_SUBRANGE, Qos::reliable(16)).await?;
     let mut colors = node.subscriber::<Image>(topics::CAMERA_COLOR, Qos::reliable(4)).await?;
@@ -98,6 +99,7 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                 tf_pub.publish(&tf_static(now.max(0) as u64)).await?;
                 let st = logic.stats().clone();
                 let mut s = Status::new(NODE, "")
+                    .transport(&drops.latest())
                     .kv("merged_rate_hz", format!("{:.2}", rate.hz(now)))
                     .kv("latency_ms_median", format!("{:.1}", latency.quantile_ms(0.5)))
                     .kv("latency_ms_p99", format!("{:.1}", latency.quantile_ms(0.99)))

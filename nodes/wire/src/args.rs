@@ -77,6 +77,7 @@ impl CommonArgs {
                 if self.listen.is_empty() {
                     insert(&mut cfg, "listen/endpoints", json_list(&[DEFAULT_LISTEN.to_owned()]))?;
                 }
+                admin_space_read_only(&mut cfg)?;
                 cfg
             }
         };
@@ -128,7 +129,18 @@ pub fn hub_config(endpoint: &str) -> Result<zenoh::Config, WireError> {
     insert(&mut cfg, "mode", "\"router\"".into())?;
     insert(&mut cfg, "scouting/multicast/enabled", "false".into())?;
     insert(&mut cfg, "listen/endpoints", json_list(&[endpoint.to_owned()]))?;
+    admin_space_read_only(&mut cfg)?;
     Ok(cfg)
+}
+
+/// The admin space on, read-only: a node reads its own runtime's dropped-message counters there
+/// ([`crate::drops`]). What it shows (sessions, declared keys, the counters) any peer that can
+/// connect could learn from the graph anyway; the secure profile's access control keeps
+/// consumers from querying it.
+pub fn admin_space_read_only(cfg: &mut zenoh::Config) -> Result<(), WireError> {
+    insert(cfg, "adminspace/enabled", "true".into())?;
+    insert(cfg, "adminspace/permissions/read", "true".into())?;
+    insert(cfg, "adminspace/permissions/write", "false".into())
 }
 
 fn json_list(items: &[String]) -> String {

@@ -128,6 +128,36 @@ impl Status {
         }
     }
 
+    /// Report what this node's zenoh runtime dropped before any subscriber saw it
+    /// ([`crate::drops`]): `transport_refused_by_acl` (messages from remotes the access control
+    /// refused, with `_from` naming each remote's certificate and the kinds),
+    /// `transport_withheld_by_acl`, `transport_dropped_congestion` and `transport_dropped_other`;
+    /// a refusal or a congestion drop raises the level to WARN. Counters that could not be read
+    /// (the admin space off) show as `transport_drops: unavailable`.
+    pub fn transport(self, d: &crate::drops::TransportDrops) -> Self {
+        use crate::drops::TransportDrops;
+        if !d.available {
+            return self.kv("transport_drops", "unavailable");
+        }
+        let mut s = self
+            .kv("transport_refused_by_acl", d.refused_total())
+            .kv("transport_withheld_by_acl", d.withheld_total())
+            .kv("transport_dropped_congestion", d.congestion)
+            .kv("transport_dropped_other", d.other);
+        if !d.refused.is_empty() {
+            let from = TransportDrops::describe(&d.refused);
+            s = s.kv("transport_refused_by_acl_from", &from);
+            s = s.warn(format!("access control refused {} messages ({from})", d.refused_total()));
+        }
+        if !d.withheld.is_empty() {
+            s = s.kv("transport_withheld_by_acl_from", TransportDrops::describe(&d.withheld));
+        }
+        if d.congestion > 0 {
+            s = s.warn(format!("{} messages dropped by a congested link", d.congestion));
+        }
+        s
+    }
+
     /// Raise the level to WARN (or keep ERROR) with `message` (messages accumulate with "; ").
     pub fn warn(self, message: impl Into<String>) -> Self {
         self.raise(DiagnosticStatus::WARN, message.into())

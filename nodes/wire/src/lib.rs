@@ -8,6 +8,7 @@
 //! - [`args`]: [`CommonArgs`], the command-line arguments every binary flattens in.
 //! - [`node`]: [`Node`], [`Publisher`], [`Subscriber`], and raw variants for bags.
 //! - [`diag`]: rate meters, latency statistics and the `/diagnostics` status of a node.
+//! - [`drops`]: what the session's zenoh runtime dropped (access control, congestion).
 //! - [`params`]: node parameters from TOML with `-p` overrides, checked at load.
 //! - [`process`]: logging, runtime and exit status of node binaries.
 //! - [`signals`]: [`StopSignals`], SIGINT/SIGTERM for a clean stop.
@@ -31,6 +32,7 @@
 pub mod args;
 pub mod attachment;
 pub mod diag;
+pub mod drops;
 mod error;
 pub mod gate;
 pub mod liveliness;

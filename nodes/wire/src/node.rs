@@ -176,6 +176,12 @@ impl Node {
         Ok(Self { token: Some(token), shared })
     }
 
+    /// Watch what this node's zenoh runtime drops (access control, congestion), refreshed
+    /// once a second, for [`crate::diag::Status::transport`].
+    pub fn watch_drops(&self) -> crate::drops::DropWatch {
+        crate::drops::DropWatch::start(self.shared.session.clone(), std::time::Duration::from_secs(1))
+    }
+
     /// Node name.
     pub fn name(&self) -> &str {
         &self.shared.identity.name
@@ -746,6 +752,17 @@ impl RawSubscriber {
     /// `MS` tokens declared so far, one per topic seen.
     pub fn liveliness_tokens(&self) -> Vec<&str> {
         self.tokens.values().map(|(_, k)| k.as_str()).collect()
+    }
+
+    /// Stop taking new samples (the zenoh subscriber is undeclared) but keep those already
+    /// queued: [`recv`](Self::recv) returns them, then reports the subscriber closed. A recorder
+    /// stopping writes what it had received instead of dropping it.
+    pub async fn stop_receiving(&mut self) -> Result<(), WireError> {
+        if let Some(s) = self.subscriber.take() {
+            s.undeclare().await.map_err(|e| WireError::zenoh("undeclare_subscriber", &self.gate.key, e))?;
+        }
+        self.inbox.close();
+        Ok(())
     }
 
     /// Undeclare the topic tokens, then the subscriber.
