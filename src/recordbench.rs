@@ -62,7 +62,8 @@ pub struct RecordRow {
     pub recorder_dropped: u64,
     /// published − in bag − recorder_missing: frames lost without being counted (0 = exact)
     pub unaccounted: i64,
-    /// bag bytes per second of recording, MiB/s
+    /// bag bytes over the publishing time, MiB/s (the drain after the stop, at most twice the
+    /// queue depth in frames, is in the bytes but not the time)
     pub written_mib_s: f64,
     /// recorder CPU, % of one core
     pub recorder_cpu_pct: f64,
@@ -185,6 +186,26 @@ pub fn run_one(
     })
 }
 
+/// The disk's own floor for the recording: `bytes` written in `chunk`-sized writes to a new file
+/// in `dir` by this process, nothing else done (the page cache as a recording meets it, no
+/// fsync); MiB/s. Whether the disk keeps up with a stream is read against this, in the same run.
+pub fn disk_floor_mib_s(dir: &std::path::Path, bytes: u64, chunk: usize) -> Result<f64> {
+    use std::io::Write as _;
+    let path = dir.join("disk-floor.tmp");
+    let buf = vec![0x5au8; chunk.max(1)];
+    let t0 = Instant::now();
+    let mut f = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut written = 0u64;
+    while written < bytes {
+        f.write_all(&buf).with_context(|| format!("cannot write {}", path.display()))?;
+        written += buf.len() as u64;
+    }
+    drop(f);
+    let s = t0.elapsed().as_secs_f64();
+    std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
+    Ok(written as f64 / s.max(1e-9) / (1024.0 * 1024.0))
+}
+
 /// (dropped, missing) from the recorder's last summary line, "dropped D samples; the bag is
 /// missing M messages (…)".
 pub fn parse_summary(text: &str) -> Option<(u64, u64)> {
@@ -196,7 +217,7 @@ pub fn parse_summary(text: &str) -> Option<(u64, u64)> {
 }
 
 /// The table of a run (Markdown).
-pub fn table(cfg: &RecordBenchConfig, rows: &[RecordRow]) -> String {
+pub fn table(cfg: &RecordBenchConfig, rows: &[RecordRow], disk_floor_mib_s: (f64, f64)) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -232,6 +253,15 @@ pub fn table(cfg: &RecordBenchConfig, rows: &[RecordRow]) -> String {
             r.recorder_cpu_pct
         );
     }
+    let frame_bytes = rows.first().map_or(0, |r| r.frame_bytes);
+    let stream_mib_s = cfg.rate_hz * frame_bytes as f64 / (1024.0 * 1024.0);
+    let _ = writeln!(
+        s,
+        "\nthe stream: {stream_mib_s:.0} MiB/s; the disk's floor in this run (plain writes of 2 GiB in \
+         frame-sized pieces to a new file beside the bags, no fsync, one thread doing nothing else): \
+         {:.0} MiB/s before the recordings, {:.0} MiB/s after them.",
+        disk_floor_mib_s.0, disk_floor_mib_s.1
+    );
     let _ = writeln!(
         s,
         "\nframes of {} bytes; `absent` is counted from the bag's own sequence numbers against the \
@@ -239,7 +269,7 @@ pub fn table(cfg: &RecordBenchConfig, rows: &[RecordRow]) -> String {
          in the bag is counted by the recorder). A paced disk is the recorder's --max-write-mib-s \
          (its writer blocks in write, as on a slow disk); the page cache makes the unpaced disk a \
          memory-speed disk while it has room.",
-        rows.first().map_or(0, |r| r.frame_bytes)
+        frame_bytes
     );
     s
 }

@@ -511,6 +511,11 @@ pub fn record(a: RecordArgs) -> Result<()> {
         out: a.out.clone(),
         keep_bags: a.keep_bags,
     };
+    // the disk's floor before the recordings (the state they start in) and after them
+    let floor_bytes: u64 = 2 << 30;
+    let frame_bytes = crate::livebench::first_raw_frame(&cfg.capture).map(|f| coax_msgs::encode(&f).len())?;
+    eprintln!("coax bench record: the disk's floor (2 GiB of plain writes) …");
+    let floor_before = crate::recordbench::disk_floor_mib_s(&a.out, floor_bytes, frame_bytes)?;
     let rt = crate::runtime()?;
     let mut rows = Vec::new();
     for l in limits {
@@ -520,7 +525,9 @@ pub fn record(a: RecordArgs) -> Result<()> {
         );
         rows.push(crate::recordbench::run_one(&rt, &cfg, l)?);
     }
-    let table = crate::recordbench::table(&cfg, &rows);
+    eprintln!("coax bench record: the disk's floor again …");
+    let floor_after = crate::recordbench::disk_floor_mib_s(&a.out, floor_bytes, frame_bytes)?;
+    let table = crate::recordbench::table(&cfg, &rows, (floor_before, floor_after));
     print!("{table}");
     let path = a.out.join("record.md");
     std::fs::write(&path, &table).with_context(|| format!("cannot write {}", path.display()))?;

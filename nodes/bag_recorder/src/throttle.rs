@@ -62,11 +62,14 @@ impl<W> LimitedWrite<W> {
 
 impl<W: Write> Write for LimitedWrite<W> {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        // the real write's own time counts toward the paced disk's: the clock is read before it
+        let before = self.epoch.elapsed();
         let n = self.inner.write(buf)?;
         if let Some(p) = &mut self.pacer {
-            let now_ns = u64::try_from(self.epoch.elapsed().as_nanos()).unwrap_or(u64::MAX);
-            let wait = p.admit(now_ns, n);
-            if !wait.is_zero() {
+            let before_ns = u64::try_from(before.as_nanos()).unwrap_or(u64::MAX);
+            let busy = p.admit(before_ns, n);
+            let taken = self.epoch.elapsed().saturating_sub(before);
+            if let Some(wait) = busy.checked_sub(taken).filter(|w| !w.is_zero()) {
                 std::thread::sleep(wait);
                 self.waited += wait;
             }
