@@ -483,23 +483,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let exe = std::env::current_exe().context("cannot find this executable")?;
-    let capture = a
-        .out
-        .join(format!("capture-{}.mcap", a.scene.file_stem().and_then(|s| s.to_str()).unwrap_or("scene")));
-    if !capture.exists() {
-        let s = std::process::Command::new(&exe)
-            .args(["sim", "capture", "--cycles", "1", "--sensor"])
-            .arg(&a.sensor)
-            .arg("--scene")
-            .arg(&a.scene)
-            .arg("-o")
-            .arg(&capture)
-            .status()
-            .context("cannot run coax sim capture")?;
-        if !s.success() {
-            anyhow::bail!("coax sim capture failed ({s})");
-        }
-    }
+    let capture = bench_capture(&exe, &a.out, &a.sensor, &a.scene, 1)?;
     let cfg = crate::recordbench::RecordBenchConfig {
         coax_exe: exe,
         capture,
@@ -625,6 +609,34 @@ pub struct SinkArgs {
     pub common: coax_wire::CommonArgs,
 }
 
+/// The capture a benchmark replays, `OUT/capture-<scene>.mcap`, made with `coax sim capture`
+/// (`cycles` sensor cycles) unless it is there.
+fn bench_capture(
+    exe: &std::path::Path,
+    out: &std::path::Path,
+    sensor: &std::path::Path,
+    scene: &std::path::Path,
+    cycles: u32,
+) -> Result<PathBuf> {
+    let capture =
+        out.join(format!("capture-{}.mcap", scene.file_stem().and_then(|s| s.to_str()).unwrap_or("scene")));
+    if !capture.exists() {
+        let s = std::process::Command::new(exe)
+            .args(["sim", "capture", "--cycles", &cycles.to_string(), "--sensor"])
+            .arg(sensor)
+            .arg("--scene")
+            .arg(scene)
+            .arg("-o")
+            .arg(&capture)
+            .status()
+            .context("cannot run coax sim capture")?;
+        if !s.success() {
+            anyhow::bail!("coax sim capture failed ({s})");
+        }
+    }
+    Ok(capture)
+}
+
 /// `coax bench live`.
 pub fn live(a: LiveArgs) -> Result<()> {
     if !(a.rate_hz > 0.0 && a.rate_hz <= 10_000.0) {
@@ -660,23 +672,7 @@ pub fn live(a: LiveArgs) -> Result<()> {
     sim_calibration(None, &a.sensor, &sensor, &cal_dir, 42)?;
     let calibration = cal_dir.join("calibration.json");
     let exe = std::env::current_exe().context("cannot find this executable")?;
-    let capture = a
-        .out
-        .join(format!("capture-{}.mcap", a.scene.file_stem().and_then(|s| s.to_str()).unwrap_or("scene")));
-    if !capture.exists() {
-        let s = std::process::Command::new(&exe)
-            .args(["sim", "capture", "--cycles", "2", "--sensor"])
-            .arg(&a.sensor)
-            .arg("--scene")
-            .arg(&a.scene)
-            .arg("-o")
-            .arg(&capture)
-            .status()
-            .context("cannot run coax sim capture")?;
-        if !s.success() {
-            anyhow::bail!("coax sim capture failed ({s})");
-        }
-    }
+    let capture = bench_capture(&exe, &a.out, &a.sensor, &a.scene, 2)?;
     let cfg = crate::livebench::LiveConfig {
         coax_exe: exe,
         capture,
