@@ -42,11 +42,40 @@ pub struct RecordBenchConfig {
     pub keep_bags: bool,
 }
 
+/// How the recorder writes in one run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub enum DiskMode {
+    /// through the page cache, the disk as it is
+    AsIs,
+    /// through the page cache, writes paced to this many MiB/s (`--max-write-mib-s`)
+    Paced(f64),
+    /// `--direct-io`: past the page cache
+    Direct,
+}
+
+impl DiskMode {
+    fn label(self) -> String {
+        match self {
+            Self::AsIs => "as is".into(),
+            Self::Paced(l) => format!("paced to {l} MiB/s"),
+            Self::Direct => "as is, --direct-io".into(),
+        }
+    }
+
+    fn file_tag(self) -> String {
+        match self {
+            Self::AsIs => "disk".into(),
+            Self::Paced(l) => format!("{l}mibs"),
+            Self::Direct => "direct".into(),
+        }
+    }
+}
+
 /// One run.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RecordRow {
-    /// the recorder's `--max-write-mib-s` (None: the disk as it is)
-    pub write_limit_mib_s: Option<f64>,
+    /// how the recorder wrote
+    pub disk: DiskMode,
     /// frames published (sequence numbers 1..=published)
     pub published: u64,
     /// achieved publish rate, Hz
@@ -71,15 +100,11 @@ pub struct RecordRow {
     pub frame_bytes: usize,
 }
 
-/// Run one recording with `write_limit_mib_s`.
-pub fn run_one(
-    rt: &tokio::runtime::Runtime,
-    cfg: &RecordBenchConfig,
-    write_limit_mib_s: Option<f64>,
-) -> Result<RecordRow> {
+/// Run one recording, the recorder writing as `disk` says.
+pub fn run_one(rt: &tokio::runtime::Runtime, cfg: &RecordBenchConfig, disk: DiskMode) -> Result<RecordRow> {
     let frame = crate::livebench::first_raw_frame(&cfg.capture)?;
     let payload = coax_msgs::encode(&frame);
-    let label = write_limit_mib_s.map_or_else(|| "disk".to_owned(), |l| format!("{l}mibs"));
+    let label = disk.file_tag();
     let bag = cfg.out.join(format!("raw-{label}.mcap"));
     let log = cfg.out.join(format!("record-{label}.log"));
     let log_file = std::fs::File::create(&log).with_context(|| format!("cannot create {}", log.display()))?;
@@ -88,8 +113,14 @@ pub fn run_one(
         .arg(&bag)
         .args(["--connect", &cfg.endpoint, "--shm-pool-mib", &cfg.shm_pool_mib.to_string()])
         .args(["--queue-depth", &cfg.queue_depth.to_string()]);
-    if let Some(l) = write_limit_mib_s {
-        cmd.args(["--max-write-mib-s", &l.to_string()]);
+    match disk {
+        DiskMode::AsIs => {}
+        DiskMode::Paced(l) => {
+            cmd.args(["--max-write-mib-s", &l.to_string()]);
+        }
+        DiskMode::Direct => {
+            cmd.arg("--direct-io");
+        }
     }
     let child =
         cmd.stdout(Stdio::piped()).stderr(log_file).spawn().context("cannot start coax bag record")?;
@@ -172,7 +203,7 @@ pub fn run_one(
         std::fs::remove_file(&bag).with_context(|| format!("cannot remove {}", bag.display()))?;
     }
     Ok(RecordRow {
-        write_limit_mib_s,
+        disk,
         published,
         published_hz: if publish_s > 0.0 { published as f64 / publish_s } else { 0.0 },
         in_bag,
@@ -241,7 +272,7 @@ pub fn table(cfg: &RecordBenchConfig, rows: &[RecordRow], disk_floor_mib_s: (f64
         let _ = writeln!(
             s,
             "| {} | {} | {:.1} | {} | {} | {} | {} | {} | {:.0} | {:.0} |",
-            r.write_limit_mib_s.map_or_else(|| "as is".to_owned(), |l| format!("paced to {l} MiB/s")),
+            r.disk.label(),
             r.published,
             r.published_hz,
             r.in_bag,

@@ -1341,8 +1341,10 @@ async fn record_images(
     hz: f64,
     limit: Option<&str>,
     depth: &str,
+    direct_io: bool,
 ) -> Result<(BTreeMap<u32, u32>, String, BTreeMap<String, String>)> {
-    let dir = tempfile::tempdir()?;
+    // under target/, not /tmp: a tmpfs /tmp has no O_DIRECT
+    let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR"))?;
     let bag = dir.path().join("slow.mcap");
     let port = free_port()?;
     let ep = endpoint(port);
@@ -1351,6 +1353,9 @@ async fn record_images(
     args.extend(["--queue-depth", depth]);
     if let Some(l) = limit {
         args.extend(["--max-write-mib-s", l]);
+    }
+    if direct_io {
+        args.push("--direct-io");
     }
     let mut rec = Proc::spawn(&args)?;
     rec.wait_for_stderr("recording to", STARTUP).await?;
@@ -1408,12 +1413,12 @@ async fn r14_a_slow_disk_loses_frames_and_counts_every_one() -> Result<()> {
     let _serial = SERIAL.lock().await;
     const N: u32 = 100;
     let topic = topics::DEPTH_IMAGE;
-    let (bag, stdout, loss) = record_images(N, 50.0, None, "64").await?;
+    let (bag, stdout, loss) = record_images(N, 50.0, None, "64", false).await?;
     ensure!(bag.len() == N as usize, "the disk as it is: {} of {N} images in the bag\n{stdout}", bag.len());
     ensure!(loss[&format!("{topic}/missing")] == "0", "{loss:?}");
     ensure!(stdout.contains("dropped 0 samples; the bag is missing 0 messages"), "{stdout}");
 
-    let (bag, stdout, loss) = record_images(N, 50.0, Some("10"), "4").await?;
+    let (bag, stdout, loss) = record_images(N, 50.0, Some("10"), "4", false).await?;
     let in_bag = bag.len() as u32;
     // the published sequence numbers are 1..=N, image i with sequence i + 1
     for (seq, i) in &bag {
@@ -1439,5 +1444,18 @@ async fn r14_a_slow_disk_loses_frames_and_counts_every_one() -> Result<()> {
     println!(
         "paced disk: {in_bag} of {N} images in the bag, {missing} counted missing, {absent} absent by sequence"
     );
+
+    // past the page cache (--direct-io, where the test's filesystem has O_DIRECT): the same
+    // stream, every image kept, the bag as readable (the reader and the mcap crate above)
+    match record_images(N, 50.0, None, "64", true).await {
+        Ok((bag, stdout, loss)) => {
+            ensure!(bag.len() == N as usize, "--direct-io: {} of {N} images in the bag\n{stdout}", bag.len());
+            ensure!(loss[&format!("{topic}/missing")] == "0", "{loss:?}");
+        }
+        Err(e) if format!("{e:#}").contains("does not support O_DIRECT") => {
+            eprintln!("SKIPPED --direct-io: {e:#}");
+        }
+        Err(e) => return Err(e),
+    }
     Ok(())
 }

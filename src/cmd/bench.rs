@@ -434,16 +434,17 @@ pub struct RecordArgs {
     /// Seconds published per run (each second of raw frames at 170 Hz is 760 MB of bag).
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
-    /// Disk bandwidths to record at besides the disk as it is, MiB/s (the recorder's
-    /// --max-write-mib-s); `none` for the unpaced disk alone.
-    #[arg(long, value_delimiter = ',', default_value = "400")]
+    /// Runs besides the disk as it is: a bandwidth in MiB/s (the recorder's --max-write-mib-s,
+    /// a slower disk), `direct` (the recorder's --direct-io, past the page cache); `none` for
+    /// the disk as it is alone.
+    #[arg(long, value_delimiter = ',', default_value = "direct,400")]
     pub write_limits: Vec<String>,
     /// Shared-memory pool of the publisher and the recorder, MiB (0: TCP loopback, which tops
     /// out below 170 Hz of 4.5 MB frames on a 2-core machine).
     #[arg(long, default_value_t = 512)]
     pub shm_pool_mib: u32,
-    /// The recorder's --queue-depth.
-    #[arg(long, default_value_t = 64)]
+    /// The recorder's --queue-depth (128 frames: 0.75 s of slack at 170 Hz for a disk's stalls).
+    #[arg(long, default_value_t = 128)]
     pub queue_depth: u32,
     /// Scene of the capture whose raw frame is published.
     #[arg(long, default_value = "config/scenes/five_objects.toml")]
@@ -473,13 +474,20 @@ pub fn record(a: RecordArgs) -> Result<()> {
     if a.queue_depth == 0 {
         anyhow::bail!("--queue-depth must be > 0");
     }
-    let mut limits = vec![None];
+    use crate::recordbench::DiskMode;
+    let mut modes = vec![DiskMode::AsIs];
     for l in &a.write_limits {
-        if l == "none" {
-            continue;
+        match l.as_str() {
+            "none" => {}
+            "direct" => modes.push(DiskMode::Direct),
+            _ => {
+                let v: f64 = l
+                    .parse()
+                    .map_err(|_| anyhow::anyhow!("--write-limits: {l:?} is not MiB/s, direct or none"))?;
+                let v = coax_bag_recorder::throttle::check_limit(v).map_err(anyhow::Error::msg)?;
+                modes.push(DiskMode::Paced(v));
+            }
         }
-        let v: f64 = l.parse().map_err(|_| anyhow::anyhow!("--write-limits: {l:?} is not MiB/s or none"))?;
-        limits.push(Some(coax_bag_recorder::throttle::check_limit(v).map_err(anyhow::Error::msg)?));
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let exe = std::env::current_exe().context("cannot find this executable")?;
@@ -502,12 +510,9 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let floor_before = crate::recordbench::disk_floor_mib_s(&a.out, floor_bytes, frame_bytes)?;
     let rt = crate::runtime()?;
     let mut rows = Vec::new();
-    for l in limits {
-        eprintln!(
-            "coax bench record: {} …",
-            l.map_or_else(|| "the disk as it is".to_owned(), |l| format!("disk paced to {l} MiB/s"))
-        );
-        rows.push(crate::recordbench::run_one(&rt, &cfg, l)?);
+    for m in modes {
+        eprintln!("coax bench record: disk {m:?} …");
+        rows.push(crate::recordbench::run_one(&rt, &cfg, m)?);
     }
     eprintln!("coax bench record: the disk's floor again …");
     let floor_after = crate::recordbench::disk_floor_mib_s(&a.out, floor_bytes, frame_bytes)?;

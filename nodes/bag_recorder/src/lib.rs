@@ -4,6 +4,7 @@
 //! `coax bag record`.
 #![forbid(unsafe_code)]
 
+pub mod direct;
 mod recorder;
 pub mod run;
 pub mod throttle;

@@ -81,8 +81,13 @@ pub struct RecordArgs {
     /// Pace the bag's file writes to this bandwidth, as a disk that takes only so many MiB/s
     /// would (the writer thread blocks in write; queues fill and drops are counted as on a real
     /// slow disk). For testing loss accounting (`coax bench record`); off by default.
-    #[arg(long, value_name = "MIB_S", value_parser = parse_write_limit)]
+    #[arg(long, value_name = "MIB_S", value_parser = parse_write_limit, conflicts_with = "direct_io")]
     pub max_write_mib_s: Option<f64>,
+    /// Write the bag with O_DIRECT, past the page cache: for raw-frame recordings of hundreds of
+    /// MiB/s (no copy into cache pages, no eviction of what the rest of the machine caches).
+    /// The filesystem must support it (ext4, xfs, btrfs do; tmpfs does not: a clear error).
+    #[arg(long)]
+    pub direct_io: bool,
     /// Seconds to keep writing, after a stop, the samples already received and queued (a second
     /// SIGINT/SIGTERM stops at once); what is still queued then is counted as dropped.
     #[arg(long, value_name = "S", default_value_t = 30.0)]
@@ -96,9 +101,62 @@ fn parse_write_limit(s: &str) -> Result<f64, String> {
     crate::throttle::check_limit(v)
 }
 
-/// The recording's sink: 1 MiB of buffering in front of the file (small messages go out in few
-/// syscalls; large frames pass straight through), the file's writes paced by `--max-write-mib-s`.
-type BagSink = std::io::BufWriter<LimitedWrite<std::fs::File>>;
+/// The recording's sink.
+enum BagSink {
+    /// through the page cache: 1 MiB of buffering in front of the file (small messages go out in
+    /// few syscalls; large frames pass straight through), the writes paced by `--max-write-mib-s`
+    Cached(std::io::BufWriter<LimitedWrite<std::fs::File>>),
+    /// `--direct-io`: past the page cache
+    Direct(crate::direct::DirectWrite),
+}
+
+impl BagSink {
+    fn create(path: &std::path::Path, direct_io: bool, max_write_mib_s: Option<f64>) -> Result<Self> {
+        Ok(if direct_io {
+            Self::Direct(
+                crate::direct::DirectWrite::create(path)
+                    .with_context(|| format!("cannot create {} for direct I/O", path.display()))?,
+            )
+        } else {
+            let file =
+                std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+            Self::Cached(std::io::BufWriter::with_capacity(1 << 20, LimitedWrite::new(file, max_write_mib_s)))
+        })
+    }
+
+    /// Time the writes spent waiting on `--max-write-mib-s`.
+    fn write_limit_waited(&self) -> Duration {
+        match self {
+            Self::Cached(w) => w.get_ref().waited(),
+            Self::Direct(_) => Duration::ZERO,
+        }
+    }
+}
+
+impl std::io::Write for BagSink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match self {
+            Self::Cached(w) => w.write(buf),
+            Self::Direct(w) => w.write(buf),
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        match self {
+            Self::Cached(w) => w.flush(),
+            Self::Direct(w) => w.flush(),
+        }
+    }
+}
+
+impl std::io::Seek for BagSink {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        match self {
+            Self::Cached(w) => w.seek(pos),
+            Self::Direct(w) => w.seek(pos),
+        }
+    }
+}
 
 /// A positive duration from seconds, or an error naming the flag.
 pub fn seconds(name: &str, s: f64) -> Result<Duration> {
@@ -289,7 +347,7 @@ fn writer_loop(
             (counters, Some(path), sink)
         }
     };
-    let write_limit_waited = sink.get_ref().waited();
+    let write_limit_waited = sink.write_limit_waited();
     Ok(WriterOutcome { rosbag2, counters, stats, skipped, write_limit_waited })
 }
 
@@ -338,10 +396,7 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     let node = Node::open("bag_recorder", &a.common).await.context("cannot open the zenoh session")?;
     let keys = record_keys(&node, &a.topics)?;
     let output = Output::prepare(&a.output, a.rosbag2, a.force)?;
-    let file = std::fs::File::create(&output.mcap)
-        .with_context(|| format!("cannot create {}", output.mcap.display()))?;
-    let sink: BagSink =
-        std::io::BufWriter::with_capacity(1 << 20, LimitedWrite::new(file, a.max_write_mib_s));
+    let sink = BagSink::create(&output.mcap, a.direct_io, a.max_write_mib_s)?;
     let writer = coax_bag::BagWriter::new(
         sink,
         &output.mcap,
@@ -422,12 +477,17 @@ pub async fn record(a: RecordArgs) -> Result<()> {
     });
 
     eprintln!(
-        "coax bag record: recording to {} from {} (compression {}); SIGINT/SIGTERM stops",
+        "coax bag record: recording to {} from {} (compression {}{}); SIGINT/SIGTERM stops",
         output.mcap.display(),
         keys.join(", "),
         match a.compression {
             CompressionArg::None => "none",
             CompressionArg::Zstd => "zstd",
+        },
+        match (a.direct_io, a.max_write_mib_s) {
+            (true, _) => ", direct I/O".to_owned(),
+            (false, Some(l)) => format!(", writes paced to {l} MiB/s"),
+            (false, None) => String::new(),
         }
     );
     let started = Instant::now();
