@@ -557,22 +557,30 @@ async fn record_info_play_round_trip() -> Result<()> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn killed_recording_is_recoverable() -> Result<()> {
+    killed_recording(false).await
+}
+
+/// The same with `--direct-io`: its buffer is written out at every chunk close, so a killed
+/// direct recording keeps the same closed chunks.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killed_direct_io_recording_is_recoverable() -> Result<()> {
+    killed_recording(true).await
+}
+
+async fn killed_recording(direct_io: bool) -> Result<()> {
     let _serial = SERIAL.lock().await;
-    let dir = tempfile::tempdir()?;
+    // under target/, not /tmp: a tmpfs /tmp has no O_DIRECT
+    let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR"))?;
     let bag = dir.path().join("killed.mcap");
     let bag_s = bag.to_str().context("path")?;
     let rec_port = free_port()?;
     // chunks close 1 s after their first message (the recorder's timer checks every 250 ms)
-    let mut rec = Proc::spawn(&[
-        "bag",
-        "record",
-        "-o",
-        bag_s,
-        "--listen",
-        &endpoint(rec_port),
-        "--max-chunk-age-ms",
-        "1000",
-    ])?;
+    let ep = endpoint(rec_port);
+    let mut args = vec!["bag", "record", "-o", bag_s, "--listen", &ep, "--max-chunk-age-ms", "1000"];
+    if direct_io {
+        args.push("--direct-io");
+    }
+    let mut rec = Proc::spawn(&args)?;
     rec.wait_for_stderr("recording to", STARTUP).await?;
     let node = open_node("test_kill_pub", Some(rec_port), None).await?;
     let lens = node.publisher::<LensState>(topics::LENS_STATE, Qos::reliable(100)).await?;
