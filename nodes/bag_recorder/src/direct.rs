@@ -41,8 +41,8 @@ fn unsupported(what: String) -> std::io::Error {
 }
 
 impl DirectWrite {
-    /// Create (truncate) `path` for direct writes. A filesystem without `O_DIRECT` (tmpfs, some
-    /// network filesystems) is an error naming it.
+    /// Create (truncate) `path` for direct writes. A filesystem without `O_DIRECT` (tmpfs before
+    /// Linux 6.6, some network filesystems) is an error naming it.
     pub fn create(path: &Path) -> std::io::Result<Self> {
         use std::os::unix::fs::OpenOptionsExt;
         let file = std::fs::OpenOptions::new()

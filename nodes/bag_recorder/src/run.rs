@@ -85,7 +85,7 @@ pub struct RecordArgs {
     pub max_write_mib_s: Option<f64>,
     /// Write the bag with O_DIRECT, past the page cache: for raw-frame recordings of hundreds of
     /// MiB/s (no copy into cache pages, no eviction of what the rest of the machine caches).
-    /// The filesystem must support it (ext4, xfs, btrfs do; tmpfs does not: a clear error).
+    /// The filesystem must support it (ext4, xfs, btrfs do; one that does not is a clear error).
     #[arg(long)]
     pub direct_io: bool,
     /// Seconds to keep writing, after a stop, the samples already received and queued (a second
