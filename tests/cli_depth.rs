@@ -57,9 +57,34 @@ fn calibrate_then_depth_through_bags() {
     assert!(text.contains("sub-range 0") && text.contains("sub-range 2"), "{text}");
     // issue 13: the report names each sub-range's projected field and the noise fit
     assert!(text.contains("projected field") && text.contains("noise model over"), "{text}");
-    for f in ["noise.png", "sub0_pattern0_q.png", "sub1_pattern1_residual.png", "sub2_pattern2_sigma.png"] {
+    for f in [
+        "noise.png",
+        "sub0_pattern0_q.png",
+        "sub1_pattern1_residual.png",
+        "sub2_pattern2_sigma.png",
+        "sub1_pattern1_field.png",
+    ] {
         assert!(report.join(f).exists(), "report misses {f}");
     }
+    // issue 16: the field picture shows the projected field (green) as the text reports it
+    let field = image::open(report.join("sub1_pattern1_field.png")).unwrap().to_rgb8();
+    let green =
+        field.pixels().filter(|p| p[1] > p[0].saturating_add(40) && p[1] > p[2].saturating_add(40)).count();
+    let reported: f64 = text
+        .lines()
+        .find(|l| l.starts_with("sub-range 1 pattern 1: projected field"))
+        .and_then(|l| l.split("projected field ").nth(1))
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no field figure for sub-range 1 in {text}"));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    let nir_px =
+        json["sensor"]["raw_width"].as_f64().unwrap() * json["sensor"]["raw_height"].as_f64().unwrap() / 4.0;
+    let shown = green as f64 / nir_px * 100.0;
+    assert!(
+        (shown - reported).abs() < 3.0,
+        "picture shows {shown:.1} % in the field, text says {reported} %"
+    );
     let head = std::fs::read_to_string(&cal).unwrap();
     assert!(head.contains("\"format\": \"coax-calibration\""), "calibration file is not self-describing");
     std::fs::remove_file(&cal_bag).unwrap();

@@ -332,41 +332,52 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             front.push(s.0);
         }
     }
+    // Both figures number the configurations alike and carry the key to those numbers.
+    let key: Vec<String> =
+        grid.iter().enumerate().map(|(ki, k)| format!("{:>2} {}", ki + 1, k.name)).collect();
+    let front_points = || summary.iter().filter(|s| front.contains(&s.0)).map(|s| (s.1, s.2 * 100.0));
     let plot = Plot {
-        title: "DEPTH ERROR AGAINST RUN TIME (MEDIAN OVER SCENES)".into(),
-        x_label: "MS PER RAW FRAME".into(),
-        y_label: "MEDIAN RELATIVE ERROR".into(),
+        title: format!(
+            "DEPTH ERROR AGAINST RUN TIME: MEDIAN OVER {} SCENES, FASTEST OF {} RUN{} ON ONE CORE",
+            scenes.len(),
+            a.repeats,
+            if a.repeats == 1 { "" } else { "S" }
+        ),
+        x_label: "RUN TIME PER RAW FRAME (MS, LOG SCALE)".into(),
+        y_label: "MEDIAN |DEPTH ERROR| / DEPTH (%)".into(),
         series: vec![
             Series {
-                label: "configurations".into(),
+                label: "configuration (number: see key)".into(),
                 color: PALETTE[0],
-                points: summary.iter().map(|s| (s.1, s.2)).collect(),
+                points: summary.iter().map(|s| (s.1, s.2 * 100.0)).collect(),
                 style: Style::Points,
             },
             Series {
-                label: "pareto front".into(),
+                label: "pareto front: none is faster and more accurate".into(),
                 color: PALETTE[3],
-                points: summary.iter().filter(|s| front.contains(&s.0)).map(|s| (s.1, s.2)).collect(),
+                points: front_points().collect(),
                 style: Style::LinePoints,
             },
         ],
         log_x: true,
-        log_y: false,
+        point_labels: summary.iter().map(|s| (s.1, s.2 * 100.0, (s.0 + 1).to_string())).collect(),
+        notes: key.clone(),
+        ..Plot::default()
     };
     plot.save(&a.out.join("pareto.png"))?;
     let bound = Plot {
-        title: "SIGMA Z OVER THE SHOT-NOISE BOUND (FRONTO-PARALLEL PLANES)".into(),
-        x_label: "CONFIGURATION".into(),
-        y_label: "SD / BOUND".into(),
+        title: "DEPTH NOISE OVER THE SHOT-NOISE BOUND, FRONTO-PARALLEL PLANES (SINGLE-SHOT)".into(),
+        x_label: "CONFIGURATION (SEE KEY; MULTI-SHOT HAS NO SINGLE-FRAME BOUND)".into(),
+        y_label: "SD(DEPTH) / BOUND".into(),
         series: vec![Series {
-            label: "median over planes".into(),
+            label: "median over the planes".into(),
             color: PALETTE[2],
             points: grid
                 .iter()
                 .enumerate()
                 .map(|(ki, _)| {
                     (
-                        ki as f64,
+                        (ki + 1) as f64,
                         median(
                             rows.iter()
                                 .filter(|r| r.knobs == ki)
@@ -379,8 +390,17 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                 .collect(),
             style: Style::Points,
         }],
-        log_x: false,
-        log_y: false,
+        integer_x: true,
+        reference_y: vec![(1.0, "THE BOUND".into())],
+        notes: [
+            vec![
+                "the merged map against one sub-range's single-frame bound: below 1 where sub-ranges overlap"
+                    .to_owned(),
+            ],
+            key,
+        ]
+        .concat(),
+        ..Plot::default()
     };
     bound.save(&a.out.join("bound.png"))?;
     println!(

@@ -40,7 +40,7 @@ pub struct CalibrateArgs {
     #[arg(long, short)]
     pub output: PathBuf,
     /// Also write PNG plots (q against depth per sub-range and field zone, fit residuals, noise
-    /// model, σ(z)) into this directory.
+    /// model, σ(z), the projected field with its zones) into this directory.
     #[arg(long)]
     pub report: Option<PathBuf>,
     /// Calibration knobs as TOML (keys of `CalibrationConfig`); defaults otherwise.
@@ -104,12 +104,12 @@ fn toml_from_str<T: serde::de::DeserializeOwned>(text: &str) -> Result<T> {
     Ok(toml::from_str(text)?)
 }
 
-/// The files `write_report` writes: `noise.png` and `sub*_pattern*_{q,residual,sigma}.png`.
+/// The files `write_report` writes: `noise.png` and `sub*_pattern*_{q,residual,sigma,field}.png`.
 fn is_report_file(name: &str) -> bool {
     name == "noise.png"
         || (name.starts_with("sub")
             && name.contains("_pattern")
-            && ["_q.png", "_residual.png", "_sigma.png"].iter().any(|s| name.ends_with(s)))
+            && ["_q.png", "_residual.png", "_sigma.png", "_field.png"].iter().any(|s| name.ends_with(s)))
 }
 
 /// The files `coax depth --preview` writes: `depth_NNNN.png` and `last_cloud.ply`.
@@ -305,10 +305,12 @@ fn write_report(
     existing: Existing,
 ) -> Result<Vec<AtomicOutput>> {
     let mut outputs = Vec::new();
-    let mut save = |plot: Plot, name: &str| -> Result<()> {
+    // a plot, or a picture already drawn
+    let mut save = |picture: Result<image::RgbImage, crate::plot::PlotError>, name: &str| -> Result<()> {
         let p = dir.join(name);
+        let img = picture.with_context(|| format!("cannot draw {}", p.display()))?;
         let out = AtomicOutput::create(&p, existing)?;
-        plot.save(out.temp_path()).with_context(|| format!("cannot write {}", p.display()))?;
+        img.save(out.temp_path()).with_context(|| format!("cannot write {}", p.display()))?;
         outputs.push(out);
         Ok(())
     };
@@ -316,11 +318,28 @@ fn write_report(
         for p in &s.patterns {
             // Zones: centre, the four corners.
             let (zx, zy) = (p.zones_x, p.zones_y);
-            let picks = [(zx / 2, zy / 2), (0, 0), (zx - 1, 0), (0, zy - 1), (zx - 1, zy - 1)];
+            // Zones outside the field have no curve: each corner is shown by the zone with a
+            // curve nearest to it.
+            let with_curve = |(x, y): (usize, usize)| p.curves.get(y * zx + x).is_some_and(Option::is_some);
+            let nearest = |(cx, cy): (usize, usize)| {
+                (0..zx * zy)
+                    .map(|i| (i % zx, i / zx))
+                    .filter(|&z| with_curve(z))
+                    .min_by_key(|&(x, y)| x.abs_diff(cx).pow(2) + y.abs_diff(cy).pow(2))
+                    .unwrap_or((cx, cy))
+            };
+            let picks = [
+                (nearest((zx / 2, zy / 2)), "centre"),
+                (nearest((0, 0)), "top left"),
+                (nearest((zx - 1, 0)), "top right"),
+                (nearest((0, zy - 1)), "bottom left"),
+                (nearest((zx - 1, zy - 1)), "bottom right"),
+            ];
             let mut q_series = Vec::new();
             let mut res_series = Vec::new();
             let mut sig_series = Vec::new();
-            for (k, zone) in picks.iter().enumerate() {
+            for (k, (zone, place)) in picks.iter().enumerate() {
+                let label = format!("zone {},{} ({place})", zone.0, zone.1);
                 let Some(cr) = report
                     .curves
                     .iter()
@@ -330,7 +349,7 @@ fn write_report(
                 };
                 let color = PALETTE[k % PALETTE.len()];
                 q_series.push(Series {
-                    label: format!("zone {},{}", zone.0, zone.1),
+                    label: label.clone(),
                     color,
                     points: cr.samples.iter().map(|&(v, q, _)| (1.0 / v, q)).collect(),
                     style: Style::Points,
@@ -338,7 +357,7 @@ fn write_report(
                 if let Some(c) = &cr.curve {
                     let n = 200;
                     q_series.push(Series {
-                        label: "fit".into(),
+                        label: String::new(),
                         color,
                         points: (0..=n)
                             .filter_map(|i| {
@@ -348,22 +367,23 @@ fn write_report(
                             .collect(),
                         style: Style::Line,
                     });
+                    // Targets beyond the curve's vergence range are not read by it: their q
+                    // folds back into the interval (that is why the interval ends there).
+                    let (v_lo, v_hi) = c.vergence_interval();
+                    let in_range = |v: f64| !(v < v_lo - 1e-9 || v > v_hi + 1e-9);
                     res_series.push(Series {
-                        label: format!("zone {},{}", zone.0, zone.1),
+                        label: label.clone(),
                         color,
-                        points: cr
-                            .samples
-                            .iter()
-                            .filter_map(|&(v, q, _)| c.eval(q).map(|(vf, _, _)| (1.0 / v, (vf - v) * 1e3)))
-                            .collect(),
+                        points: cr.held_out.iter().map(|&(v, dv)| (1.0 / v, dv * 1e3)).collect(),
                         style: Style::LinePoints,
                     });
                     sig_series.push(Series {
-                        label: format!("zone {},{}", zone.0, zone.1),
+                        label: label.clone(),
                         color,
                         points: cr
                             .samples
                             .iter()
+                            .filter(|s| in_range(s.0))
                             .filter_map(|&(v, q, sq)| {
                                 c.eval(q).map(|(_, dv, _)| (1.0 / v, sq * dv.abs() / (v * v) * 1e3))
                             })
@@ -372,70 +392,209 @@ fn write_report(
                     });
                 }
             }
+            // one legend entry says what the lines are (each fit is drawn in its zone's colour)
+            q_series.push(Series {
+                label: "fitted curve (line, in its zone's colour)".into(),
+                color: [0, 0, 0],
+                points: Vec::new(),
+                style: Style::Line,
+            });
             let tag = format!("sub{}_pattern{}", s.subrange, p.pattern_id);
+            save(field_picture(cal, s.subrange, p, report), &format!("{tag}_field.png"))?;
+            let targets = report
+                .curves
+                .iter()
+                .filter(|c| c.subrange == s.subrange && c.pattern_id == p.pattern_id)
+                .map(|c| c.samples.len())
+                .max()
+                .unwrap_or(0);
+            let notes = vec![format!(
+                "{} of {} zones have a monotone curve; {targets} target distances, {:.3}–{:.3} m within the curves (the σ plot shows only those); window {} px",
+                p.curves.iter().filter(|c| c.is_some()).count(),
+                p.curves.len(),
+                p.depth_range_m.0,
+                p.depth_range_m.1,
+                p.window_px
+            )];
             save(
                 Plot {
-                    title: format!("SUB-RANGE {} PATTERN {}: Q AGAINST DEPTH", s.subrange, p.pattern_id),
-                    x_label: "DEPTH (M)".into(),
-                    y_label: "Q".into(),
+                    title: format!(
+                        "SUB-RANGE {} PATTERN {}: CONTRAST MEASURE Q AGAINST TARGET DEPTH",
+                        s.subrange, p.pattern_id
+                    ),
+                    x_label: "TARGET DEPTH (M)".into(),
+                    y_label: "Q = (A1 - A2) / (A1 + A2), UNITLESS".into(),
                     series: q_series,
-                    log_x: false,
-                    log_y: false,
-                },
+                    notes: notes.clone(),
+                    ..Plot::default()
+                }
+                .render(),
                 &format!("{tag}_q.png"),
             )?;
             save(
                 Plot {
-                    title: format!("SUB-RANGE {}: FIT RESIDUAL", s.subrange),
-                    x_label: "DEPTH (M)".into(),
-                    y_label: "V FIT - V (MILLIDIOPTERS)".into(),
+                    title: format!(
+                        "SUB-RANGE {} PATTERN {}: LEAVE-ONE-OUT, EACH TARGET READ BY A CURVE FITTED WITHOUT IT",
+                        s.subrange, p.pattern_id
+                    ),
+                    x_label: "TARGET DEPTH (M)".into(),
+                    y_label: "VERGENCE READ - TARGET'S (MILLIDIOPTRES)".into(),
                     series: res_series,
-                    log_x: false,
-                    log_y: false,
-                },
+                    reference_y: vec![(0.0, "NO ERROR".into())],
+                    notes: [
+                        notes.clone(),
+                        vec!["1 millidioptre is z² × 1 mm of depth: 1 mm at 1 m, 0.25 mm at 0.5 m, 4 mm at 2 m".to_owned()],
+                    ]
+                    .concat(),
+                    ..Plot::default()
+                }
+                .render(),
                 &format!("{tag}_residual.png"),
             )?;
             save(
                 Plot {
-                    title: format!("SUB-RANGE {}: SIGMA(Z) OF ONE {} PX WINDOW", s.subrange, p.window_px),
-                    x_label: "DEPTH (M)".into(),
-                    y_label: "SIGMA Z (MM)".into(),
+                    title: format!(
+                        "SUB-RANGE {} PATTERN {}: DEPTH NOISE OF ONE {} PX WINDOW, FROM THE TARGETS' SCATTER",
+                        s.subrange, p.pattern_id, p.window_px
+                    ),
+                    x_label: "TARGET DEPTH (M)".into(),
+                    y_label: "σ(DEPTH) (MM, LOG SCALE)".into(),
                     series: sig_series,
-                    log_x: false,
                     log_y: true,
-                },
+                    notes,
+                    ..Plot::default()
+                }
+                .render(),
                 &format!("{tag}_sigma.png"),
             )?;
         }
     }
     let n = &cal.noise;
-    let lo = report.noise_points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
-    let hi = report.noise_points.iter().map(|p| p.0).fold(0.0, f64::max);
+    let lo = report.noise_points_fitted.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let hi = report.noise_points_fitted.iter().map(|p| p.0).fold(0.0, f64::max);
     save(
         Plot {
-            title: "NOISE MODEL: RESIDUAL VARIANCE AGAINST LEVEL".into(),
-            x_label: "MEAN LEVEL (DN)".into(),
-            y_label: "VARIANCE (DN2)".into(),
+            title: "NOISE MODEL: VARIANCE OF THE WINDOW FITS' RESIDUALS AGAINST THEIR LEVEL".into(),
+            x_label: "MEAN LEVEL OF THE WINDOW (DN)".into(),
+            y_label: "RESIDUAL VARIANCE (DN², LOG SCALE)".into(),
             series: vec![
                 Series {
-                    label: "window residuals".into(),
-                    color: PALETTE[0],
+                    label: "every window (bin medians)".into(),
+                    color: [170, 170, 170],
                     points: report.noise_points.clone(),
                     style: Style::Points,
                 },
                 Series {
-                    label: "model".into(),
+                    label: "the windows the model was fitted to".into(),
+                    color: PALETTE[0],
+                    points: report.noise_points_fitted.clone(),
+                    style: Style::Points,
+                },
+                Series {
+                    label: format!(
+                        "model: {:.1} + {:.3}·m + {:.1e}·m² (m: level)",
+                        n.var_offset_dn2, n.var_per_dn, n.var_per_dn2
+                    ),
                     color: PALETTE[3],
-                    points: vec![(lo, n.variance(lo)), (hi, n.variance(hi))],
+                    // the PRNU term bends it: drawn through many points, not as a chord
+                    points: (0..=64)
+                        .map(|i| lo + (hi - lo) * f64::from(i) / 64.0)
+                        .map(|m| (m, n.variance(m)))
+                        .collect(),
                     style: Style::Line,
                 },
             ],
-            log_x: false,
-            log_y: false,
-        },
+            log_y: true,
+            notes: vec![format!(
+                "fitted over {:.0}–{:.0} DN; {}",
+                report.noise_fit.min_level_dn,
+                report.noise_fit.max_level_dn,
+                if report.noise_fit.violations.is_empty() {
+                    "the least-squares fit was physical as it stood".to_owned()
+                } else {
+                    format!("held to physical values: {}", report.noise_fit.violations.join("; "))
+                }
+            )],
+            ..Plot::default()
+        }
+        .render(),
         "noise.png",
     )?;
     Ok(outputs)
+}
+
+/// Where one (sub-range, pattern) projects, at the NIR grid: the flat field's relative level in
+/// the projected field (green) and outside it (grey), the curve zones, and a cross on each zone
+/// without a monotone curve, captioned with what the colours mean and the field's figures.
+fn field_picture(
+    cal: &Calibration,
+    subrange: u8,
+    p: &coax_depth_estimator::calib::PatternCalibration,
+    report: &CalibrationReport,
+) -> Result<image::RgbImage, crate::plot::PlotError> {
+    let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
+    let gain_max = p.flat_field.gain.iter().copied().fold(f64::MIN_POSITIVE, f64::max);
+    let (in_rgb, out_rgb, miss_rgb) = ([40u8, 200, 80], [150u8, 150, 150], [220u8, 30, 30]);
+    let mut img = image::RgbImage::new(w as u32, h as u32);
+    for (y, &(a, b)) in p.illuminated.row_spans.iter().enumerate().take(h) {
+        for x in 0..w {
+            let level = (p.flat_field.at(x as f64 + 0.5, y as f64 + 0.5) / gain_max).clamp(0.0, 1.0);
+            let base = if (x as u32) >= a && (x as u32) < b { in_rgb } else { out_rgb };
+            let shade = |c: u8| (f64::from(c) * (0.25 + 0.75 * level)) as u8;
+            img.put_pixel(x as u32, y as u32, image::Rgb(base.map(shade)));
+        }
+    }
+    let (zx, zy) = (p.zones_x.max(1), p.zones_y.max(1));
+    let white = image::Rgb([255, 255, 255]);
+    for k in 1..zx {
+        let x = (k * w / zx) as u32;
+        (0..h as u32).for_each(|y| img.put_pixel(x.min(w as u32 - 1), y, white));
+    }
+    for k in 1..zy {
+        let y = (k * h / zy) as u32;
+        (0..w as u32).for_each(|x| img.put_pixel(x, y.min(h as u32 - 1), white));
+    }
+    let mut missing = 0;
+    for (i, c) in p.curves.iter().enumerate() {
+        if c.is_some() {
+            continue;
+        }
+        missing += 1;
+        let (cx, cy) = (i % zx, i / zx);
+        let (x0, x1, y0, y1) = (cx * w / zx, (cx + 1) * w / zx, cy * h / zy, (cy + 1) * h / zy);
+        let n = (x1 - x0).max(y1 - y0).max(1);
+        for t in 0..=n {
+            for d in 0..3 {
+                let x = (x0 + (x1 - x0) * t / n + d).min(w - 1) as u32;
+                let (ya, yb) = (y0 + (y1 - y0) * t / n, y1.saturating_sub(1 + (y1 - y0) * t / n));
+                img.put_pixel(x, ya.min(h - 1) as u32, image::Rgb(miss_rgb));
+                img.put_pixel(x, yb.min(h - 1) as u32, image::Rgb(miss_rgb));
+            }
+        }
+    }
+    let f = report.fields.iter().find(|f| f.subrange == subrange && f.pattern_id == p.pattern_id);
+    let mut caption = vec![
+        (Some(in_rgb), "projected field: the pattern is seen and the model explains it".to_owned()),
+        (Some(out_rgb), "outside the field: no depth is estimated there".to_owned()),
+        (None, "brightness: the flat field's relative level (vignetting × projector falloff)".to_owned()),
+        (Some([255, 255, 255]), format!("lines: the {zx} × {zy} zones, each with its own curve")),
+        (Some(miss_rgb), format!("cross: a zone without a monotone curve ({missing} of {})", p.curves.len())),
+    ];
+    if let Some(f) = f {
+        caption.push((
+            None,
+            format!(
+                "{:.1} % of the sensor; {} of {} windows in the field, {} carry the pattern",
+                f.area_fraction * 100.0,
+                f.field_cells,
+                f.cells,
+                f.signal_cells
+            ),
+        ));
+    }
+    let title =
+        format!("SUB-RANGE {subrange} PATTERN {}: PROJECTED FIELD, {w} × {h} NIR PIXELS", p.pattern_id);
+    crate::plot::with_caption(&img, &title, &caption)
 }
 
 /// The distinct reasons frames failed, with how many frames each (the per-frame prefix

@@ -180,8 +180,11 @@ pub struct NoiseFitReport {
 /// What a calibration saw and fitted, for `coax calibrate --report`.
 #[derive(Debug, Clone, Default)]
 pub struct CalibrationReport {
-    /// (mean level DN, residual variance DN²) bin medians used for the noise model
+    /// (mean level DN, residual variance DN²) bin medians of every calibration window
     pub noise_points: Vec<(f64, f64)>,
+    /// the same over the windows the noise model was fitted to (those within twice a first
+    /// fit's variance: windows across the field's edge or on a defect are left out)
+    pub noise_points_fitted: Vec<(f64, f64)>,
     /// per (sub-range, pattern, zone)
     pub curves: Vec<CurveReport>,
     /// the projected field per (sub-range, pattern)
@@ -206,6 +209,11 @@ pub struct CurveReport {
     pub samples: Vec<(f64, f64, f64)>,
     /// the fitted curve, if any
     pub curve: Option<Curve>,
+    /// leave-one-out check of the curve, per target inside its vergence range: (target
+    /// vergence D, vergence of a curve fitted without that target at the target's q, minus
+    /// the target's, D). A curve passes through its own samples, so only a target it has not
+    /// seen shows how well it interpolates between targets.
+    pub held_out: Vec<(f64, f64)>,
 }
 
 /// The streaming calibration builder.
@@ -552,7 +560,8 @@ impl CalibrationBuilder {
         };
         let mut cal = Arc::unwrap_or_clone(cal);
         let provisional = cal.noise;
-        let (noise, noise_fit) = fit_noise(&self.noise_points)?;
+        let NoiseFit { model: noise, report: noise_fit, fitted } = fit_noise(&self.noise_points)?;
+        report.noise_points_fitted = noise_bins(&fitted);
         cal.noise = noise;
         for v in &noise_fit.violations {
             report.warnings.push(format!("noise model held to physical values: {v}"));
@@ -627,18 +636,37 @@ impl CalibrationBuilder {
                         })
                         .collect();
                     seen.sort_by(|a, b| a.0.total_cmp(&b.0));
-                    match Curve::fit(
-                        samples,
-                        self.cfg.min_monotone_points,
-                        self.cfg.min_q_span,
-                        self.cfg.monotone_tolerance,
-                        self.cfg.q_margin,
-                        self.cfg.min_relative_slope,
-                    ) {
+                    let fit = |samples: &[Sample]| {
+                        Curve::fit(
+                            samples,
+                            self.cfg.min_monotone_points,
+                            self.cfg.min_q_span,
+                            self.cfg.monotone_tolerance,
+                            self.cfg.q_margin,
+                            self.cfg.min_relative_slope,
+                        )
+                    };
+                    let mut held_out = Vec::new();
+                    match fit(samples) {
                         Ok(c) => {
                             let (a, b) = c.vergence_interval();
                             vmin = vmin.min(a);
                             vmax = vmax.max(b);
+                            for (i, t) in samples.iter().enumerate() {
+                                if t.vergence_dpt < a.min(b) || t.vergence_dpt > a.max(b) {
+                                    continue;
+                                }
+                                let rest: Vec<Sample> = samples
+                                    .iter()
+                                    .enumerate()
+                                    .filter(|(j, _)| *j != i)
+                                    .map(|(_, s)| *s)
+                                    .collect();
+                                if let Some((v, _, _)) = fit(&rest).ok().and_then(|c2| c2.eval(t.q)) {
+                                    held_out.push((t.vergence_dpt, v - t.vergence_dpt));
+                                }
+                            }
+                            held_out.sort_by(|x, y| x.0.total_cmp(&y.0));
                             let n = c.q_knots.len();
                             // q rises with V when the x grating focuses farther (lower V).
                             dir_sum += (c.v_knots[n - 1] - c.v_knots[0]).signum();
@@ -654,6 +682,7 @@ impl CalibrationBuilder {
                         zone: (z % zx, z / zx),
                         samples: seen,
                         curve: pat.curves[z].clone(),
+                        held_out,
                     });
                 }
                 // Zones the projected field does not reach have no samples: they are not
@@ -849,7 +878,14 @@ fn median(v: &[f64]) -> Option<f64> {
 /// cannot fall as the signal grows), and at the darkest level seen the variance is at least the
 /// quantisation noise of 1/12 DN² (a variance below it there would mean a negative read noise).
 /// The unconstrained fit and what it broke are reported.
-fn fit_noise(points: &[(f64, f64)]) -> Result<(NoiseModel, NoiseFitReport), DepthError> {
+/// The noise model, how it was fitted, and the (level, residual variance) windows it was fitted to.
+struct NoiseFit {
+    model: NoiseModel,
+    report: NoiseFitReport,
+    fitted: Vec<(f64, f64)>,
+}
+
+fn fit_noise(points: &[(f64, f64)]) -> Result<NoiseFit, DepthError> {
     if points.len() < 16 {
         return Err(DepthError::Calibration(format!(
             "only {} usable windows for the noise model; captures look empty or saturated",
@@ -861,7 +897,10 @@ fn fit_noise(points: &[(f64, f64)]) -> Result<(NoiseModel, NoiseFitReport), Dept
     })?;
     let kept: Vec<(f64, f64)> =
         points.iter().copied().filter(|&(m, v)| v <= 2.0 * first.0.variance(m)).collect();
-    Ok(fit_binned(&kept, 0.5).unwrap_or(first))
+    Ok(match fit_binned(&kept, 0.5) {
+        Some((model, report)) => NoiseFit { model, report, fitted: kept },
+        None => NoiseFit { model: first.0, report: first.1, fitted: points.to_vec() },
+    })
 }
 
 /// Variance at least this at the darkest level seen: the quantisation noise of one DN step.
