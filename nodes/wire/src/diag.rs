@@ -155,6 +155,48 @@ impl Status {
         if d.congestion > 0 {
             s = s.warn(format!("{} messages dropped by a congested link", d.congestion));
         }
+        s.shared_memory(d)
+    }
+
+    /// How the large messages left (see [`crate::drops::LargePuts`]): `transport_large_puts_shared`
+    /// and `_copied`, per remote in `transport_large_puts_copied_to`, and a WARN when shared
+    /// memory was configured but a message went by copy to a remote that takes shared memory
+    /// (it took some: the pool was full) or when no large message went through it at all.
+    fn shared_memory(self, d: &crate::drops::TransportDrops) -> Self {
+        if d.large_puts.is_empty() {
+            return self;
+        }
+        let shared: u64 = d.large_puts.values().map(|p| p.shared).sum();
+        let copied: u64 = d.large_puts.values().map(|p| p.copied).sum();
+        let mut s = self.kv("transport_large_puts_shared", shared).kv("transport_large_puts_copied", copied);
+        let copied_to: Vec<String> = d
+            .large_puts
+            .iter()
+            .filter(|(_, p)| p.copied > 0)
+            .map(|(remote, p)| format!("{remote}: {} of {}", p.copied, p.copied + p.shared))
+            .collect();
+        if !copied_to.is_empty() {
+            s = s.kv("transport_large_puts_copied_to", copied_to.join("; "));
+        }
+        let Some(pool_mib) = d.shm_pool_mib else { return s };
+        let fell_back: Vec<String> = d
+            .large_puts
+            .iter()
+            .filter(|(_, p)| p.shared > 0 && p.copied > 0)
+            .map(|(remote, p)| format!("{} of {} to {remote}", p.copied, p.copied + p.shared))
+            .collect();
+        if !fell_back.is_empty() {
+            s = s.warn(format!(
+                "shared memory fell back to copying ({}): the {pool_mib} MiB pool was full (subscribers still \
+                 held its buffers); raise --shm-pool-mib",
+                fell_back.join(", ")
+            ));
+        } else if shared == 0 {
+            s = s.warn(format!(
+                "shared memory is on ({pool_mib} MiB) but all {copied} large messages were copied: no subscriber \
+                 on this host takes shared memory, or the pool is smaller than one message"
+            ));
+        }
         s
     }
 

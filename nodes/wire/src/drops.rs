@@ -5,6 +5,10 @@
 //! (`@/<zid>/<whatami>/metrics`); a node reads them once a second and reports them on
 //! `/diagnostics` ([`crate::diag::Status::transport`]). Without this a refused publication is
 //! silent: the ACL drops it in the receiving runtime and nobody is told.
+//!
+//! The same metrics say how each large message left: through shared memory or copied onto the
+//! link. zenoh falls back to copying when its shared-memory pool is full (a slow subscriber
+//! holds its buffers) without a word; [`TransportDrops::large_puts`] makes that visible.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -105,6 +109,69 @@ pub fn parse_dropped(metrics: &str) -> Vec<DropCount> {
     out
 }
 
+/// A message is "large" above this payload size: the stats histograms' bucket bound between
+/// 32 KiB and 32 MiB, well below a raw frame (4.5 MB) or a cloud (8.9 MB).
+pub const LARGE_PAYLOAD_BYTES: u64 = 1 << 20;
+
+/// How the large (> [`LARGE_PAYLOAD_BYTES`]) user `put`s toward one remote left this session.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LargePuts {
+    /// sent as a shared-memory reference (no copy of the payload)
+    pub shared: u64,
+    /// copied onto the link
+    pub copied: u64,
+}
+
+/// Per remote (certificate name, else zenoh id), the large user `put`s this session sent, from
+/// the per-transport lines of `zenoh_tx_network_message_payload` (a histogram: a line's
+/// `_count` minus its `_bucket{le="1048576.0"}` is its messages above 1 MiB).
+pub fn parse_large_puts(metrics: &str) -> BTreeMap<String, LargePuts> {
+    // (remote, shm) → (count, at most 1 MiB)
+    let mut lines: BTreeMap<(String, bool), (Option<u64>, Option<u64>)> = BTreeMap::new();
+    for line in metrics.lines() {
+        let Some((name, labels, value)) = split_sample(line) else { continue };
+        let Some(kind) = name.strip_prefix("zenoh_tx_network_message_payload_per_transport_bytes_") else {
+            continue;
+        };
+        let label = |key: &str| labels.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str());
+        if label("message") != Some("put") || label("space") != Some("user") {
+            continue;
+        }
+        let Ok(n) = value.parse::<f64>() else { continue };
+        if !(n.is_finite() && n >= 0.0) {
+            continue;
+        }
+        let remote = label("remote_cn")
+            .filter(|v| !v.is_empty())
+            .or_else(|| label("remote_zid"))
+            .unwrap_or("")
+            .to_owned();
+        let entry = lines.entry((remote, label("shm") == Some("true"))).or_default();
+        match kind {
+            "count" => entry.0 = Some(entry.0.unwrap_or(0) + n as u64),
+            "bucket"
+                if label("le").and_then(|b| b.parse::<f64>().ok()) == Some(LARGE_PAYLOAD_BYTES as f64) =>
+            {
+                entry.1 = Some(entry.1.unwrap_or(0) + n as u64);
+            }
+            _ => {}
+        }
+    }
+    let mut out: BTreeMap<String, LargePuts> = BTreeMap::new();
+    for ((remote, shm), (count, small)) in lines {
+        let (Some(count), Some(small)) = (count, small) else { continue };
+        let large = count.saturating_sub(small);
+        let e = out.entry(remote).or_default();
+        if shm {
+            e.shared += large;
+        } else {
+            e.copied += large;
+        }
+    }
+    out.retain(|_, p| p.shared + p.copied > 0);
+    out
+}
+
 /// A metric's labels, `(key, value)` in their order.
 type Labels = Vec<(String, String)>;
 
@@ -171,6 +238,10 @@ pub struct TransportDrops {
     pub congestion: u64,
     /// messages dropped for other reasons (no link, downsampling, …)
     pub other: u64,
+    /// large user messages sent, per remote: through shared memory or copied
+    pub large_puts: BTreeMap<String, LargePuts>,
+    /// this session's shared-memory pool, MiB (`None`: off, or not known to this node)
+    pub shm_pool_mib: Option<u32>,
 }
 
 impl TransportDrops {
@@ -259,14 +330,21 @@ pub async fn read(session: &Session, timeout: Duration) -> TransportDrops {
     );
     let Ok(replies) = session.get(key).timeout(timeout).await else { return TransportDrops::default() };
     let mut counts = Vec::new();
+    let mut large_puts = BTreeMap::new();
     let mut any = false;
     while let Ok(reply) = replies.recv_async().await {
         let Ok(sample) = reply.result() else { continue };
-        let text = sample.payload().to_bytes();
-        counts.extend(parse_dropped(&String::from_utf8_lossy(&text)));
+        let bytes = sample.payload().to_bytes();
+        let text = String::from_utf8_lossy(&bytes);
+        counts.extend(parse_dropped(&text));
+        large_puts.extend(parse_large_puts(&text));
         any = true;
     }
-    if any { TransportDrops::from_counts(&counts) } else { TransportDrops::default() }
+    if any {
+        TransportDrops { large_puts, ..TransportDrops::from_counts(&counts) }
+    } else {
+        TransportDrops::default()
+    }
 }
 
 /// The latest [`TransportDrops`] of a session, refreshed by a background task every `period`
@@ -278,8 +356,9 @@ pub struct DropWatch {
 }
 
 impl DropWatch {
-    /// Start watching `session` (on the current tokio runtime).
-    pub fn start(session: Session, period: Duration) -> Self {
+    /// Start watching `session` (on the current tokio runtime), whose shared-memory pool is
+    /// `shm_pool_mib` (`None`: off or unknown).
+    pub fn start(session: Session, period: Duration, shm_pool_mib: Option<u32>) -> Self {
         let latest: Arc<Mutex<TransportDrops>> = Arc::default();
         let l = latest.clone();
         let task = tokio::spawn(async move {
@@ -290,7 +369,8 @@ impl DropWatch {
                 if session.is_closed() {
                     break;
                 }
-                let d = read(&session, period.max(Duration::from_millis(200))).await;
+                let mut d = read(&session, period.max(Duration::from_millis(200))).await;
+                d.shm_pool_mib = shm_pool_mib;
                 if let Ok(mut g) = l.lock() {
                     *g = d;
                 }
@@ -365,6 +445,29 @@ zenoh_rx_network_message_dropped_payload_bytes_count{broken 5
         assert_eq!(TransportDrops::describe(&d.refused), "consumer: 3 put, 1 query; earlier remotes: 2 put");
         assert_eq!(d.withheld_total(), 2, "per-transport lines alone are summed");
         assert_eq!(d.congestion, 7);
+    }
+
+    // the lines zenoh 1.10 wrote in `tests/shm.rs`'s setting (8 MiB pool, a subscriber keeping
+    // every sample): one 4.5 MB put through shared memory, then five copied
+    const LARGE: &str = r#"zenoh_tx_network_message_payload_bytes_count{local_id="a1",local_whatami="peer",space="user",priority="data",message="put",shm="false"} 9
+zenoh_tx_network_message_payload_per_transport_bytes_count{local_id="a1",space="user",priority="data",message="put",shm="false",remote_zid="dd4b",remote_cn="",disconnected="false"} 7
+zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="32768.0",space="user",priority="data",message="put",shm="false",remote_zid="dd4b",remote_cn="",disconnected="false"} 2
+zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="1048576.0",space="user",priority="data",message="put",shm="false",remote_zid="dd4b",remote_cn="",disconnected="false"} 2
+zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="+Inf",space="user",priority="data",message="put",shm="false",remote_zid="dd4b",remote_cn="",disconnected="false"} 7
+zenoh_tx_network_message_payload_per_transport_bytes_count{local_id="a1",space="user",priority="data",message="put",shm="true",remote_zid="dd4b",remote_cn="",disconnected="false"} 1
+zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="1048576.0",space="user",priority="data",message="put",shm="true",remote_zid="dd4b",remote_cn="",disconnected="false"} 0
+zenoh_tx_network_message_payload_per_transport_bytes_count{local_id="a1",space="admin",priority="data",message="put",shm="false",remote_zid="dd4b",remote_cn="",disconnected="false"} 40
+zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="1048576.0",space="admin",priority="data",message="put",shm="false",remote_zid="dd4b",remote_cn="",disconnected="false"} 0
+zenoh_tx_network_message_payload_per_transport_bytes_count{local_id="a1",space="user",priority="data",message="put",shm="false",remote_zid="e5",remote_cn="consumer",disconnected="false"} 3
+zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="1048576.0",space="user",priority="data",message="put",shm="false",remote_zid="e5",remote_cn="consumer",disconnected="false"} 3
+"#;
+
+    #[test]
+    fn large_puts_are_split_by_how_they_left() {
+        let large = parse_large_puts(LARGE);
+        assert_eq!(large.len(), 1, "small messages and the admin space do not count: {large:?}");
+        assert_eq!(large["dd4b"], LargePuts { shared: 1, copied: 5 });
+        assert!(parse_large_puts(SAMPLE).is_empty());
     }
 
     #[test]

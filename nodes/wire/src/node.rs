@@ -77,6 +77,8 @@ struct NodeShared {
     owns_session: bool,
     /// topic remaps (fully qualified from → to), as `ros2 run … --remap from:=to`
     remaps: Vec<(String, String)>,
+    /// the session's shared-memory pool, MiB, when this node configured it (`--shm-pool-mib`)
+    shm_pool_mib: Option<u32>,
 }
 
 /// The graph identity of one declared publisher or subscription.
@@ -119,7 +121,11 @@ impl Node {
     /// Open a session from the shared command-line arguments and announce the node.
     pub async fn open(name: &str, args: &CommonArgs) -> Result<Self, WireError> {
         let config = args.zenoh_config()?;
-        Self::open_with_config(name, &args.namespace, args.domain_id()?, config).await
+        let mut node = Self::open_with_config(name, &args.namespace, args.domain_id()?, config).await?;
+        if let Some(shared) = Arc::get_mut(&mut node.shared) {
+            shared.shm_pool_mib = args.shm_pool_mib.filter(|mib| *mib > 0);
+        }
+        Ok(node)
     }
 
     /// Open with an explicit zenoh config (tests, embedding).
@@ -171,6 +177,7 @@ impl Node {
             next_entity_id: AtomicU32::new(1),
             owns_session,
             remaps: Vec::new(),
+            shm_pool_mib: None,
         });
         let token = shared.token(&shared.node_token).await?;
         Ok(Self { token: Some(token), shared })
@@ -179,7 +186,16 @@ impl Node {
     /// Watch what this node's zenoh runtime drops (access control, congestion), refreshed
     /// once a second, for [`crate::diag::Status::transport`].
     pub fn watch_drops(&self) -> crate::drops::DropWatch {
-        crate::drops::DropWatch::start(self.shared.session.clone(), std::time::Duration::from_secs(1))
+        crate::drops::DropWatch::start(
+            self.shared.session.clone(),
+            std::time::Duration::from_secs(1),
+            self.shared.shm_pool_mib,
+        )
+    }
+
+    /// The session's shared-memory pool, MiB, when this node configured one (`--shm-pool-mib`).
+    pub fn shm_pool_mib(&self) -> Option<u32> {
+        self.shared.shm_pool_mib
     }
 
     /// Node name.
