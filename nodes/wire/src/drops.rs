@@ -347,6 +347,39 @@ pub async fn read(session: &Session, timeout: Duration) -> TransportDrops {
     }
 }
 
+/// The nodes on each session of the ROS graph, by zenoh id (from their `NN` liveliness tokens;
+/// a session shared by several nodes lists them joined by `+`).
+pub async fn node_names(session: &Session, timeout: Duration) -> BTreeMap<String, String> {
+    let mut names: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let key = format!("{}/*/*/*/*/NN/**", crate::liveliness::ADMIN_SPACE);
+    let Ok(replies) = session.liveliness().get(key).timeout(timeout).await else { return BTreeMap::new() };
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        if let Some((zid, name)) = node_of_token(sample.key_expr().as_str()) {
+            let list = names.entry(zid).or_default();
+            if !list.contains(&name) {
+                list.push(name);
+            }
+        }
+    }
+    names
+        .into_iter()
+        .map(|(zid, mut list)| {
+            (zid, {
+                list.sort();
+                list.join("+")
+            })
+        })
+        .collect()
+}
+
+/// (zenoh id, node name) of a node token `@ros2_lv/domain/zid/nid/eid/NN/enclave/ns/name`.
+fn node_of_token(key: &str) -> Option<(String, String)> {
+    let parts: Vec<&str> = key.split('/').collect();
+    (parts.len() == 9 && parts[0] == crate::liveliness::ADMIN_SPACE && parts[5] == "NN")
+        .then(|| (parts[2].to_owned(), crate::liveliness::demangle(parts[8])))
+}
+
 /// The latest [`TransportDrops`] of a session, refreshed by a background task every `period`
 /// (so a node's diagnostics tick never waits on a query).
 #[derive(Debug, Clone)]
@@ -369,8 +402,20 @@ impl DropWatch {
                 if session.is_closed() {
                     break;
                 }
-                let mut d = read(&session, period.max(Duration::from_millis(200))).await;
+                let timeout = period.max(Duration::from_millis(200));
+                let mut d = read(&session, timeout).await;
                 d.shm_pool_mib = shm_pool_mib;
+                if !d.large_puts.is_empty() {
+                    // a zenoh id says little in a warning: name the node behind it
+                    let names = node_names(&session, timeout).await;
+                    d.large_puts = std::mem::take(&mut d.large_puts)
+                        .into_iter()
+                        .map(|(remote, p)| match names.get(&remote) {
+                            Some(name) => (format!("{name} ({})", &remote[..remote.len().min(8)]), p),
+                            None => (remote, p),
+                        })
+                        .collect();
+                }
                 if let Ok(mut g) = l.lock() {
                     *g = d;
                 }
@@ -461,6 +506,21 @@ zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="10
 zenoh_tx_network_message_payload_per_transport_bytes_count{local_id="a1",space="user",priority="data",message="put",shm="false",remote_zid="e5",remote_cn="consumer",disconnected="false"} 3
 zenoh_tx_network_message_payload_per_transport_bytes_bucket{local_id="a1",le="1048576.0",space="user",priority="data",message="put",shm="false",remote_zid="e5",remote_cn="consumer",disconnected="false"} 3
 "#;
+
+    #[test]
+    fn node_tokens_name_their_session() {
+        let key = "@ros2_lv/0/1c5240211bdd8311913e3c61586d11c3/0/0/NN/%/%/depth_estimator";
+        assert_eq!(
+            node_of_token(key),
+            Some(("1c5240211bdd8311913e3c61586d11c3".into(), "depth_estimator".into()))
+        );
+        assert_eq!(
+            node_of_token("@ros2_lv/0/1c52/0/4/MP/%/%/n/%coax%points/t/h/q"),
+            None,
+            "not a node token"
+        );
+        assert_eq!(node_of_token("other/0/1c52/0/0/NN/%/%/n"), None);
+    }
 
     #[test]
     fn large_puts_are_split_by_how_they_left() {

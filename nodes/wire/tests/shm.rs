@@ -1,6 +1,7 @@
 //! Shared memory between two sessions on this host, and the loud fallback when its pool is
 //! full: a subscriber that keeps its samples keeps their shared buffers, zenoh then copies the
-//! next large messages onto the link without a word, and the publisher's diagnostics say so.
+//! next large messages onto the link without a word, and the publisher's diagnostics say so,
+//! naming the node it copied to.
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -89,7 +90,9 @@ async fn a_full_pool_falls_back_to_copies_and_the_publisher_says_so() {
     let status = Status::new("shm_publisher", "").transport(&d).build();
     assert_eq!(status.level, coax_msgs::diagnostic_msgs::DiagnosticStatus::WARN, "{status:?}");
     assert!(
-        status.message.contains("fell back to copying") && status.message.contains("5 of 6"),
+        status.message.contains("fell back to copying")
+            && status.message.contains("5 of 6")
+            && status.message.contains("shm_subscriber ("),
         "{}",
         status.message
     );
