@@ -11,7 +11,7 @@ use coax_msgs::diagnostic_msgs::DiagnosticArray;
 use coax_msgs::mosaic::RawMosaic;
 use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use coax_msgs::topics;
-use coax_wire::diag::{RateMeter, Status};
+use coax_wire::diag::{PoolFit, RateMeter, Status};
 use coax_wire::{History, Node, Qos, Reliability, Shutdown, system_time_ns};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -257,8 +257,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
         Qos::sensor_data()
     };
     let raw_pub = node.publisher::<RawFrame>(topics::CAMERA_RAW, raw_qos).await?;
-    // raw frames the shared-memory pool holds, known from the first frame's size
-    let mut pool_raw_frames: Option<u64> = None;
+    let mut pool = PoolFit::new("raw_frames", node.shm_pool_mib());
     let nir_pub = node.publisher::<Image>(topics::CAMERA_NIR, Qos::sensor_data()).await?;
     let color_pub = node.publisher::<Image>(topics::CAMERA_COLOR, Qos::reliable(4)).await?;
     let info_pub = node.publisher::<CameraInfo>(topics::CAMERA_INFO, Qos::reliable(4)).await?;
@@ -367,18 +366,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                     wants.nir.store(nir_pub.is_matched(), Ordering::Relaxed);
                     wants.jpeg.store(jpeg_pub.is_matched(), Ordering::Relaxed);
                     capture_ms.add((p.capture_ms * 1e6) as i64);
-                    if pool_raw_frames.is_none() && let Some(mib) = node.shm_pool_mib() {
-                        let frames = (u64::from(mib) << 20) / (p.raw.image.data.len().max(1) as u64);
-                        pool_raw_frames = Some(frames);
-                        if frames < 2 {
-                            tracing::warn!(
-                                "{NODE}: the {mib} MiB shared-memory pool holds {frames} raw frames of {:.2} MB: a \
-                                 subscriber one frame behind gets copies; give at least {} MiB",
-                                p.raw.image.data.len() as f64 / 1e6,
-                                (2 * p.raw.image.data.len() as u64).div_ceil(1 << 20) + 1
-                            );
-                        }
-                    }
+                    pool.observe(NODE, p.raw.image.data.len());
                     raw_pub.publish(&p.raw).await?;
                     rate.tick(system_time_ns());
                     if let Some(nir) = &p.nir {
@@ -461,12 +449,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                 if missed > 0 {
                     s = s.warn(format!("{missed} triggers found the camera busy"));
                 }
-                if let Some(frames) = pool_raw_frames {
-                    s = s.kv("shm_pool_raw_frames", frames);
-                    if frames < 2 {
-                        s = s.warn(format!("the shared-memory pool holds {frames} raw frames (fewer than two)"));
-                    }
-                }
+                s = pool.report(s);
                 if failed > 0 {
                     s = s.error(format!("capture failed: {last_failure}"));
                 }

@@ -12,7 +12,7 @@ use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::tf2_msgs::TFMessage;
 use coax_msgs::topics;
-use coax_wire::diag::{Latency, RateMeter, Status};
+use coax_wire::diag::{Latency, PoolFit, RateMeter, Status};
 use coax_wire::params::{ParamError, Params};
 use coax_wire::{Node, Qos, Shutdown, system_time_ns};
 use std::time::Duration;
@@ -70,6 +70,8 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
     let depth_pub = node.publisher::<Image>(topics::DEPTH_IMAGE, q).await?;
     let sigma_pub = node.publisher::<Image>(topics::DEPTH_SIGMA, q).await?;
     let points_pub = node.publisher::<PointCloud2>(topics::POINTS, q).await?;
+    // the cloud (8.9 MB) is the largest message of the sensor: the pool must hold two
+    let mut clouds_pool = PoolFit::new("clouds", node.shm_pool_mib());
     // the thin-link streams: a consumer on Wi-Fi wants the newest frame, not every frame, so
     // these drop under congestion instead of blocking the merger
     let lossy = Qos::sensor_data();
@@ -137,6 +139,7 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                 if refused > 0 {
                     s = s.warn(format!("{refused} estimates refused: {last_refusal}"));
                 }
+                s = clouds_pool.report(s);
                 diag_pub.publish(&s.array(now.max(0) as u64)).await?;
                 continue;
             }
@@ -159,6 +162,7 @@ pub async fn run(node: Node, params: MergerNodeConfig, mut stop: Shutdown) -> Re
                     sigma_pub.publish(s).await?;
                 }
                 if let Some(p) = &m.points {
+                    clouds_pool.observe(NODE, p.data.len());
                     points_pub.publish(p).await?;
                 }
                 if let Some(c) = &m.compressed_depth {

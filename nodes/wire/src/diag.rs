@@ -231,6 +231,62 @@ impl Status {
     }
 }
 
+/// How many messages of one large stream a node's shared-memory pool holds, worked out from
+/// the first message's size: below two, a subscriber one message behind already gets copies
+/// (zenoh falls back to copying when the pool is full). Logged once, and in every report.
+#[derive(Debug, Clone)]
+pub struct PoolFit {
+    stream: &'static str,
+    pool_mib: Option<u32>,
+    messages: Option<u64>,
+}
+
+impl PoolFit {
+    /// For `stream` (a diagnostics key part: `raw_frames`, `clouds`) in a pool of `pool_mib`
+    /// (`None`: shared memory off, nothing to check).
+    pub fn new(stream: &'static str, pool_mib: Option<u32>) -> Self {
+        Self { stream, pool_mib, messages: None }
+    }
+
+    /// A message of `bytes` is about to be published: the first one sizes the check.
+    pub fn observe(&mut self, node: &str, bytes: usize) {
+        let (Some(mib), None) = (self.pool_mib, self.messages) else { return };
+        let bytes = bytes.max(1) as u64;
+        let messages = (u64::from(mib) << 20) / bytes;
+        self.messages = Some(messages);
+        if messages < 2 {
+            let what =
+                if messages == 0 { "every one is copied" } else { "a subscriber one behind gets copies" };
+            tracing::warn!(
+                "{node}: the {mib} MiB shared-memory pool holds {messages} {} of {:.2} MB: {what}; give at least \
+                 {} MiB",
+                self.stream.replace('_', " "),
+                bytes as f64 / 1e6,
+                Self::least_mib(bytes)
+            );
+        }
+    }
+
+    /// The pool that holds two messages of `bytes`, with a MiB to spare.
+    pub fn least_mib(bytes: u64) -> u64 {
+        (2 * bytes).div_ceil(1 << 20) + 1
+    }
+
+    /// `shm_pool_<stream>` and a WARN below two.
+    pub fn report(&self, s: Status) -> Status {
+        let Some(messages) = self.messages else { return s };
+        let s = s.kv(&format!("shm_pool_{}", self.stream), messages);
+        if messages < 2 {
+            s.warn(format!(
+                "the shared-memory pool holds {messages} {} (fewer than two)",
+                self.stream.replace('_', " ")
+            ))
+        } else {
+            s
+        }
+    }
+}
+
 /// Gaps in the attachment sequence numbers of each publisher (by GID): the samples the
 /// transport lost between a publisher and this subscriber.
 #[derive(Debug, Clone, Default)]
@@ -266,6 +322,29 @@ impl GapCounter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_pool_is_checked_against_the_first_message() {
+        const RAW_FRAME: usize = 2048 * 1088 * 2;
+        let value =
+            |s: &DiagnosticStatus, k: &str| s.values.iter().find(|v| v.key == k).map(|v| v.value.clone());
+        let mut small = PoolFit::new("raw_frames", Some(8));
+        small.observe("grabber", RAW_FRAME);
+        small.observe("grabber", 1); // only the first message sizes it
+        let s = small.report(Status::new("grabber", "")).build();
+        assert_eq!(value(&s, "shm_pool_raw_frames").as_deref(), Some("1"));
+        assert_eq!(s.level, DiagnosticStatus::WARN);
+        assert!(s.message.contains("1 raw frames (fewer than two)"), "{}", s.message);
+        assert_eq!(PoolFit::least_mib(RAW_FRAME as u64), 10, "two 4.46 MB frames need 8.5 MiB");
+        let mut big = PoolFit::new("clouds", Some(64));
+        big.observe("merger", 1024 * 544 * 16);
+        let s = big.report(Status::new("merger", "")).build();
+        assert_eq!(value(&s, "shm_pool_clouds").as_deref(), Some("7"));
+        assert_eq!(s.level, DiagnosticStatus::OK);
+        let mut off = PoolFit::new("clouds", None);
+        off.observe("merger", 1);
+        assert!(off.report(Status::new("merger", "")).build().values.is_empty());
+    }
 
     #[test]
     fn rate_latency_and_levels() {
