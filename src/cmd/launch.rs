@@ -99,6 +99,30 @@ fn hub_config(endpoint: &str, secure: Option<&std::path::Path>) -> Result<zenoh:
     Ok(cfg)
 }
 
+/// What a shared-memory pool of `pool_mib` (0: off) lacks for the sensor's two largest streams,
+/// the raw frame (16-bit mosaic) and the cloud (16 bytes a NIR pixel): below two of a message,
+/// zenoh copies them onto the link (the nodes then say so in `/diagnostics`; this says it before
+/// anything starts).
+fn shm_pool_advice(pool_mib: u32, camera: &coax_sim::config::CameraConfig) -> Option<String> {
+    if pool_mib == 0 {
+        return None;
+    }
+    let raw = (camera.raw_width_px * camera.raw_height_px * 2) as u64;
+    let cloud =
+        (camera.nir_width_px() * camera.nir_height_px() * coax_subrange_merger::cloud::POINT_STEP) as u64;
+    let pool = u64::from(pool_mib) << 20;
+    let (raws, clouds) = (pool / raw.max(1), pool / cloud.max(1));
+    (raws < 2 || clouds < 2).then(|| {
+        format!(
+            "the {pool_mib} MiB shared-memory pool holds {raws} raw frames ({:.2} MB) and {clouds} clouds ({:.2} MB): \
+             below two, they are copied onto the link; give at least {} MiB",
+            raw as f64 / 1e6,
+            cloud as f64 / 1e6,
+            coax_wire::diag::PoolFit::least_mib(raw.max(cloud))
+        )
+    })
+}
+
 /// Run a launch.
 pub fn launch(a: LaunchArgs) -> Result<()> {
     let mut f = LaunchFile::load(&a.file)?;
@@ -123,6 +147,9 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
     }
     if let Some(c) = &f.prepare.sim_calibration {
         let sensor = coax_sim::SensorConfig::from_toml_file(&c.sensor)?;
+        if let Some(advice) = shm_pool_advice(f.launch.shm_pool_mib, &sensor.sensor) {
+            eprintln!("coax: launch: {advice}");
+        }
         crate::simcal::sim_calibration(None, &c.sensor, &sensor, &c.out, c.seed)?;
     }
     let truth = match (&f.status.truth_sensor, &f.status.truth_scene) {
@@ -250,5 +277,23 @@ pub fn node(c: NodeCommand) -> Result<()> {
         NodeCommand::BagRecorder(a) => rt.block_on(coax_bag_recorder::run::record(a)),
         NodeCommand::BagPlayer(a) => rt.block_on(coax_bag_player::run::play(a)),
         NodeCommand::FoxgloveBridge(a) => rt.block_on(coax_foxglove_bridge::run::main(a)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pool_too_small_for_two_clouds_is_named_before_the_launch() {
+        let camera = coax_sim::config::CameraConfig::default(); // 2048 × 1088: 4.46 MB raw, 8.91 MB cloud
+        let advice = shm_pool_advice(8, &camera).expect("8 MiB holds no cloud");
+        assert!(
+            advice.contains("1 raw frames") && advice.contains("0 clouds") && advice.contains("18 MiB"),
+            "{advice}"
+        );
+        assert!(shm_pool_advice(16, &camera).is_some(), "16 MiB holds one cloud");
+        assert_eq!(shm_pool_advice(18, &camera), None, "18 MiB holds two");
+        assert_eq!(shm_pool_advice(0, &camera), None, "off");
     }
 }
