@@ -263,6 +263,11 @@ fn line_triggered_gige_frames_are_labelled_with_the_state_that_exposed_them() ->
         // the grabber stamps mid-exposure
         let expected = tag + (f64::from(exposure_us) * 500.0) as u64;
         if (pattern, shift, stamp) != (p, k, expected) {
+            if wrong < 5 {
+                println!(
+                    "mislabelled: tag {tag} stamp {stamp} pattern {pattern} shift {shift}; expected {expected} {p} {k}"
+                );
+            }
             wrong += 1;
         }
     }

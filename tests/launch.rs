@@ -715,6 +715,12 @@ params_file = "config/subrange_merger.toml"
         .output()
         .unwrap();
     let diag = String::from_utf8_lossy(&diag.stdout).to_string();
+    // the RGB image comes from each visit's dark frame, which only its tie identifies
+    let rgb = coax()
+        .args(["topic", "hz", topics::CAMERA_COLOR, "--duration", "4", "--connect", endpoint])
+        .output()
+        .unwrap();
+    let rgb = String::from_utf8_lossy(&rgb.stdout).to_string();
     let (code, text) = launch.wait(Duration::from_secs(90));
     assert_eq!(code, 0, "{text}");
     // the newest value of each counter the grabber reported
@@ -737,6 +743,10 @@ params_file = "config/subrange_merger.toml"
     assert!(count("sync_missing_no_frame") > 0 && count("sync_missing_lost_on_link") > 0, "{diag}");
     assert!(count("sync_extra_no_trigger") > 0, "{diag}");
     assert!(diag.contains("frames without a projector state (spurious edges)"), "{diag}");
+    let rgb_hz: Vec<f64> =
+        rgb.lines().filter_map(|l| l.split(": ").nth(1)?.split(" Hz").next()?.trim().parse().ok()).collect();
+    println!("RGB images: {rgb_hz:?} Hz");
+    assert!(rgb_hz.iter().any(|&hz| hz >= 1.0), "no RGB image a visit from the tied dark frames: {rgb}");
     // "[launch] … last depth image 81.1 % valid, median error 0.25 %, wrong > 5 %: 0.01 %"
     let last = text.lines().rfind(|l| l.contains("last depth image")).unwrap_or_else(|| panic!("{text}"));
     let number_after = |tag: &str| -> f64 {

@@ -6,10 +6,10 @@
 use crate::{ColorPicker, GrabberParams, LineSync, TriggerLogic};
 use anyhow::{Context, Result, bail};
 use coax_camera::sync::FrameStamp;
-use coax_camera::{BagSource, Camera, Exposure, LinkCounters, SimCamera, Triggering};
+use coax_camera::{BagSource, Camera, Exposure, Intrinsics, LinkCounters, SimCamera, Triggering};
 use coax_msgs::coax_msgs::{LensState, PatternState, RawFrame};
 use coax_msgs::diagnostic_msgs::DiagnosticArray;
-use coax_msgs::mosaic::RawMosaic;
+use coax_msgs::mosaic::{ColorScale, RawMosaic};
 use coax_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use coax_msgs::std_msgs::Header;
 use coax_msgs::topics;
@@ -37,9 +37,12 @@ struct Products {
     capture_ms: f64,
     /// a line-triggered frame's counter and clock: not yet tied to an exposure
     stamp: Option<FrameStamp>,
+    /// a line-triggered frame's colour scale and the camera's intrinsics: which frame gives the
+    /// RGB image depends on its labels, so its colour is made once it is tied
+    deferred_color: Option<(ColorScale, Option<Intrinsics>)>,
 }
 
-/// Give a line-triggered frame, and what was built from it, its trigger's labels.
+/// Give a line-triggered frame, and the NIR image built from it, its trigger's labels.
 fn relabel(p: &mut Products, e: &Exposure) {
     let stamp = |h: &mut Header| h.stamp = Header::new(e.stamp_ns, "").stamp;
     let r = &mut p.raw;
@@ -52,15 +55,29 @@ fn relabel(p: &mut Products, e: &Exposure) {
     if let Some(n) = p.nir.as_mut() {
         stamp(&mut n.header);
     }
-    if let Some((c, i)) = p.color.as_mut() {
-        stamp(&mut c.header);
-        if let Some(i) = i {
-            stamp(&mut i.header);
-        }
-    }
-    if let Some(Ok(j)) = p.jpeg.as_mut() {
-        stamp(&mut j.header);
-    }
+}
+
+/// The RGB image (when `picker` picks the frame), its camera info and, while subscribed, its
+/// JPEG, from the frame's labels.
+fn add_color(
+    p: &mut Products,
+    picker: &mut ColorPicker,
+    scale: &ColorScale,
+    intrinsics: Option<Intrinsics>,
+    wants: &WantFlags,
+) -> Result<(), String> {
+    let color = picker.color_image(&p.raw, scale).map_err(|e| e.to_string())?;
+    // a camera that does not know its intrinsics (a bag source) sends no CameraInfo rather than
+    // one made up; the merger keeps the contract's model then
+    let info = intrinsics.map(|i| i.camera_info(p.raw.header.clone()));
+    p.jpeg = match &color {
+        Some(c) if wants.jpeg.load(Ordering::Relaxed) => Some(
+            coax_compress::jpeg_rgb(c, wants.jpeg_quality.load(Ordering::Relaxed)).map_err(|e| e.to_string()),
+        ),
+        _ => None,
+    };
+    p.color = color.map(|c| (c, info));
+    Ok(())
 }
 
 /// What the worker builds besides the RawFrame: kept current from the publishers' matching
@@ -89,9 +106,11 @@ pub async fn main(args: Args) -> Result<()> {
     run(node, params, stop).await
 }
 
+/// What a frame gives. `picker` `None` (a line-triggered frame, labels not yet known): the
+/// colour is left for [`add_color`] once the frame is tied.
 fn products(
     camera: &dyn Camera,
-    picker: &mut ColorPicker,
+    picker: Option<&mut ColorPicker>,
     raw: RawFrame,
     wants: &WantFlags,
 ) -> Result<Products, String> {
@@ -114,19 +133,16 @@ fn products(
             &plane,
         )
     });
-    let color = picker.color_image(&raw, &camera.color_scale(&raw)).map_err(|e| e.to_string())?;
-    // a camera that does not know its intrinsics (a bag source) sends no CameraInfo rather than
-    // one made up; the merger keeps the contract's model then
-    let info = camera.intrinsics().map(|i| i.camera_info(header));
-    // encoded here, on the camera's worker thread, so the async side never stalls on it
-    let jpeg = match &color {
-        Some(c) if wants.jpeg.load(Ordering::Relaxed) => Some(
-            coax_compress::jpeg_rgb(c, wants.jpeg_quality.load(Ordering::Relaxed)).map_err(|e| e.to_string()),
-        ),
-        _ => None,
-    };
-    let color = color.map(|c| (c, info));
-    Ok(Products { raw, nir, color, jpeg, capture_ms: 0.0, stamp: None })
+    let (scale, intrinsics) = (camera.color_scale(&raw), camera.intrinsics());
+    let mut p =
+        Products { raw, nir, color: None, jpeg: None, capture_ms: 0.0, stamp: None, deferred_color: None };
+    match picker {
+        // encoded here, on the camera's worker thread, so the async side never stalls on it
+        Some(picker) => add_color(&mut p, picker, &scale, intrinsics, wants)?,
+        // at most one frame a visit is picked, so the async side encodes it (≈ 4 ms a visit)
+        None => p.deferred_color = Some((scale, intrinsics)),
+    }
+    Ok(p)
 }
 
 /// Triggered capture (the simulated camera): one exposure per request; a request that finds the
@@ -146,7 +162,7 @@ fn triggered_worker(
         while let Ok(e) = rx.recv() {
             let t0 = Instant::now();
             let ev = match camera.capture(&e) {
-                Ok(Some(raw)) => match products(camera.as_ref(), &mut picker, raw, &wants) {
+                Ok(Some(raw)) => match products(camera.as_ref(), Some(&mut picker), raw, &wants) {
                     Ok(mut p) => {
                         p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
                         Event::Frame(Box::new(p))
@@ -169,12 +185,22 @@ fn triggered_worker(
     tx
 }
 
-/// Frames the line sync tied, with their exposure's labels.
-fn tied(matched: Vec<(Exposure, Box<Products>)>) -> impl Iterator<Item = Box<Products>> {
-    matched.into_iter().map(|(e, mut p)| {
+/// Frames the line sync tied, with their exposure's labels and then their colour.
+fn tied(
+    matched: Vec<(Exposure, Box<Products>)>,
+    picker: &mut ColorPicker,
+    wants: &WantFlags,
+    ready: &mut Vec<Products>,
+) {
+    for (e, mut p) in matched {
         relabel(&mut p, &e);
-        p
-    })
+        if let Some((scale, intrinsics)) = p.deferred_color.take()
+            && let Err(err) = add_color(&mut p, picker, &scale, intrinsics, wants)
+        {
+            tracing::warn!("{NODE}: no RGB from frame {}: {err}", p.raw.sequence);
+        }
+        ready.push(*p);
+    }
 }
 
 /// Line-triggered capture (the projector's TRIG_OUT starts the exposures): frames are read as
@@ -187,7 +213,6 @@ fn line_worker(
     out: &mpsc::Sender<Event>,
 ) {
     use std::sync::mpsc::RecvTimeoutError;
-    let mut picker = ColorPicker::default();
     loop {
         let t0 = Instant::now();
         match edges.recv_timeout(Duration::from_millis(5)) {
@@ -204,7 +229,7 @@ fn line_worker(
         loop {
             let ev = match camera.next_triggered(Duration::ZERO) {
                 Ok(None) => break,
-                Ok(Some(f)) => match products(camera.as_ref(), &mut picker, f.raw, wants) {
+                Ok(Some(f)) => match products(camera.as_ref(), None, f.raw, wants) {
                     Ok(mut p) => {
                         p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
                         p.stamp = Some(f.stamp);
@@ -280,7 +305,7 @@ fn free_worker(
                             t0
                         }
                     };
-                    match products(&source, &mut picker, raw, &wants) {
+                    match products(&source, Some(&mut picker), raw, &wants) {
                         Ok(mut p) => {
                             p.capture_ms = t0.elapsed().as_secs_f64() * 1e3;
                             Event::Frame(Box::new(p))
@@ -412,6 +437,8 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
         other => bail!("camera source {other:?} is not one of sim, bag, genicam"),
     };
     let mut line = None::<LineSync<Box<Products>>>;
+    // the RGB pick of line-triggered frames, made once they are tied
+    let mut line_picker = ColorPicker::default();
     let (mut triggers, mut lens, mut logic, request) = match triggered {
         Some((camera, n)) => {
             let triggers =
@@ -432,7 +459,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     };
     // frames to publish: the camera's as they come, a line-triggered camera's once tied to
     // their exposure
-    let mut ready: Vec<Box<Products>> = Vec::new();
+    let mut ready: Vec<Products> = Vec::new();
     let mut sync_every = tokio::time::interval(Duration::from_millis(50));
     let mut line_warned = crate::LineTally::default();
     // frames from the line, and (frames, states) at the last diagnostics
@@ -455,7 +482,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                 let (Some(logic), Some(request)) = (logic.as_mut(), request.as_ref()) else { continue };
                 let exposure = logic.trigger(now, &p.msg);
                 if let Some(l) = line.as_mut() {
-                    ready.extend(tied(l.trigger(now, &p.msg, exposure.clone())));
+                    tied(l.trigger(now, &p.msg, exposure.clone()), &mut line_picker, &wants, &mut ready);
                 }
                 if let Ok(e) = exposure
                     && let Err(TrySendError::Full(_)) = request.try_send(e)
@@ -471,17 +498,17 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             }
             _ = sync_every.tick(), if line.is_some() => {
                 if let Some(l) = line.as_mut() {
-                    ready.extend(tied(l.tick(system_time_ns())));
+                    tied(l.tick(system_time_ns()), &mut line_picker, &wants, &mut ready);
                 }
             }
             ev = events.recv() => match ev {
                 Some(Event::Frame(p)) if p.stamp.is_some() => {
                     line_frames += 1;
                     if let (Some(l), Some(stamp)) = (line.as_mut(), p.stamp) {
-                        ready.extend(tied(l.frame(system_time_ns(), stamp, p)));
+                        tied(l.frame(system_time_ns(), stamp, p), &mut line_picker, &wants, &mut ready);
                     }
                 }
-                Some(Event::Frame(p)) => ready.push(p),
+                Some(Event::Frame(p)) => ready.push(*p),
                 Some(Event::Link(l)) => link = Some(l),
                 Some(Event::Failed(e)) => {
                     failed += 1;
