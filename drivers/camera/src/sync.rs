@@ -10,8 +10,9 @@
 //!
 //! The offset is learned (the sync *locks*) only when exactly one offset explains every pending
 //! frame: a periodic train is ambiguous by one period until a gap in it (the idle slots while
-//! the lens moves between sub-ranges) is among the frames, and until then frames wait (up to
-//! `max_wait_ns`) rather than being guessed at. The lock follows clock drift through the match
+//! the lens moves between sub-ranges, or the pattern_projector's sync marker: an idle slot at
+//! least every `sync_marker_ms` while a lens is held) is among the frames, and until then frames
+//! wait (up to `max_wait_ns`) rather than being guessed at. The lock follows clock drift through the match
 //! errors and is dropped when frames stop being explained (a camera restarted, its clock reset).
 
 use std::collections::VecDeque;

@@ -54,6 +54,8 @@ struct Train {
     state_delay_ns: i64,
     /// the camera streams from this visit on (the projector ran before it)
     camera_from_visit: u32,
+    /// one slot left idle after every this many visits (the projector's sync marker; 0: none)
+    marker_every_visits: u32,
 }
 
 impl Default for Train {
@@ -65,6 +67,7 @@ impl Default for Train {
             restart_at_visit: None,
             state_delay_ns: 0,
             camera_from_visit: 0,
+            marker_every_visits: 0,
         }
     }
 }
@@ -130,6 +133,9 @@ fn simulate(train: &Train, faults: LineFaults, seed: u64) -> Run {
             slot += 1;
         }
         slot += i64::from(train.idle_slots);
+        if train.marker_every_visits > 0 && (visit + 1).is_multiple_of(train.marker_every_visits) {
+            slot += 1;
+        }
     }
     let end = t0 + (slot + 200) * PERIOD_NS;
     let mut t = t0;
@@ -271,6 +277,23 @@ fn a_train_without_gaps_is_never_guessed_at() {
     let o = play(run, SyncConfig::default());
     assert_eq!((o.matched, o.locks), (0, 0), "{o:?}");
     assert_eq!(count(&o.extra, "NotLocked"), delivered);
+}
+
+#[test]
+fn a_held_lens_train_locks_on_the_projectors_sync_marker() {
+    // the same held lens, with one slot left idle every 14 visits (0.5 s at 170 Hz: the
+    // pattern_projector's `sync_marker_ms`), and the line's faults besides
+    let train = Train { visits: 200, idle_slots: 0, marker_every_visits: 14, ..Train::default() };
+    let faults =
+        LineFaults { missed_ratio: 0.01, spurious_ratio: 0.01, lost_ratio: 0.005, ..LineFaults::default() };
+    let run = simulate(&train, faults, 21);
+    let delivered = run.delivered;
+    let o = play(run, SyncConfig::default());
+    assert!(o.locks >= 1, "{o:?}");
+    assert_eq!(o.mislabelled, 0, "{o:?}");
+    // all but the frames before the first marker (14 visits of 6) are tied
+    assert!(o.matched + 6 * 14 + delivered / 20 >= delivered, "{} of {delivered} tied: {o:?}", o.matched);
+    assert_eq!((o.missing_but_delivered_after_lock, o.extra_real_after_lock), (0, 0), "{o:?}");
 }
 
 #[test]

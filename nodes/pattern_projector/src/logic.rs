@@ -11,6 +11,11 @@
 //! ([`Projector::run_visit`]): programmed once at the visit's first slot, it is then the timing
 //! master, and each slot only announces the frame it is showing, stamped where the sequence
 //! puts it (its start plus whole frame periods), not where the node's timer fired.
+//!
+//! A held lens with `repeat_after_ms` below a frame period would give a trigger train without a
+//! gap, which a line-triggered camera's frame sync cannot align on (every offset by whole periods
+//! explains its frames alike). So at least every `sync_marker_ms` one slot is left idle before a
+//! visit starts: the sync marker, one frame in a few dozen.
 
 use crate::projector::{Projector, ProjectorError};
 use coax_msgs::coax_msgs::{LensState, PatternState};
@@ -55,8 +60,10 @@ pub struct ProjectorStats {
     pub aborted: u64,
     /// visits the projector ran by itself as one sequence
     pub sequences: u64,
-    /// slots without a visit (waiting for the lens)
+    /// slots without a visit (waiting for the lens, or a sync marker)
     pub idle_slots: u64,
+    /// of those, slots left idle as a sync marker (the train had no gap for `sync_marker_ms`)
+    pub marker_slots: u64,
     /// projector errors, with the last one
     pub errors: u64,
     /// the last error
@@ -81,6 +88,9 @@ pub struct PatternProjectorNode {
     /// the visit the projector runs by itself: its first frame's stamp and the next frame's index
     running: Option<(i64, i64)>,
     set_done_ns: Option<i64>,
+    /// longest run without an idle slot, ns (0: no marker)
+    marker_ns: i64,
+    last_idle_ns: Option<i64>,
     stats: ProjectorStats,
 }
 
@@ -113,6 +123,8 @@ impl PatternProjectorNode {
             period_ns: (1e9 / p.frame_rate_hz) as i64,
             running: None,
             set_done_ns: None,
+            marker_ns: (p.sync_marker_ms * 1e6) as i64,
+            last_idle_ns: None,
             stats: ProjectorStats::default(),
         }
     }
@@ -170,8 +182,13 @@ impl PatternProjectorNode {
                 (Some(_), _) => true,
                 (None, _) => false,
             };
-            if !start {
+            // the run without a gap is counted from the node's first slot
+            let since_idle_ns = now_ns - *self.last_idle_ns.get_or_insert(now_ns);
+            let marker = start && self.marker_ns > 0 && since_idle_ns >= self.marker_ns;
+            if !start || marker {
                 self.stats.idle_slots += 1;
+                self.stats.marker_slots += u64::from(marker);
+                self.last_idle_ns = Some(now_ns);
                 return None;
             }
             let (s, _) = key?;
@@ -362,5 +379,37 @@ mod tests {
         bad.step(0, lens(1, 1.0, true));
         assert!(bad.step(MS, ProjectorInput::Slot).is_empty());
         assert!(bad.stats().last_error.as_deref().unwrap().contains("not in the projector's table"));
+    }
+
+    #[test]
+    fn a_held_lens_without_rest_leaves_a_slot_idle_every_sync_marker() {
+        let with = |sync_marker_ms: f64| {
+            let p = ProjectorParams { repeat_after_ms: 0.0, sync_marker_ms, ..ProjectorParams::default() };
+            let mut n = PatternProjectorNode::new(
+                Box::new(SimProjector::new(vec![3, 3])),
+                node().subranges.clone(),
+                &p,
+            );
+            n.step(0, lens(1, 1.0, true));
+            // one slot a millisecond for two seconds, the lens held and reporting
+            let idle: Vec<i64> = (1..2000)
+                .filter(|&t| {
+                    n.step(t * MS, lens(1, 1.0, true));
+                    shown(&mut n, t).is_none()
+                })
+                .collect();
+            (idle, n.stats().marker_slots)
+        };
+        let (idle, markers) = with(500.0);
+        // one at the first visit start 500 ms or more after the first slot or the last idle one (a
+        // visit is 4 slots): never inside a visit
+        let mut last = 1;
+        for &t in &idle {
+            assert!((500..504).contains(&(t - last)), "idle slots (ms): {idle:?}");
+            last = t;
+        }
+        assert_eq!((idle.len(), markers), (3, 3), "idle slots (ms): {idle:?}");
+        let (idle, markers) = with(0.0);
+        assert_eq!((idle.len(), markers), (0, 0), "no marker: a gapless train");
     }
 }

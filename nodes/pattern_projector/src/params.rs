@@ -20,6 +20,10 @@ pub struct ProjectorParams {
     pub repeat_after_ms: f64,
     /// a lens state older than this is not trusted to start a visit, ms
     pub lens_state_timeout_ms: f64,
+    /// leave one frame slot idle at least this often (at a visit's start), so the trigger train
+    /// always has a gap a line-triggered camera's frame sync can align on (a held lens with
+    /// `repeat_after_ms` below a frame period would leave none), ms; 0 = never
+    pub sync_marker_ms: f64,
     /// run each visit as one projector sequence (programmed once, timed by the projector, its
     /// TRIG_OUT the camera's trigger: hardware.md §4) where the projector can; otherwise, or
     /// `false`, the node shows one frame per slot
@@ -37,6 +41,7 @@ impl Default for ProjectorParams {
             dark_frame: true,
             repeat_after_ms: 50.0,
             lens_state_timeout_ms: 200.0,
+            sync_marker_ms: 500.0,
             visit_sequence: true,
             dlpc350: crate::Dlpc350Params::default(),
         }
@@ -56,6 +61,7 @@ impl Params for ProjectorParams {
         }
         check_range("frame_rate_hz", self.frame_rate_hz, 0.1..=4000.0)?;
         check_range("repeat_after_ms", self.repeat_after_ms, 0.0..=60_000.0)?;
+        check_range("sync_marker_ms", self.sync_marker_ms, 0.0..=60_000.0)?;
         check_range("lens_state_timeout_ms", self.lens_state_timeout_ms, 1.0..=60_000.0)
     }
 }

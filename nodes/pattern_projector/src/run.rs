@@ -99,6 +99,7 @@ pub async fn run(node: Node, params: ProjectorParams, mut stop: Shutdown) -> Res
                     .kv("visits_aborted", st.aborted)
                     .kv("visits_run_as_sequence", st.sequences)
                     .kv("idle_slots", st.idle_slots)
+                    .kv("sync_marker_slots", st.marker_slots)
                     .kv("errors", st.errors)
                     .input("lens_states", &lens.counters());
                 if st.errors > errors_reported {
