@@ -145,6 +145,14 @@ fn benches(c: &mut Criterion) {
     g.bench_function("default_auto_f32_w16_s4_plane_all_valid", |b| {
         b.iter(|| est.estimate(black_box(&plane)).expect("estimate"))
     });
+    // what the scatter check of σ costs (`scatter_radius_windows`), on the same plane
+    let mut est =
+        Estimator::new(cal.clone(), EstimatorConfig { scatter_radius_windows: 0, ..Default::default() })
+            .expect("estimator");
+    est.estimate(&plane).expect("warm-up");
+    g.bench_function("default_auto_f32_w16_s4_plane_all_valid_no_scatter_check", |b| {
+        b.iter(|| est.estimate(black_box(&plane)).expect("estimate"))
+    });
     let frames: Vec<RawFrame> =
         (0..5).map(|k| frame(&mut sim, 1, sensor.subranges[1].pattern_id, k, 1.0 + f64::from(k))).collect();
     let refs: Vec<&RawFrame> = frames.iter().collect();

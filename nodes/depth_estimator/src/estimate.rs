@@ -105,6 +105,11 @@ pub struct EstimatorConfig {
     /// `FitBasis::Auto`: use the gradient fit when the residual drops by more than this many
     /// noise variances (χ² with 2 degrees of freedom: 13.8 ≈ 0.1 % false alarms)
     pub gradient_chi2: f64,
+    /// single-shot: σ is checked against the depth's scatter between independent windows within
+    /// this many windows of each cell, and scaled up to it where it is significantly larger (the
+    /// fit errs beyond its photons where a surface is tilted or curved inside the window; see
+    /// [`crate::scatter`]). 0 = off.
+    pub scatter_radius_windows: usize,
     /// multi-shot mode: window over which per-pixel amplitudes are pooled, pixels
     pub multishot_window_px: usize,
     /// threads per frame (row strips; 1 = the calling thread only)
@@ -134,6 +139,7 @@ impl Default for EstimatorConfig {
             max_relative_sigma: 0.03,
             interval_sigma: 2.0,
             gradient_chi2: 13.8,
+            scatter_radius_windows: 2,
             multishot_window_px: 8,
             threads: 1,
             lens_power_tolerance_dpt: 0.01,
@@ -153,6 +159,7 @@ impl EstimatorConfig {
         count("multishot_window_px", self.multishot_window_px, 1..=64, "must be 1..=64")?;
         count("threads", self.threads, 1..=64, "must be 1..=64")?;
         count("max_window_scale", self.max_window_scale, 1..=8, "must be 1..=8")?;
+        count("scatter_radius_windows", self.scatter_radius_windows, 0..=16, "must be 0..=16 (0 = off)")?;
         if !(self.target_relative_sigma > 0.0) {
             return bad("target_relative_sigma", self.target_relative_sigma.to_string(), "must be > 0");
         }
@@ -786,6 +793,8 @@ pub struct Estimator {
     multishot_scratch: MultishotScratch,
     /// rejection counts of the last frame
     pub last_rejects: RejectCounts,
+    /// share of the last single-shot frame's valid cells whose σ the scatter check scaled up
+    pub last_sigma_scaled_fraction: f64,
 }
 
 impl Estimator {
@@ -799,6 +808,7 @@ impl Estimator {
             zone_curves: HashMap::new(),
             multishot_scratch: MultishotScratch::default(),
             last_rejects: RejectCounts::default(),
+            last_sigma_scaled_fraction: 0.0,
         })
     }
 
@@ -1053,6 +1063,17 @@ impl Estimator {
             }
         }
         self.last_rejects = rejects;
+        let window_cells = window.div_ceil(grid.stride);
+        let scaled = crate::scatter::scale_sigma_by_scatter(
+            grid.cols(),
+            grid.rows(),
+            window_cells,
+            self.cfg.scatter_radius_windows * window_cells,
+            &depth,
+            &mut sigma,
+        );
+        let valid_cells = depth.iter().filter(|z| z.is_finite()).count();
+        self.last_sigma_scaled_fraction = scaled as f64 / valid_cells.max(1) as f64;
         Ok(self.result(frame, pc, &grid, &depth, &sigma, valid, signal))
     }
 

@@ -90,6 +90,7 @@ pub use coax_msgs::mosaic;
 mod multishot;
 pub mod phase;
 mod rowfit;
+pub mod scatter;
 pub mod window;
 
 pub use calib::Calibration;

@@ -93,6 +93,9 @@ pub struct EstimatorStats {
     pub rejects: BTreeMap<u8, RejectCounts>,
     /// the latest valid-pixel fraction of each sub-range
     pub valid_fraction: BTreeMap<u8, f64>,
+    /// single-shot: the latest share of each sub-range's valid cells whose σ the depth's own
+    /// scatter scaled up (`scatter_radius_windows`)
+    pub sigma_scaled_fraction: BTreeMap<u8, f64>,
 }
 
 /// The depth_estimator node's logic.
@@ -194,6 +197,9 @@ impl DepthEstimatorNode {
     fn estimate_single(&mut self, frame: &RawFrame) -> EstimatorStep {
         let mut out = EstimatorStep { frames_estimated: 1, ..EstimatorStep::default() };
         let r = self.est.estimate(frame);
+        if let Ok(d) = &r {
+            self.stats.sigma_scaled_fraction.insert(d.subrange, self.est.last_sigma_scaled_fraction);
+        }
         self.record(r, &mut out);
         out
     }

@@ -181,6 +181,9 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                     .kv("errors", errors)
                     .input("raw_frames", &c);
                 step_ms.clear();
+                for (sub, frac) in &stats.sigma_scaled_fraction {
+                    s = s.kv(&format!("subrange_{sub}_single_shot_sigma_scaled_fraction"), format!("{frac:.4}"));
+                }
                 for (sub, frac) in &stats.valid_fraction {
                     s = s.kv(&format!("subrange_{sub}_valid_fraction"), format!("{frac:.4}"));
                 }

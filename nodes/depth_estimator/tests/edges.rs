@@ -143,6 +143,13 @@ fn depth_edges_give_no_confident_wrong_depth() {
         for (mode, f, f_off) in [("single-shot", single, single_off), ("multi-shot", multi, multi_off)] {
             let (s, s_off) = (EdgeStats::of(f, &truth), EdgeStats::of(f_off, &truth));
             eprintln!("{name} {mode}: {}\n  without the edge test: {}", s.describe(), s_off.describe());
+            // single-shot σ away from edges: the depth's own scatter scales it where a window's
+            // fit errs beyond its photons (tilt, curvature); 83–90 % within 2σ without that,
+            // 90–95 % with it — still short of the 95 % an honest σ gives, and held here to that
+            // improvement (the part of the error smooth over several windows is not seen)
+            if mode == "single-shot" && s.away_within_2sigma < s.away_valid * 88 / 100 {
+                failures.push(format!("{name} {mode}: σ away from edges understated: {}", s.describe()));
+            }
             if name == "tilted_plane.toml" {
                 let kept = s.away_valid as f64 / s_off.away_valid.max(1) as f64;
                 if kept < 0.95 {
