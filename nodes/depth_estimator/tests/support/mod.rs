@@ -2,6 +2,8 @@
 //! built from simulated flat-target captures through the public calibration API.
 #![allow(dead_code, clippy::unwrap_used, clippy::needless_range_loop)]
 
+pub mod edges;
+
 use coax_depth_estimator::{Calibration, CalibrationBuilder, CalibrationConfig};
 use coax_msgs::coax_msgs::RawFrame;
 use coax_msgs::coax_msgs::SubrangeDepth;
