@@ -11,6 +11,7 @@
 //! if absent, is built from 12 simulated flat-target distances first (slow setup, fast bench).
 
 use coax_depth_estimator::kernel::{KernelBasis, QuantPlane, window_sums, window_sums_reference};
+use coax_depth_estimator::scatter::scale_sigma_by_scatter;
 use coax_depth_estimator::window::{Grid, box_sums, box_sums_reference};
 use coax_depth_estimator::{
     Calibration, CalibrationBuilder, CalibrationConfig, Estimator, EstimatorConfig, FitBasis, Precision,
@@ -188,6 +189,24 @@ fn benches(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("scalar_oracle", |b| b.iter(|| window_sums_reference(&mosaic, &basis, &grid)));
     g.finish();
+
+    // The single-shot σ check against the depth's scatter, on a full grid of cells (a tilted
+    // plane with noise; the 25-px window of sub-range 1 is 7 cells at stride 4, radius 2 windows)
+    let (cols, rows) = (w.div_ceil(4), h.div_ceil(4));
+    let mut rng = 1u32;
+    let depth: Vec<f32> = (0..cols * rows)
+        .map(|c| {
+            rng = rng.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            1.0 / (1.0 + 0.001 * (c % cols) as f32) + 0.002 * (f32::from((rng >> 16) as u16) / 65535.0 - 0.5)
+        })
+        .collect();
+    let sigma = vec![0.001f32; cols * rows];
+    c.bench_function("scatter_check_256x136_cells_window_7", |b| {
+        b.iter(|| {
+            let mut s = sigma.clone();
+            scale_sigma_by_scatter(cols, rows, 7, 14, black_box(&depth), &mut s)
+        })
+    });
 
     let plane: Vec<f32> = samples.iter().step_by(4).take(w * h).map(|&s| f32::from(s)).collect();
     let plane64: Vec<f64> = plane.iter().map(|&v| f64::from(v)).collect();

@@ -7,8 +7,8 @@
 //!
 //! The scatter is measured on vergence (1/z), in which any plane of the scene is linear in the
 //! image, so the second difference `v(c − Δ) − 2 v(c) + v(c + Δ)` of a plane is zero and its
-//! variance for independent errors is `σ_v(c − Δ)² + 4 σ_v(c)² + σ_v(c + Δ)²`. The steps Δ run
-//! over every whole number of cells from one window to two (cells whose windows do not overlap
+//! variance for independent errors is `σ_v(c − Δ)² + 4 σ_v(c)² + σ_v(c + Δ)²`. The steps Δ are
+//! four spread evenly from one window to two (cells whose windows do not overlap
 //! have independent noise; the window spans about a pattern period, and an error that follows
 //! the pattern's phase repeats with the period or half of it, which one step could match and
 //! cancel; over steps that span a period, the mean of a periodic error's `d²` is what
@@ -41,85 +41,121 @@ pub fn scale_sigma_by_scatter(
     let window = window_cells.max(1);
     // vergence and its variance (NaN where there is no depth: every sample touching it is NaN,
     // and a NaN fails the outlier test, so the loops below need no branch)
-    let (v, var): (Vec<f32>, Vec<f32>) = depth_m
-        .iter()
-        .zip(sigma_m.iter())
-        .map(|(&z, &s)| {
-            if z > 0.0 && s > 0.0 && s.is_finite() {
-                (1.0 / z, (s / (z * z)).powi(2))
-            } else {
-                (f32::NAN, f32::NAN)
-            }
-        })
-        .unzip();
+    let (mut v, mut var) = (vec![0.0f32; cells], vec![0.0f32; cells]);
+    for (((v, var), &z), &s) in v.iter_mut().zip(var.iter_mut()).zip(depth_m).zip(sigma_m.iter()) {
+        let ok = z > 0.0 && s > 0.0 && s < f32::INFINITY;
+        let inv = 1.0 / z;
+        let sv = s * inv * inv;
+        *v = if ok { inv } else { f32::NAN };
+        *var = if ok { sv * sv } else { f32::NAN };
+    }
     // per cell: sum of the samples centred on it and their count; row by row and step by step,
     // contiguous loops the compiler vectorizes
     let (mut cell_sum, mut cell_count) = (vec![0.0f32; cells], vec![0.0f32; cells]);
-    let mut add = |c: usize, d: f32, p: f32| {
-        let r = d * d / p;
-        let ok = r <= OUTLIER as f32;
-        cell_sum[c] += if ok { r } else { 0.0 };
-        cell_count[c] += f32::from(u8::from(ok));
-    };
-    for step in window..2 * window {
-        for j in 0..rows {
-            let row = j * cols;
-            for i in step..cols.saturating_sub(step) {
-                let (a, c, b) = (row + i - step, row + i, row + i + step);
-                add(c, v[a] - 2.0 * v[c] + v[b], var[a] + 4.0 * var[c] + var[b]);
+    // four steps spread evenly over one window to two (all of them when a window is ≤ 4 cells)
+    let mut steps: Vec<usize> = (0..4).map(|k| window + k * window / 4).collect();
+    steps.dedup();
+    for &step in &steps {
+        if cols > 2 * step {
+            let n = cols - 2 * step;
+            for j in 0..rows {
+                let at = |k: usize| j * cols + k..j * cols + k + n;
+                add_samples(
+                    [&v[at(0)], &v[at(step)], &v[at(2 * step)]],
+                    [&var[at(0)], &var[at(step)], &var[at(2 * step)]],
+                    &mut cell_sum[at(step)],
+                    &mut cell_count[at(step)],
+                );
             }
         }
         for j in step..rows.saturating_sub(step) {
-            let (above, row, below) = ((j - step) * cols, j * cols, (j + step) * cols);
+            let row = |k: usize| k * cols..(k + 1) * cols;
+            let (above, here, below) = (row(j - step), row(j), row(j + step));
+            add_samples(
+                [&v[above.clone()], &v[here.clone()], &v[below.clone()]],
+                [&var[above], &var[here.clone()], &var[below]],
+                &mut cell_sum[here.clone()],
+                &mut cell_count[here],
+            );
+        }
+    }
+    // their totals over each cell's neighbourhood: a running sum down the columns (row-wide,
+    // vectorized), then one along each row (f32 holds the counts exactly and the sums to
+    // ~10⁻⁶ of a neighbourhood's)
+    let (mut col_sum, mut col_count) = (vec![0.0f32; cols], vec![0.0f32; cols]);
+    let (mut box_sum, mut box_count) = (vec![0.0f32; cells], vec![0.0f32; cells]);
+    let add_row =
+        |acc: &mut [f32], row: &[f32], sign: f32| acc.iter_mut().zip(row).for_each(|(a, &r)| *a += sign * r);
+    for j in 0..radius_cells.min(rows) {
+        add_row(&mut col_sum, &cell_sum[j * cols..(j + 1) * cols], 1.0);
+        add_row(&mut col_count, &cell_count[j * cols..(j + 1) * cols], 1.0);
+    }
+    for j in 0..rows {
+        // rows j − r ..= j + r
+        if j + radius_cells < rows {
+            let r = (j + radius_cells) * cols..(j + radius_cells + 1) * cols;
+            add_row(&mut col_sum, &cell_sum[r.clone()], 1.0);
+            add_row(&mut col_count, &cell_count[r], 1.0);
+        }
+        if j > radius_cells {
+            let r = (j - radius_cells - 1) * cols..(j - radius_cells) * cols;
+            add_row(&mut col_sum, &cell_sum[r.clone()], -1.0);
+            add_row(&mut col_count, &cell_count[r], -1.0);
+        }
+        let out = j * cols..(j + 1) * cols;
+        for (cols_in, out) in [(&col_sum, &mut box_sum[out.clone()]), (&col_count, &mut box_count[out])] {
+            let mut run: f32 = cols_in[..radius_cells.min(cols)].iter().sum();
             for i in 0..cols {
-                let (a, c, b) = (above + i, row + i, below + i);
-                add(c, v[a] - 2.0 * v[c] + v[b], var[a] + 4.0 * var[c] + var[b]);
+                if i + radius_cells < cols {
+                    run += cols_in[i + radius_cells];
+                }
+                if i > radius_cells {
+                    run -= cols_in[i - radius_cells - 1];
+                }
+                out[i] = run;
             }
         }
     }
-    // as summed-area tables
-    let stride = cols + 1;
-    let (mut sum, mut count) = (vec![0.0f64; stride * (rows + 1)], vec![0.0f64; stride * (rows + 1)]);
-    for j in 0..rows {
-        let (mut row_sum, mut row_count) = (0.0, 0.0);
-        for i in 0..cols {
-            row_sum += f64::from(cell_sum[j * cols + i]);
-            row_count += f64::from(cell_count[j * cols + i]);
-            let at = (j + 1) * stride + i + 1;
-            sum[at] = sum[at - stride] + row_sum;
-            count[at] = count[at - stride] + row_count;
-        }
-    }
-    let box_total = |t: &[f64], i: usize, j: usize| {
-        let (i0, i1) = (i.saturating_sub(radius_cells), (i + radius_cells + 1).min(cols));
-        let (j0, j1) = (j.saturating_sub(radius_cells), (j + radius_cells + 1).min(rows));
-        t[j1 * stride + i1] - t[j0 * stride + i1] - t[j1 * stride + i0] + t[j0 * stride + i0]
-    };
     // samples closer than a window share pixels, and a cell's samples (two axes, `window`
     // steps) share it: about two independent samples per window² of cells
-    let per_independent = (window * window * window) as f64;
+    let per_independent = (window * window * steps.len()) as f64;
     let mut scaled = 0;
-    for j in 0..rows {
-        for i in 0..cols {
-            let c = j * cols + i;
-            if v[c].is_nan() {
-                continue;
-            }
-            let n = box_total(&count, i, j);
-            let independent = n / per_independent;
-            if independent < 4.0 {
-                continue;
-            }
-            let mean = box_total(&sum, i, j) / n;
-            // a χ²₁ has variance 2
-            let standard_error = (2.0 / independent).sqrt();
-            if mean > 1.0 + 2.0 * standard_error {
-                sigma_m[c] = (f64::from(sigma_m[c]) * mean.sqrt()) as f32;
-                scaled += 1;
-            }
+    for c in 0..cells {
+        let n = f64::from(box_count[c]);
+        let independent = n / per_independent;
+        if v[c].is_nan() || independent < 4.0 {
+            continue;
+        }
+        let excess = f64::from(box_sum[c]) / n - 1.0;
+        // above 1 by more than two standard errors (a χ²₁ has variance 2)
+        if excess > 0.0 && excess * excess * independent > 4.0 * 2.0 {
+            sigma_m[c] = (f64::from(sigma_m[c]) * (1.0 + excess).sqrt()) as f32;
+            scaled += 1;
         }
     }
     scaled
+}
+
+/// One second difference per centre, `(before, centre, after)` of vergence and of its variance,
+/// added to the centre's sum and count unless an outlier (or NaN: a cell without depth).
+#[inline(always)]
+fn add_samples_any(v: [&[f32]; 3], var: [&[f32]; 3], sum: &mut [f32], count: &mut [f32]) {
+    let n = sum.len();
+    let (a, c, b) = (&v[0][..n], &v[1][..n], &v[2][..n]);
+    let (pa, pc, pb) = (&var[0][..n], &var[1][..n], &var[2][..n]);
+    let count = &mut count[..n];
+    let outlier = OUTLIER as f32;
+    for k in 0..n {
+        let d = a[k] - 2.0 * c[k] + b[k];
+        let r = d * d / (pa[k] + 4.0 * pc[k] + pb[k]);
+        let ok = r <= outlier;
+        sum[k] += if ok { r } else { 0.0 };
+        count[k] += if ok { 1.0 } else { 0.0 };
+    }
+}
+
+avx2_twin! {
+    fn add_samples, add_samples_avx2 => add_samples_any(v: [&[f32]; 3], var: [&[f32]; 3], sum: &mut [f32], count: &mut [f32])
 }
 
 #[cfg(test)]
