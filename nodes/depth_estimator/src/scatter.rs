@@ -116,7 +116,7 @@ pub fn scale_sigma_by_scatter(
             }
         }
     }
-    // samples closer than a window share pixels, and a cell's samples (two axes, `window`
+    // samples closer than a window share pixels, and a cell's samples (two axes, up to four
     // steps) share it: about two independent samples per window² of cells
     let per_independent = (window * window * steps.len()) as f64;
     let mut scaled = 0;
