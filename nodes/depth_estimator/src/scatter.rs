@@ -79,17 +79,23 @@ pub fn scale_sigma_by_scatter(
             );
         }
     }
-    // their totals over each cell's neighbourhood: a running sum down the columns (row-wide,
-    // vectorized), then one along each row (f32 holds the counts exactly and the sums to
-    // ~10⁻⁶ of a neighbourhood's)
+    // their totals over the neighbourhood, evaluated every `g` cells (half a window; the
+    // neighbourhood is four windows wide, so its totals barely change over `g`) and applied to
+    // the `g × g` block around: a running sum down the columns (row-wide, vectorized), then
+    // along the rows that are evaluated (f32 holds the counts exactly and the sums to ~10⁻⁶ of
+    // a neighbourhood's)
+    let g = (window / 2).max(1);
     let (mut col_sum, mut col_count) = (vec![0.0f32; cols], vec![0.0f32; cols]);
-    let (mut box_sum, mut box_count) = (vec![0.0f32; cells], vec![0.0f32; cells]);
     let add_row =
         |acc: &mut [f32], row: &[f32], sign: f32| acc.iter_mut().zip(row).for_each(|(a, &r)| *a += sign * r);
     for j in 0..radius_cells.min(rows) {
         add_row(&mut col_sum, &cell_sum[j * cols..(j + 1) * cols], 1.0);
         add_row(&mut col_count, &cell_count[j * cols..(j + 1) * cols], 1.0);
     }
+    // samples closer than a window share pixels, and a cell's samples (two axes, up to four
+    // steps) share it: about two independent samples per window² of cells
+    let per_independent = (window * window * steps.len()) as f32;
+    let mut scaled = 0;
     for j in 0..rows {
         // rows j − r ..= j + r
         if j + radius_cells < rows {
@@ -102,35 +108,44 @@ pub fn scale_sigma_by_scatter(
             add_row(&mut col_sum, &cell_sum[r.clone()], -1.0);
             add_row(&mut col_count, &cell_count[r], -1.0);
         }
-        let out = j * cols..(j + 1) * cols;
-        for (cols_in, out) in [(&col_sum, &mut box_sum[out.clone()]), (&col_count, &mut box_count[out])] {
-            let mut run: f32 = cols_in[..radius_cells.min(cols)].iter().sum();
-            for i in 0..cols {
-                if i + radius_cells < cols {
-                    run += cols_in[i + radius_cells];
-                }
-                if i > radius_cells {
-                    run -= cols_in[i - radius_cells - 1];
-                }
-                out[i] = run;
-            }
-        }
-    }
-    // samples closer than a window share pixels, and a cell's samples (two axes, up to four
-    // steps) share it: about two independent samples per window² of cells
-    let per_independent = (window * window * steps.len()) as f64;
-    let mut scaled = 0;
-    for c in 0..cells {
-        let n = f64::from(box_count[c]);
-        let independent = n / per_independent;
-        if v[c].is_nan() || independent < 4.0 {
+        // each block is evaluated once, at its middle row (the last row when the grid ends first)
+        let evaluated = |k: usize, n: usize| k % g == g / 2 || (k + 1 == n && k % g < g / 2);
+        if !evaluated(j, rows) {
             continue;
         }
-        let excess = f64::from(box_sum[c]) / n - 1.0;
-        // above 1 by more than two standard errors (a χ²₁ has variance 2)
-        if excess > 0.0 && excess * excess * independent > 4.0 * 2.0 {
-            sigma_m[c] = (f64::from(sigma_m[c]) * (1.0 + excess).sqrt()) as f32;
-            scaled += 1;
+        let block_rows = (j - j % g)..(j - j % g + g).min(rows);
+        let (mut run_sum, mut run_count): (f32, f32) = (
+            col_sum[..radius_cells.min(cols)].iter().sum(),
+            col_count[..radius_cells.min(cols)].iter().sum(),
+        );
+        for i in 0..cols {
+            if i + radius_cells < cols {
+                run_sum += col_sum[i + radius_cells];
+                run_count += col_count[i + radius_cells];
+            }
+            if i > radius_cells {
+                run_sum -= col_sum[i - radius_cells - 1];
+                run_count -= col_count[i - radius_cells - 1];
+            }
+            if !evaluated(i, cols) {
+                continue;
+            }
+            let excess = run_sum / run_count - 1.0;
+            let independent = run_count / per_independent;
+            // above 1 by more than two standard errors (a χ²₁ has variance 2), from at least
+            // four independent samples
+            if !(independent >= 4.0 && excess > 0.0 && excess * excess * independent > 4.0 * 2.0) {
+                continue;
+            }
+            let factor = (1.0 + excess).sqrt();
+            for jj in block_rows.clone() {
+                for c in jj * cols + i - i % g..jj * cols + (i - i % g + g).min(cols) {
+                    if !v[c].is_nan() {
+                        sigma_m[c] *= factor;
+                        scaled += 1;
+                    }
+                }
+            }
         }
     }
     scaled
