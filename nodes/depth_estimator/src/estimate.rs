@@ -1064,7 +1064,7 @@ impl Estimator {
         }
         self.last_rejects = rejects;
         let window_cells = window.div_ceil(grid.stride);
-        let scaled = crate::scatter::scale_sigma_by_scatter(
+        let (scaled, with_depth) = crate::scatter::scale_sigma_by_scatter(
             grid.cols(),
             grid.rows(),
             window_cells,
@@ -1072,8 +1072,7 @@ impl Estimator {
             &depth,
             &mut sigma,
         );
-        let valid_cells = depth.iter().filter(|z| z.is_finite()).count();
-        self.last_sigma_scaled_fraction = scaled as f64 / valid_cells.max(1) as f64;
+        self.last_sigma_scaled_fraction = scaled as f64 / with_depth.max(1) as f64;
         Ok(self.result(frame, pc, &grid, &depth, &sigma, valid, signal))
     }
 

@@ -24,7 +24,8 @@ pub const OUTLIER: f64 = 25.0;
 
 /// σ scaled by the depth's scatter, over a grid of `cols × rows` cells (row-major; NaN depth = no
 /// depth). `window_cells`: a window's side in cells (windows this far apart do not overlap);
-/// `radius_cells`: the neighbourhood's half side. Returns the cells whose σ was scaled.
+/// `radius_cells`: the neighbourhood's half side. Returns the cells whose σ was scaled and the
+/// cells with depth (0 of them when the check is off).
 pub fn scale_sigma_by_scatter(
     cols: usize,
     rows: usize,
@@ -32,22 +33,24 @@ pub fn scale_sigma_by_scatter(
     radius_cells: usize,
     depth_m: &[f32],
     sigma_m: &mut [f32],
-) -> usize {
+) -> (usize, usize) {
     let cells = cols * rows;
     assert!(depth_m.len() == cells && sigma_m.len() == cells, "grid size");
     if radius_cells == 0 || cells == 0 {
-        return 0;
+        return (0, 0);
     }
     let window = window_cells.max(1);
     // vergence and its variance (NaN where there is no depth: every sample touching it is NaN,
     // and a NaN fails the outlier test, so the loops below need no branch)
     let (mut v, mut var) = (vec![0.0f32; cells], vec![0.0f32; cells]);
+    let mut with_depth = 0;
     for (((v, var), &z), &s) in v.iter_mut().zip(var.iter_mut()).zip(depth_m).zip(sigma_m.iter()) {
         let ok = z > 0.0 && s > 0.0 && s < f32::INFINITY;
         let inv = 1.0 / z;
         let sv = s * inv * inv;
         *v = if ok { inv } else { f32::NAN };
         *var = if ok { sv * sv } else { f32::NAN };
+        with_depth += usize::from(ok);
     }
     // per cell: sum of the samples centred on it and their count; row by row and step by step,
     // contiguous loops the compiler vectorizes
@@ -148,7 +151,7 @@ pub fn scale_sigma_by_scatter(
             }
         }
     }
-    scaled
+    (scaled, with_depth)
 }
 
 /// One second difference per centre, `(before, centre, after)` of vergence and of its variance,
@@ -252,7 +255,7 @@ mod tests {
         // honest: within 2σ stays at ≈ 95 %, nearly no cell scaled
         let (depth, mut sigma) = plane(cols, rows, window, 1.0, 3);
         let before = within_2_sigma(&depth, &sigma, cols);
-        let scaled = scale_sigma_by_scatter(cols, rows, window, 8, &depth, &mut sigma);
+        let (scaled, _) = scale_sigma_by_scatter(cols, rows, window, 8, &depth, &mut sigma);
         let after = within_2_sigma(&depth, &sigma, cols);
         assert!((0.93..0.97).contains(&before), "{before}");
         assert!(scaled < cols * rows / 20, "{scaled} of {} cells scaled", cols * rows);
@@ -261,7 +264,7 @@ mod tests {
         // before (P(|N| < 2/1.7)), back to 93–97 % after
         let (depth, mut sigma) = plane(cols, rows, window, 1.7, 4);
         let before = within_2_sigma(&depth, &sigma, cols);
-        let scaled = scale_sigma_by_scatter(cols, rows, window, 8, &depth, &mut sigma);
+        let (scaled, _) = scale_sigma_by_scatter(cols, rows, window, 8, &depth, &mut sigma);
         let after = within_2_sigma(&depth, &sigma, cols);
         assert!((0.72..0.80).contains(&before), "{before}");
         eprintln!("{before} -> {after}, {scaled} scaled");

@@ -9,7 +9,7 @@ mod support;
 
 use coax_sim::Scene;
 use coax_subrange_merger::{FusedDepth, MergerConfig};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use support::edges::{EdgeStats, merged};
 
 fn python() -> PathBuf {
@@ -18,30 +18,27 @@ fn python() -> PathBuf {
         .unwrap_or_else(|| support::workspace().join(".venv/bin/python"))
 }
 
-/// The scene, converted once into `target/real-scene` (the wheel is fetched with pip the first
-/// time and kept there).
+/// The scene, converted into `target/real-scene` (every run, so it follows the converter; the
+/// wheel is fetched with pip the first time and kept there).
 fn motorcycle() -> Scene {
     let out = support::workspace().join("target/real-scene");
-    let toml = out.join("motorcycle.toml");
-    if !toml.exists() {
-        let py = python();
-        assert!(
-            py.exists(),
-            "Python {} not found: run tests/run.sh once (it creates .venv with numpy and Pillow) or set COAX_PYTHON",
-            py.display()
-        );
-        let script = support::workspace().join("tests/python/real_scene.py");
-        let run = std::process::Command::new(&py).arg(&script).arg(&out).output().unwrap();
-        assert!(
-            run.status.success(),
-            "{} {} failed:\n{}",
-            py.display(),
-            script.display(),
-            String::from_utf8_lossy(&run.stderr)
-        );
-        eprintln!("real scene: {}", String::from_utf8_lossy(&run.stdout).trim());
-    }
-    Scene::from_toml_file(Path::new(&toml)).unwrap()
+    let py = python();
+    assert!(
+        py.exists(),
+        "Python {} not found: run tests/run.sh once (it creates .venv with numpy and Pillow) or set COAX_PYTHON",
+        py.display()
+    );
+    let script = support::workspace().join("tests/python/real_scene.py");
+    let run = std::process::Command::new(&py).arg(&script).arg(&out).output().unwrap();
+    assert!(
+        run.status.success(),
+        "{} {} failed:\n{}",
+        py.display(),
+        script.display(),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    eprintln!("real scene: {}", String::from_utf8_lossy(&run.stdout).trim());
+    Scene::from_toml_file(out.join("motorcycle.toml")).unwrap()
 }
 
 /// Valid fraction of the surface, median relative error and the fraction of valid pixels wrong
