@@ -70,6 +70,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    coax_wire::process::keep_large_buffers();
     let cli = Cli::parse();
     coax_wire::process::init_logging(&cli.log);
     let result = match cli.command {
