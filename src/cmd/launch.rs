@@ -2,6 +2,7 @@
 
 use crate::launch::LaunchFile;
 use crate::launch::monitor::{watch, write_outputs};
+use crate::launch::shm::{PoolSize, SHM_DIR, auto_pool_mib, fit_pools, free_mib, parse_pool, pool_advice};
 use crate::launch::supervisor::{NodeRun, run_in_process, run_processes};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
@@ -72,10 +73,10 @@ fn secure_launch(f: &mut LaunchFile, dir: &std::path::Path, endpoint_flag: bool)
         );
     }
     crate::secure::check_endpoint_named(dir, &f.launch.endpoint)?;
-    if f.launch.shm_pool_mib > 0 {
+    if f.launch.pool_mib() > 0 {
         anyhow::bail!(
             "--secure: shared memory ({} MiB) bypasses TLS and the access control; leave it at 0",
-            f.launch.shm_pool_mib
+            f.launch.pool_mib()
         );
     }
     let dir = std::fs::canonicalize(dir).with_context(|| format!("cannot resolve {}", dir.display()))?;
@@ -100,84 +101,16 @@ fn hub_config(endpoint: &str, secure: Option<&std::path::Path>) -> Result<zenoh:
     Ok(cfg)
 }
 
-/// The sensor's two large messages, bytes: the raw frame (16-bit mosaic) and the cloud (16 bytes
-/// a NIR pixel).
-fn large_message_bytes(camera: &coax_sim::config::CameraConfig) -> (u64, u64) {
-    let raw = (camera.raw_width_px * camera.raw_height_px * 2) as u64;
-    let cloud =
-        (camera.nir_width_px() * camera.nir_height_px() * coax_subrange_merger::cloud::POINT_STEP) as u64;
-    (raw, cloud)
-}
-
-/// `--shm-pool-mib`: a size, or sized from the streams.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PoolSize {
-    /// this many MiB (0: off)
-    Mib(u32),
-    /// from the sensor's raw frame and cloud sizes ([`auto_pool_mib`])
-    Auto,
-}
-
-fn parse_pool(s: &str) -> Result<PoolSize, String> {
-    match s {
-        "auto" => Ok(PoolSize::Auto),
-        n => n
-            .parse()
-            .map(PoolSize::Mib)
-            .map_err(|_| format!("{n:?}: expected a size in MiB (0 = off) or \"auto\"")),
-    }
-}
-
-/// The pool that holds what the sensor's subscribers keep of its two large streams: the
-/// estimator keeps a visit's frames (a dark frame and the most shifts of any pattern) while the
-/// next one arrives, so that many raw frames plus one; a cloud subscriber one behind, so three
-/// clouds. The larger of the two, rounded up to 8 MiB.
-pub fn auto_pool_mib(sensor: &coax_sim::SensorConfig) -> (u32, String) {
-    let (raw, cloud) = large_message_bytes(&sensor.sensor);
-    let shifts = sensor.patterns.iter().map(|p| u64::from(p.shift_count)).max().unwrap_or(1);
-    let raws = shifts + 2;
-    let need = (raws * raw).max(3 * cloud);
-    let mib = (need.div_ceil(8 << 20) * 8) as u32;
-    let why = format!(
-        "{mib} MiB a node, sized from the sensor's streams: {raws} raw frames of {:.2} MB (a visit's set and the \
-         next) or 3 clouds of {:.2} MB",
-        raw as f64 / 1e6,
-        cloud as f64 / 1e6
-    );
-    (mib, why)
-}
-
-/// What a shared-memory pool of `pool_mib` (0: off) lacks for the sensor's two largest streams,
-/// the raw frame (16-bit mosaic) and the cloud (16 bytes a NIR pixel): below two of a message,
-/// zenoh copies them onto the link (the nodes then say so in `/diagnostics`; this says it before
-/// anything starts).
-fn shm_pool_advice(pool_mib: u32, camera: &coax_sim::config::CameraConfig) -> Option<String> {
-    if pool_mib == 0 {
-        return None;
-    }
-    let (raw, cloud) = large_message_bytes(camera);
-    let pool = u64::from(pool_mib) << 20;
-    let (raws, clouds) = (pool / raw.max(1), pool / cloud.max(1));
-    (raws < 2 || clouds < 2).then(|| {
-        format!(
-            "the {pool_mib} MiB shared-memory pool holds {raws} raw frames ({:.2} MB) and {clouds} clouds ({:.2} MB): \
-             below two, they are copied onto the link; give at least {} MiB",
-            raw as f64 / 1e6,
-            cloud as f64 / 1e6,
-            coax_wire::diag::PoolFit::least_mib(raw.max(cloud))
-        )
-    })
-}
-
 /// Run a launch.
 pub fn launch(a: LaunchArgs) -> Result<()> {
     let mut f = LaunchFile::load(&a.file)?;
     if let Some(e) = &a.endpoint {
         f.launch.endpoint = e.clone();
     }
-    match a.shm_pool_mib {
-        Some(PoolSize::Mib(mib)) => f.launch.shm_pool_mib = mib,
-        Some(PoolSize::Auto) => {
+    let pool_from_file = a.shm_pool_mib.is_none();
+    match a.shm_pool_mib.unwrap_or(f.launch.shm_pool_mib) {
+        PoolSize::Mib(mib) => f.launch.shm_pool_mib = PoolSize::Mib(mib),
+        PoolSize::Auto => {
             let path = f
                 .prepare
                 .sim_calibration
@@ -186,18 +119,33 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
             let sensor = coax_sim::SensorConfig::from_toml_file(&path)
                 .with_context(|| format!("--shm-pool-mib auto sizes the pool from {}", path.display()))?;
             let (mib, why) = auto_pool_mib(&sensor);
-            eprintln!("coax: launch: shared memory: {why}");
-            f.launch.shm_pool_mib = mib;
+            if a.secure.is_some() && pool_from_file {
+                // the launch file's default; an explicit --shm-pool-mib with --secure is refused below
+                eprintln!(
+                    "coax: launch: shared memory off: it would bypass TLS and the access control of --secure"
+                );
+                f.launch.shm_pool_mib = PoolSize::Mib(0);
+            } else {
+                eprintln!("coax: launch: shared memory: {why}");
+                f.launch.shm_pool_mib = PoolSize::Mib(mib);
+            }
         }
-        None => {}
     }
     crate::launch::file::choose_bridge(&mut f, a.foxglove, a.no_foxglove, a.viewer_port)?;
     let secure_hub = match &a.secure {
         Some(dir) => Some(secure_launch(&mut f, dir, a.endpoint.is_some())?),
         None => None,
     };
-    if f.launch.shm_pool_mib > 16 * 1024 {
-        anyhow::bail!("--shm-pool-mib {}: expected 0 (off) to 16384 MiB", f.launch.shm_pool_mib);
+    let pool_mib = f.launch.pool_mib();
+    if pool_mib > 16 * 1024 {
+        anyhow::bail!("--shm-pool-mib {pool_mib}: expected 0 (off) to 16384 MiB");
+    }
+    if !a.in_process {
+        let (fitted, why) = fit_pools(pool_mib, f.nodes.len(), free_mib(std::path::Path::new(SHM_DIR)));
+        if let Some(why) = why {
+            eprintln!("coax: launch: WARNING: {why}");
+        }
+        f.launch.shm_pool_mib = PoolSize::Mib(fitted);
     }
     if let Some(d) = a.duration_s
         && !(d.is_finite() && d > 0.0)
@@ -206,7 +154,7 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
     }
     if let Some(c) = &f.prepare.sim_calibration {
         let sensor = coax_sim::SensorConfig::from_toml_file(&c.sensor)?;
-        if let Some(advice) = shm_pool_advice(f.launch.shm_pool_mib, &sensor.sensor) {
+        if let Some(advice) = pool_advice(f.launch.pool_mib(), &sensor.sensor) {
             eprintln!("coax: launch: {advice}");
         }
         crate::simcal::sim_calibration(None, &c.sensor, &sensor, &c.out, c.seed)?;
@@ -336,41 +284,5 @@ pub fn node(c: NodeCommand) -> Result<()> {
         NodeCommand::BagRecorder(a) => rt.block_on(coax_bag_recorder::run::record(a)),
         NodeCommand::BagPlayer(a) => rt.block_on(coax_bag_player::run::play(a)),
         NodeCommand::FoxgloveBridge(a) => rt.block_on(coax_foxglove_bridge::run::main(a)),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_pool_too_small_for_two_clouds_is_named_before_the_launch() {
-        let camera = coax_sim::config::CameraConfig::default(); // 2048 × 1088: 4.46 MB raw, 8.91 MB cloud
-        let advice = shm_pool_advice(8, &camera).expect("8 MiB holds no cloud");
-        assert!(
-            advice.contains("1 raw frames") && advice.contains("0 clouds") && advice.contains("18 MiB"),
-            "{advice}"
-        );
-        assert!(shm_pool_advice(16, &camera).is_some(), "16 MiB holds one cloud");
-        assert_eq!(shm_pool_advice(18, &camera), None, "18 MiB holds two");
-        assert_eq!(shm_pool_advice(0, &camera), None, "off");
-    }
-
-    #[test]
-    fn auto_sizes_the_pool_for_a_visit_of_raw_frames_and_three_clouds() {
-        let sensor = coax_sim::SensorConfig::from_toml_file(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/config/sensor.toml"
-        ))
-        .expect("config/sensor.toml");
-        let (mib, why) = auto_pool_mib(&sensor);
-        // 2048 × 1088 × 2 B = 4 456 448 B a raw frame; the default patterns have 5 shifts, so
-        // 7 of them (dark + 5 + the next) = 31.2 MB; 1024 × 544 × 16 B = 8 912 896 B a cloud,
-        // 3 of them = 26.7 MB; 31 195 136 B is 29.75 MiB, rounded up to 32
-        assert_eq!(mib, 32, "{why}");
-        assert_eq!(shm_pool_advice(mib, &sensor.sensor), None);
-        assert_eq!(parse_pool("auto"), Ok(PoolSize::Auto));
-        assert_eq!(parse_pool("24"), Ok(PoolSize::Mib(24)));
-        assert!(parse_pool("big").is_err_and(|e| e.contains("\"auto\"")));
     }
 }

@@ -17,6 +17,7 @@
 //! remap = []
 //! ```
 
+use super::shm::PoolSize;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 
@@ -53,12 +54,24 @@ pub struct LaunchSection {
     pub max_respawns: u32,
     /// time a node gets to exit after SIGTERM before it is killed, ms
     pub stop_timeout_ms: u64,
-    /// shared-memory pool of each node for large messages, MiB (0 = off: TCP loopback only)
-    pub shm_pool_mib: u32,
+    /// shared-memory pool of each node for large messages, MiB (0 = off: TCP loopback only), or
+    /// `"auto"`: sized from the sensor's streams (the launcher turns it off, saying so, when
+    /// `/dev/shm` cannot hold every node's pool)
+    pub shm_pool_mib: PoolSize,
     /// the secure profile's certificate directory (`coax launch --secure DIR`, not a launch file
     /// key): each node gets `--zenoh-config DIR/zenoh/<node>.json5`
     #[serde(skip)]
     pub secure_dir: Option<PathBuf>,
+}
+
+impl LaunchSection {
+    /// The pool in MiB once sized (`"auto"` not yet sized counts as off).
+    pub fn pool_mib(&self) -> u32 {
+        match self.shm_pool_mib {
+            PoolSize::Mib(mib) => mib,
+            PoolSize::Auto => 0,
+        }
+    }
 }
 
 impl Default for LaunchSection {
@@ -71,7 +84,7 @@ impl Default for LaunchSection {
             respawn_delay_ms: 500,
             max_respawns: 10,
             stop_timeout_ms: 5000,
-            shm_pool_mib: 0,
+            shm_pool_mib: PoolSize::Mib(0),
             secure_dir: None,
         }
     }
@@ -182,11 +195,11 @@ impl LaunchFile {
                 at("launch.endpoint")
             );
         }
-        if f.launch.shm_pool_mib > 16 * 1024 {
+        if f.launch.pool_mib() > 16 * 1024 {
             bail!(
-                "{}: launch.shm_pool_mib = {} must be 0 (off) to 16384 MiB",
-                at("shm_pool_mib"),
-                f.launch.shm_pool_mib
+                "{}: launch.shm_pool_mib = {} must be 0 (off) to 16384 MiB, or \"auto\"",
+                at("launch.shm_pool_mib"),
+                f.launch.pool_mib()
             );
         }
         Ok(f)
@@ -242,9 +255,9 @@ pub fn node_args(f: &LaunchFile, spec: &NodeSpec, endpoint: &str) -> Vec<String>
         a.push("--zenoh-config".into());
         a.push(crate::secure::config_path(dir, &spec.name).display().to_string());
     }
-    if f.launch.shm_pool_mib > 0 {
+    if f.launch.pool_mib() > 0 {
         a.push("--shm-pool-mib".into());
-        a.push(f.launch.shm_pool_mib.to_string());
+        a.push(f.launch.pool_mib().to_string());
     }
     let params_node = !matches!(spec.name.as_str(), "bag_recorder" | "bag_player");
     if params_node {
@@ -291,6 +304,44 @@ mod tests {
         choose_bridge(&mut f, true, false, None).unwrap();
         choose_bridge(&mut f, true, false, None).unwrap();
         assert_eq!(bridged(&f), 1, "--foxglove adds it once");
+    }
+
+    #[test]
+    fn the_shared_memory_pool_is_a_size_or_auto_and_reaches_the_nodes_once_sized() {
+        let mut f = sim();
+        assert_eq!(f.launch.shm_pool_mib, PoolSize::Auto, "the shipped sim launch sizes its pools");
+        let spec = f.nodes[0].clone();
+        assert!(
+            !node_args(&f, &spec, "tcp/127.0.0.1:7447").iter().any(|a| a == "--shm-pool-mib"),
+            "not yet sized"
+        );
+        f.launch.shm_pool_mib = PoolSize::Mib(32);
+        let args = node_args(&f, &spec, "tcp/127.0.0.1:7447");
+        let i = args.iter().position(|a| a == "--shm-pool-mib").unwrap();
+        assert_eq!(args[i + 1], "32");
+        let dir = tempfile::tempdir().unwrap();
+        let load = |value: &str| {
+            let p = dir.path().join("l.toml");
+            std::fs::write(
+                &p,
+                format!("[launch]\nshm_pool_mib = {value}\n[[node]]\nname = \"depth_estimator\"\n"),
+            )
+            .unwrap();
+            LaunchFile::load(&p).map(|f| f.launch.shm_pool_mib).map_err(|e| e.to_string())
+        };
+        assert_eq!(load("64"), Ok(PoolSize::Mib(64)));
+        assert_eq!(load("\"auto\""), Ok(PoolSize::Auto));
+        assert!(
+            load("\"big\"").is_err_and(|e| e.contains("\"auto\"") && e.contains("shm_pool_mib")),
+            "{:?}",
+            load("\"big\"")
+        );
+        assert!(load("-1").is_err_and(|e| e.contains("16384")), "{:?}", load("-1"));
+        assert!(
+            load("20000").is_err_and(|e| e.contains("l.toml:2") && e.contains("16384")),
+            "{:?}",
+            load("20000")
+        );
     }
 
     #[test]

@@ -5,6 +5,7 @@
 
 pub mod file;
 pub mod monitor;
+pub mod shm;
 pub mod supervisor;
 
 pub use file::LaunchFile;
