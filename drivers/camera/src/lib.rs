@@ -109,6 +109,11 @@ pub trait Camera: Send {
     fn link_counters(&self) -> Option<LinkCounters> {
         None
     }
+    /// Counters of the camera's own work since it opened, by name, for diagnostics (the
+    /// simulated camera's noiseless-frame cache); empty for a camera without any.
+    fn device_counters(&self) -> Vec<(&'static str, u64)> {
+        Vec::new()
+    }
 }
 
 /// Frames and packets of a streaming camera link since it opened.

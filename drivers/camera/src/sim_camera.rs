@@ -42,6 +42,14 @@ impl SimCamera {
         self
     }
 
+    /// Keep the noiseless projector term of up to `limit_mib` MiB of frame states (sub-range,
+    /// pattern, shift, foci) while the scene is static, so a repeated state costs only its noise;
+    /// the frames are the same, bit for bit ([`Simulator::set_noiseless_cache_mib`]).
+    pub fn with_noiseless_cache_mib(mut self, limit_mib: usize) -> Self {
+        self.sim.set_noiseless_cache_mib(limit_mib);
+        self
+    }
+
     /// The simulator (ground truth, scene changes).
     pub fn simulator(&mut self) -> &mut Simulator {
         &mut self.sim
@@ -82,6 +90,17 @@ impl Camera for SimCamera {
 
     fn triggering(&self) -> Triggering {
         if self.line.is_some() { Triggering::Line } else { Triggering::OnCapture }
+    }
+
+    fn device_counters(&self) -> Vec<(&'static str, u64)> {
+        let c = self.sim.noiseless_cache_stats();
+        vec![
+            ("noiseless_cache_hits", c.hits),
+            ("noiseless_cache_misses", c.misses),
+            ("noiseless_cache_evictions", c.evictions),
+            ("noiseless_cache_states", c.entries as u64),
+            ("noiseless_cache_bytes", c.bytes as u64),
+        ]
     }
 
     fn line_edge(&mut self, e: &Exposure) -> Result<(), CameraError> {

@@ -4,7 +4,8 @@
 //! `render_raw_frame/five_objects` is the steady state of a static scene with a settled lens
 //! (ray cast, camera blur and per-pixel grating amplitudes cached, as in the live pipeline);
 //! `capture_cycle_frame/five_objects` is the mean frame of a capture cycle (lens switches
-//! included); `first_frame/five_objects` adds the ray cast and the layered camera blur of one
+//! included); `…_noiseless_cached` keeps each state's noiseless projector term as well (the live
+//! camera's setting), so a frame costs the noise and the ADC; `first_frame/five_objects` adds the ray cast and the layered camera blur of one
 //! sub-range (what a moving scene pays every frame).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -32,6 +33,17 @@ fn bench_render(c: &mut Criterion) {
         b.iter(|| {
             k = k.wrapping_add(1);
             let f = sim.render_raw_frame(1, 1, (k % 5) as u8, 1.0 + f64::from(k) / 170.0).expect("render");
+            black_box(f.raw_mosaic[12345])
+        });
+    });
+    // The same with the noiseless-frame cache (what the live camera runs): only the noise and
+    // the ADC per frame.
+    let mut cached = Simulator::new(cfg.clone(), scene.clone(), 1).expect("sim");
+    cached.set_noiseless_cache_mib(64);
+    c.bench_function("render_raw_frame/five_objects_noiseless_cached", |b| {
+        b.iter(|| {
+            k = k.wrapping_add(1);
+            let f = cached.render_raw_frame(1, 1, (k % 5) as u8, 1.0 + f64::from(k) / 170.0).expect("render");
             black_box(f.raw_mosaic[12345])
         });
     });

@@ -49,6 +49,7 @@ pub use plan::{
     CalibrationStep, CalibrationTarget, PlanOptions, PlannedFrame, calibration_plan, capture_plan,
 };
 pub use render::{
-    FrameRequest, FrameState, MOSAIC, RenderedFrame, Simulator, mosaic_channel, mosaic_from_channels,
+    FrameRequest, FrameState, MOSAIC, NoiselessCacheStats, RenderedFrame, Simulator, mosaic_channel,
+    mosaic_from_channels,
 };
 pub use scene::Scene;

@@ -23,7 +23,10 @@
 //!
 //! Speed: the scene ray cast, the camera blur and all per-pixel constants are cached (per
 //! sub-range) while the scene is static; a frame then costs a transfer-table lerp, two cos-tables
-//! products per grating, and four noise draws per mosaic cell.
+//! products per grating, and four noise draws per mosaic cell. With
+//! [`Simulator::set_noiseless_cache_mib`] the noiseless projector term of each frame state
+//! (sub-range, pattern, shift, foci) is kept as well, so a repeated state costs only the noise:
+//! the frame is the same, bit for bit, as one rendered without the cache.
 
 use crate::blur::layered_defocus_blur;
 use crate::config::{Axis, PATTERN_DARK, SensorConfig};
@@ -178,6 +181,41 @@ struct SceneCache {
     sample: SceneSample,
     truth: Arc<[f32]>,
     subranges: Vec<Option<SubrangeCache>>,
+    /// Noiseless NIR projector terms of the frame states rendered so far (static scenes only).
+    noiseless: Vec<NoiselessFrame>,
+}
+
+/// What fixes a frame's noiseless NIR projector term in a static scene (the projector's power
+/// and the exposure scale it afterwards, per frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct NoiselessKey {
+    subrange: usize,
+    pattern_id: u16,
+    shift: u8,
+    vo_bits: u64,
+    ve_bits: u64,
+}
+
+/// One frame state's `proj·(1 + Σ a_k·T_k·cos φ_k)` per NIR pixel, row-major.
+struct NoiselessFrame {
+    key: NoiselessKey,
+    projected: Vec<f32>,
+    last_use: u64,
+}
+
+/// Use of the noiseless-frame cache since the simulator was built.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NoiselessCacheStats {
+    /// Frames whose noiseless projector term came from the cache.
+    pub hits: u64,
+    /// Patterned frames that computed it (and stored it, if it fit).
+    pub misses: u64,
+    /// Frame states held now.
+    pub entries: usize,
+    /// Bytes held now.
+    pub bytes: usize,
+    /// Frame states dropped to make room (least recently used first).
+    pub evictions: u64,
 }
 
 /// Per-pixel optics that never change (field radius, vignetting, DMD field).
@@ -248,6 +286,9 @@ pub struct Simulator {
     /// (cos, sin) of the y phase incl. the component phase: `cos_y[v·n + k]`.
     cos_y: Vec<[f32; 2]>,
     rows: RowBuffers,
+    /// Bytes the noiseless-frame cache may hold (0 = off).
+    noiseless_limit_bytes: usize,
+    noiseless_stats: NoiselessCacheStats,
 }
 
 /// Inputs of one NIR row of the pixel loop.
@@ -267,45 +308,25 @@ struct RowInputs<'a> {
 }
 
 impl RowInputs<'_> {
-    /// Mean signals (e⁻) of the row into the two mosaic rows (R G … / B N …), `N ≥ 1` components.
-    fn shade<const N: usize>(&self, top: &mut [f32], bottom: &mut [f32]) {
+    /// The row's projector term `proj + Σ_k a_k·cos φ_k` (before P̄ and exposure), `N ≥ 1`
+    /// components.
+    fn projected<const N: usize>(&self, out: &mut [f32]) {
         let (amp, _) = self.amp.as_chunks::<N>();
         let (cos_x, _) = self.cos_x.as_chunks::<N>();
         let cy: [[f32; 2]; N] = std::array::from_fn(|k| self.cos_y[k]);
-        let (top, _) = top.as_chunks_mut::<2>();
-        let (bottom, _) = bottom.as_chunks_mut::<2>();
         let amp_iter = amp.iter().chain(std::iter::repeat(&[0.0; N]));
-        let pixels = self.proj.iter().zip(self.amb).zip(self.rgb);
-        for ((((((&proj, &amb), rgb), a), cx), t), b) in
-            pixels.zip(amp_iter).zip(cos_x).zip(top.iter_mut()).zip(bottom.iter_mut())
-        {
+        for (((o, &proj), a), cx) in out.iter_mut().zip(self.proj).zip(amp_iter).zip(cos_x) {
             let mut modulation = 0.0f32;
             for k in 0..N {
                 modulation += a[k] * (cx[k][0] * cy[k][0] - cx[k][1] * cy[k][1]);
             }
-            t[0] = self.k_exp * rgb[0];
-            t[1] = self.k_exp * rgb[1];
-            b[0] = self.k_exp * rgb[2];
-            b[1] = self.proj_scale * (proj + modulation) + self.amb_scale * amb;
-        }
-    }
-
-    /// Projector dark (or no periodic pattern): albedo and ambient only.
-    fn shade_dark(&self, top: &mut [f32], bottom: &mut [f32]) {
-        let (top, _) = top.as_chunks_mut::<2>();
-        let (bottom, _) = bottom.as_chunks_mut::<2>();
-        let pixels = self.proj.iter().zip(self.amb).zip(self.rgb);
-        for (((&proj, &amb), rgb), (t, b)) in pixels.zip(top.iter_mut().zip(bottom.iter_mut())) {
-            t[0] = self.k_exp * rgb[0];
-            t[1] = self.k_exp * rgb[1];
-            b[0] = self.k_exp * rgb[2];
-            b[1] = self.proj_scale * proj + self.amb_scale * amb;
+            *o = proj + modulation;
         }
     }
 
     /// Any component count (bars, checkerboards).
-    fn shade_dyn(&self, n: usize, top: &mut [f32], bottom: &mut [f32]) {
-        for (u, (&proj, (&amb, rgb))) in self.proj.iter().zip(self.amb.iter().zip(self.rgb)).enumerate() {
+    fn projected_dyn(&self, n: usize, out: &mut [f32]) {
+        for (u, (o, &proj)) in out.iter_mut().zip(self.proj).enumerate() {
             let a = &self.amp[u * n..(u + 1) * n];
             let cx = &self.cos_x[u * n..(u + 1) * n];
             let modulation: f32 = a
@@ -314,10 +335,21 @@ impl RowInputs<'_> {
                 .zip(self.cos_y)
                 .map(|((&ak, &[cxu, sxu]), &[cyv, syv])| ak * (cxu * cyv - sxu * syv))
                 .sum();
-            top[2 * u] = self.k_exp * rgb[0];
-            top[2 * u + 1] = self.k_exp * rgb[1];
-            bottom[2 * u] = self.k_exp * rgb[2];
-            bottom[2 * u + 1] = self.proj_scale * (proj + modulation) + self.amb_scale * amb;
+            *o = proj + modulation;
+        }
+    }
+
+    /// Mean signals (e⁻) of the row into the two mosaic rows (R G … / B N …) from its projector
+    /// term (`proj` itself for a dark frame or a pattern without components).
+    fn shade(&self, projected: &[f32], top: &mut [f32], bottom: &mut [f32]) {
+        let (top, _) = top.as_chunks_mut::<2>();
+        let (bottom, _) = bottom.as_chunks_mut::<2>();
+        let pixels = projected.iter().zip(self.amb).zip(self.rgb);
+        for (((&p, &amb), rgb), (t, b)) in pixels.zip(top.iter_mut().zip(bottom.iter_mut())) {
+            t[0] = self.k_exp * rgb[0];
+            t[1] = self.k_exp * rgb[1];
+            b[0] = self.k_exp * rgb[2];
+            b[1] = self.proj_scale * p + self.amb_scale * amb;
         }
     }
 }
@@ -327,6 +359,7 @@ impl RowInputs<'_> {
 struct RowBuffers {
     top: Vec<f32>,
     bottom: Vec<f32>,
+    projected: Vec<f32>,
     z: Vec<f32>,
 }
 
@@ -334,6 +367,7 @@ impl RowBuffers {
     fn resize(&mut self, nir_width: usize) {
         self.top.resize(2 * nir_width, 0.0);
         self.bottom.resize(2 * nir_width, 0.0);
+        self.projected.resize(nir_width, 0.0);
     }
 }
 
@@ -387,7 +421,31 @@ impl Simulator {
             cos_x: Vec::new(),
             cos_y: Vec::new(),
             rows: RowBuffers::default(),
+            noiseless_limit_bytes: 0,
+            noiseless_stats: NoiselessCacheStats::default(),
         })
+    }
+
+    /// Keep the noiseless projector term of up to `limit_mib` MiB of frame states while the
+    /// scene is static (2.2 MiB a state at 1024 × 544 NIR; 0, the default, keeps none). A live
+    /// camera repeats a few states (sub-range × pattern × shift with a settled lens), and the
+    /// noise is then all a frame costs; frames are the same, bit for bit, as without the cache.
+    /// The least recently used state makes room for a new one.
+    pub fn set_noiseless_cache_mib(&mut self, limit_mib: usize) {
+        self.noiseless_limit_bytes = limit_mib.saturating_mul(1 << 20);
+        if let Some(c) = self.cache.as_mut() {
+            c.noiseless.clear();
+        }
+    }
+
+    /// What the noiseless-frame cache did so far and holds now.
+    pub fn noiseless_cache_stats(&self) -> NoiselessCacheStats {
+        let held = self.cache.as_ref().map(|c| &c.noiseless);
+        NoiselessCacheStats {
+            entries: held.map_or(0, Vec::len),
+            bytes: held.map_or(0, |n| n.iter().map(|f| f.projected.len() * 4).sum()),
+            ..self.noiseless_stats
+        }
     }
 
     /// The configuration in use.
@@ -521,6 +579,16 @@ impl Simulator {
         let (vo, ve) = (q(vo_nom + shift), q(ve_nom + shift));
 
         self.ensure_cache(req.subrange_index, req.time_s, vo_nom as f32);
+        let key = NoiselessKey {
+            subrange: req.subrange_index,
+            pattern_id: req.pattern_id,
+            shift: req.pattern_shift,
+            vo_bits: vo.to_bits(),
+            ve_bits: ve.to_bits(),
+        };
+        let frame_bytes = self.width * self.height * std::mem::size_of::<f32>();
+        let caching = !dark && self.scene.is_static() && frame_bytes <= self.noiseless_limit_bytes;
+        let cached = if caching { self.touch_noiseless(key) } else { None };
         let sequence = self.sequence;
         self.sequence += 1;
 
@@ -537,7 +605,7 @@ impl Simulator {
         let proj_scale = if dark { 0.0 } else { (f64::from(k_exp) * il.projector_mean_e * jitter) as f32 };
         let amb_scale = k_exp * il.ambient_nir_e as f32;
 
-        let n_comp = if dark {
+        let n_comp = if dark || cached.is_some() {
             0
         } else {
             self.ensure_amplitudes(req.subrange_index, req.pattern_id, vo, ve);
@@ -566,6 +634,8 @@ impl Simulator {
         let cos_y = &self.cos_y[..];
         let rows = &mut self.rows;
         rows.resize(w);
+        let from_cache = cached.map(|i| &cache.noiseless[i].projected[..]);
+        let mut fresh = (caching && from_cache.is_none() && !dark).then(|| Vec::with_capacity(w * h));
         for v in 0..h {
             // 1. Mean signals of the row (electrons), channel-interleaved like the mosaic rows:
             //    row 2v = R G R G …, row 2v+1 = B N B N ….
@@ -581,13 +651,30 @@ impl Simulator {
                 amb_scale,
                 k_exp,
             };
-            // Monomorphised for the common component counts so the inner loop unrolls.
-            match n_comp {
-                0 => row.shade_dark(&mut rows.top, &mut rows.bottom),
-                2 => row.shade::<2>(&mut rows.top, &mut rows.bottom),
-                4 => row.shade::<4>(&mut rows.top, &mut rows.bottom),
-                _ => row.shade_dyn(n_comp, &mut rows.top, &mut rows.bottom),
+            let projected: &[f32] = if let Some(p) = from_cache {
+                &p[base..base + w]
+            } else {
+                // Monomorphised for the common component counts so the inner loop unrolls.
+                match n_comp {
+                    0 => row.proj,
+                    2 => {
+                        row.projected::<2>(&mut rows.projected);
+                        &rows.projected
+                    }
+                    4 => {
+                        row.projected::<4>(&mut rows.projected);
+                        &rows.projected
+                    }
+                    _ => {
+                        row.projected_dyn(n_comp, &mut rows.projected);
+                        &rows.projected
+                    }
+                }
+            };
+            if let Some(f) = fresh.as_mut() {
+                f.extend_from_slice(projected);
             }
+            row.shade(projected, &mut rows.top, &mut rows.bottom);
             // 2. Noise + ADC straight into the two mosaic rows.
             let (row0, row1) = raw[2 * v * raw_w..(2 * v + 2) * raw_w].split_at_mut(raw_w);
             adc.quantize_row(&rows.top, &mut rows.z, row0, &mut fast, &mut slow);
@@ -608,6 +695,10 @@ impl Simulator {
             extraordinary_focus_dpt: ve,
             temperature_c: ni.temperature_c,
         };
+        let truth_depth_m = Arc::clone(&cache.truth);
+        if let Some(projected) = fresh {
+            self.store_noiseless(key, projected);
+        }
         Ok(RenderedFrame {
             raw_mosaic: raw,
             width: raw_w,
@@ -617,11 +708,43 @@ impl Simulator {
             lens_power_dpt: reported,
             lens_settled: settled,
             exposure_us,
-            truth_depth_m: Arc::clone(&cache.truth),
+            truth_depth_m,
             truth_width: w,
             truth_height: h,
             state,
         })
+    }
+
+    /// Index of the cached noiseless frame of `key`, marked as just used; counts the hit or miss.
+    fn touch_noiseless(&mut self, key: NoiselessKey) -> Option<usize> {
+        let cache = self.cache.as_mut()?;
+        let found = cache.noiseless.iter().position(|f| f.key == key);
+        match found {
+            Some(i) => {
+                self.noiseless_stats.hits += 1;
+                cache.noiseless[i].last_use = self.sequence;
+            }
+            None => self.noiseless_stats.misses += 1,
+        }
+        found
+    }
+
+    /// Keep a frame state's noiseless projector term, dropping the least recently used ones
+    /// until it fits under the limit.
+    fn store_noiseless(&mut self, key: NoiselessKey, projected: Vec<f32>) {
+        let limit = self.noiseless_limit_bytes;
+        let Some(cache) = self.cache.as_mut() else { return };
+        let bytes = |held: &[NoiselessFrame]| held.iter().map(|f| f.projected.len() * 4).sum::<usize>();
+        while !cache.noiseless.is_empty() && bytes(&cache.noiseless) + projected.len() * 4 > limit {
+            let oldest = (0..cache.noiseless.len()).min_by_key(|&i| cache.noiseless[i].last_use);
+            if let Some(i) = oldest {
+                cache.noiseless.swap_remove(i);
+                self.noiseless_stats.evictions += 1;
+            }
+        }
+        if projected.len() * 4 <= limit {
+            cache.noiseless.push(NoiselessFrame { key, projected, last_use: self.sequence });
+        }
     }
 
     /// Ray cast (if the scene moved or was never cast) and build the sub-range constants.
@@ -644,6 +767,7 @@ impl Simulator {
                 sample,
                 truth,
                 subranges: (0..self.cfg.subranges.len()).map(|_| None).collect(),
+                noiseless: Vec::new(),
             });
         }
         let Some(cache) = self.cache.as_mut() else {

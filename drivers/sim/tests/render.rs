@@ -593,3 +593,68 @@ fn projector_jitter_scales_whole_frames() {
     assert!((0.006..0.014).contains(&rms), "jitter rms {rms}");
     assert!(gains.iter().any(|g| g.abs() > 1e-4), "no jitter at all");
 }
+
+/// The shipped sensor and a scene from `config/` (the live camera's inputs).
+fn shipped(scene: &str) -> (SensorConfig, Scene) {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config");
+    let cfg = SensorConfig::from_toml_file(format!("{root}/sensor.toml")).unwrap();
+    let scene = Scene::from_toml_file(format!("{root}/scenes/{scene}.toml")).unwrap();
+    (cfg, scene)
+}
+
+/// Two capture cycles rendered by a simulator with and one without the noiseless-frame cache:
+/// every frame is the same, bit for bit (the cache may only save work), the second cycle's
+/// settled states come from the cache, and the cache never holds more than it was given.
+#[test]
+fn the_noiseless_frame_cache_changes_no_pixel() {
+    let (mut cfg, scene) = shipped("five_objects");
+    // the projector's power wandering frame to frame scales the cached term per frame
+    cfg.illumination.projector_jitter_rms = 0.02;
+    let plan = coax_sim::capture_plan(&cfg, 2, coax_sim::PlanOptions::default()).unwrap();
+    let states = plan.iter().filter(|p| p.pattern_id != PATTERN_DARK).count() / 2;
+    let state_mib = 1024 * 544 * 4 / (1 << 20) + 1;
+    // room for every state, and room for two (evicting on every other frame)
+    for limit_mib in [64, 2 * state_mib] {
+        let mut plain = Simulator::new(cfg.clone(), scene.clone(), 11).unwrap();
+        let mut cached = Simulator::new(cfg.clone(), scene.clone(), 11).unwrap();
+        cached.set_noiseless_cache_mib(limit_mib);
+        for (i, p) in plan.iter().enumerate() {
+            let a =
+                plain.render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, p.time_s).unwrap();
+            let b =
+                cached.render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, p.time_s).unwrap();
+            assert_eq!(a.state, b.state, "frame {i}");
+            let differing = a.raw_mosaic.iter().zip(&b.raw_mosaic).filter(|(x, y)| x != y).count();
+            assert_eq!(
+                differing, 0,
+                "frame {i} ({p:?}) with a {limit_mib} MiB cache: {differing} pixels differ"
+            );
+            let stats = cached.noiseless_cache_stats();
+            assert!(stats.bytes <= limit_mib << 20, "{stats:?} over {limit_mib} MiB");
+        }
+        let stats = cached.noiseless_cache_stats();
+        assert_eq!(plain.noiseless_cache_stats().entries, 0, "off unless asked for");
+        eprintln!("{limit_mib} MiB: {states} patterned frames a cycle, {stats:?}");
+        if limit_mib == 64 {
+            // the second cycle repeats the first one's settled states
+            assert!(stats.hits >= (states / 2) as u64, "{stats:?}");
+            assert_eq!(stats.evictions, 0, "{stats:?}");
+        } else {
+            assert!(stats.entries <= 2 && stats.evictions > 0, "{stats:?}");
+        }
+    }
+}
+
+/// A moving scene is ray cast anew for every frame: nothing is kept for it.
+#[test]
+fn the_noiseless_frame_cache_keeps_nothing_of_a_moving_scene() {
+    let (cfg, scene) = shipped("moving_sphere");
+    assert!(!scene.is_static());
+    let mut sim = Simulator::new(cfg, scene, 3).unwrap();
+    sim.set_noiseless_cache_mib(64);
+    for k in 0..4 {
+        sim.render_raw_frame(1, 1, 0, 1.0 + f64::from(k) / 170.0).unwrap();
+    }
+    let stats = sim.noiseless_cache_stats();
+    assert_eq!((stats.entries, stats.hits), (0, 0), "{stats:?}");
+}

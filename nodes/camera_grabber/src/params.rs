@@ -57,6 +57,10 @@ pub struct GrabberParams {
     /// on its own clock and counter, and the frames are tied to the states by time, as on the
     /// rig with a hardware trigger; `sim_line_*` make the line misbehave)
     pub sim_trigger: String,
+    /// the simulated camera keeps each frame state's noiseless projector term, up to this many
+    /// MiB (2.2 MiB a state; 0 = render every exposure whole): a static scene then costs only
+    /// the noise per exposure, the frames unchanged bit for bit
+    pub sim_noiseless_cache_mib: u32,
     /// `sim_trigger = "line"`: share of edges the camera misses
     pub sim_line_missed_ratio: f64,
     /// `sim_trigger = "line"`: share of edges followed by a spurious one
@@ -101,6 +105,7 @@ impl Default for GrabberParams {
             genicam_mosaic: "RGBN".into(),
             genicam_frame_timeout_ms: 1000.0,
             sim_trigger: "request".into(),
+            sim_noiseless_cache_mib: 128,
             sim_line_missed_ratio: 0.0,
             sim_line_spurious_ratio: 0.0,
             sim_line_lost_ratio: 0.0,
@@ -147,6 +152,11 @@ impl Params for GrabberParams {
                         format!("{:?} is not one of \"request\", \"line\"", self.sim_trigger),
                     ));
                 }
+                check_range(
+                    "sim_noiseless_cache_mib",
+                    f64::from(self.sim_noiseless_cache_mib),
+                    0.0..=16384.0,
+                )?;
                 check_range("sim_line_missed_ratio", self.sim_line_missed_ratio, 0.0..=0.5)?;
                 check_range("sim_line_spurious_ratio", self.sim_line_spurious_ratio, 0.0..=0.5)?;
                 check_range("sim_line_lost_ratio", self.sim_line_lost_ratio, 0.0..=0.5)?;
@@ -222,5 +232,15 @@ mod tests {
         assert!(no_trigger.validate().is_err());
         let negative = GrabberParams { genicam_exposure_us: -1.0, ..genicam() };
         assert!(negative.validate().is_err());
+    }
+
+    #[test]
+    fn the_simulated_cameras_cache_size_is_checked_at_load() {
+        assert_eq!(GrabberParams::default().validate(), Ok(()));
+        let off = GrabberParams { sim_noiseless_cache_mib: 0, ..GrabberParams::default() };
+        assert_eq!(off.validate(), Ok(()));
+        let huge = GrabberParams { sim_noiseless_cache_mib: 100_000, ..GrabberParams::default() };
+        let e = huge.validate().expect_err("100 000 MiB");
+        assert!(e.to_string().contains("sim_noiseless_cache_mib"), "{e}");
     }
 }

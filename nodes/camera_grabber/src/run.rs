@@ -96,6 +96,8 @@ enum Event {
     Failed(String),
     /// the camera's link counters after a capture (cameras that keep them)
     Link(LinkCounters),
+    /// the camera's own counters after a capture (cameras that keep them)
+    Device(Vec<(&'static str, u64)>),
     /// a finite source (a bag) has ended
     Ended,
 }
@@ -175,6 +177,10 @@ fn triggered_worker(
             if let Some(link) = camera.link_counters()
                 && out.blocking_send(Event::Link(link)).is_err()
             {
+                return;
+            }
+            let device = camera.device_counters();
+            if !device.is_empty() && out.blocking_send(Event::Device(device)).is_err() {
                 return;
             }
             if out.blocking_send(ev).is_err() {
@@ -395,7 +401,8 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
             let scene = coax_sim::Scene::from_toml_file(&params.scene)
                 .with_context(|| format!("scene {}", params.scene.display()))?;
             let n = u8::try_from(sensor.subranges.len()).unwrap_or(u8::MAX);
-            let mut camera = SimCamera::new(sensor, scene, params.seed, epoch_ns.max(0) as u64)?;
+            let mut camera = SimCamera::new(sensor, scene, params.seed, epoch_ns.max(0) as u64)?
+                .with_noiseless_cache_mib(params.sim_noiseless_cache_mib as usize);
             if params.sim_trigger == "line" {
                 camera = camera.line_triggered(params.sim_line_faults(), params.seed);
             }
@@ -473,6 +480,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
     let mut ended = false;
     // the camera's link counters, and the incomplete frames already warned about
     let (mut link, mut link_warned) = (None::<LinkCounters>, 0u64);
+    let mut device = Vec::<(&'static str, u64)>::new();
     loop {
         tokio::select! {
             _ = stop.wait() => break,
@@ -510,6 +518,7 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                 }
                 Some(Event::Frame(p)) => ready.push(*p),
                 Some(Event::Link(l)) => link = Some(l),
+                Some(Event::Device(d)) => device = d,
                 Some(Event::Failed(e)) => {
                     failed += 1;
                     tracing::warn!("{NODE}: capture failed: {e}");
@@ -614,6 +623,9 @@ pub async fn run(node: Node, params: GrabberParams, mut stop: Shutdown) -> Resul
                         ));
                         link_warned = lost;
                     }
+                }
+                for (k, v) in &device {
+                    s = s.kv(&format!("camera_{k}"), v);
                 }
                 s = s.kv("jpeg_subscribed", jpeg_pub.is_matched());
                 if jpeg_failed > 0 {
