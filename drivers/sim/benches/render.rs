@@ -4,7 +4,7 @@
 //! `render_raw_frame/five_objects` is the steady state of a static scene with a settled lens
 //! (ray cast, camera blur and per-pixel grating amplitudes cached, as in the live pipeline);
 //! `capture_cycle_frame/five_objects` is the mean frame of a capture cycle (lens switches
-//! included); `…_noiseless_cached` keeps each state's noiseless projector term as well (the live
+//! included); each `…_noiseless_cached` keeps each state's noiseless projector term as well (the live
 //! camera's setting), so a frame costs the noise and the ADC; `first_frame/five_objects` adds the ray cast and the layered camera blur of one
 //! sub-range (what a moving scene pays every frame).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
@@ -60,6 +60,21 @@ fn bench_render(c: &mut Criterion) {
             }
             i += 1;
             let f = sim
+                .render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, t0 + p.time_s)
+                .expect("render");
+            black_box(f.raw_mosaic[12345])
+        });
+    });
+    let mut i = 0usize;
+    let mut t0 = 100.0;
+    c.bench_function("capture_cycle_frame/five_objects_noiseless_cached", |b| {
+        b.iter(|| {
+            let p = plan[i % plan.len()];
+            if i.is_multiple_of(plan.len()) {
+                t0 += 1.0;
+            }
+            i += 1;
+            let f = cached
                 .render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, t0 + p.time_s)
                 .expect("render");
             black_box(f.raw_mosaic[12345])
