@@ -27,59 +27,40 @@ fn bench_render(c: &mut Criterion) {
     for s in 0..3 {
         sim.render_raw_frame(s, s as u16, 0, 0.0).expect("render");
     }
-    // Steady state: middle sub-range, settled lens, phase shifts cycling at 170 Hz.
-    let mut k = 0u32;
-    c.bench_function("render_raw_frame/five_objects", |b| {
-        b.iter(|| {
-            k = k.wrapping_add(1);
-            let f = sim.render_raw_frame(1, 1, (k % 5) as u8, 1.0 + f64::from(k) / 170.0).expect("render");
-            black_box(f.raw_mosaic[12345])
-        });
-    });
-    // The same with the noiseless-frame cache (what the live camera runs): only the noise and
-    // the ADC per frame.
+    // The same simulator with the noiseless-frame cache (what the live camera runs).
     let mut cached = Simulator::new(cfg.clone(), scene.clone(), 1).expect("sim");
     cached.set_noiseless_cache_mib(64);
-    c.bench_function("render_raw_frame/five_objects_noiseless_cached", |b| {
-        b.iter(|| {
-            k = k.wrapping_add(1);
-            let f = cached.render_raw_frame(1, 1, (k % 5) as u8, 1.0 + f64::from(k) / 170.0).expect("render");
-            black_box(f.raw_mosaic[12345])
+    // Steady state: middle sub-range, settled lens, phase shifts cycling at 170 Hz.
+    for (name, sim) in [("five_objects", &mut sim), ("five_objects_noiseless_cached", &mut cached)] {
+        let mut k = 0u32;
+        c.bench_function(&format!("render_raw_frame/{name}"), |b| {
+            b.iter(|| {
+                k = k.wrapping_add(1);
+                let f =
+                    sim.render_raw_frame(1, 1, (k % 5) as u8, 1.0 + f64::from(k) / 170.0).expect("render");
+                black_box(f.raw_mosaic[12345])
+            });
         });
-    });
+    }
     // A capture cycle (coax sim capture): 3 sub-ranges × (dark + 5 shifts); the first frame
     // after each lens switch is unsettled and rebuilds the per-pixel amplitude cache.
     let plan = coax_sim::capture_plan(&cfg, 1, coax_sim::PlanOptions::default()).expect("plan");
-    let mut i = 0usize;
-    let mut t0 = 100.0;
-    c.bench_function("capture_cycle_frame/five_objects", |b| {
-        b.iter(|| {
-            let p = plan[i % plan.len()];
-            if i.is_multiple_of(plan.len()) {
-                t0 += 1.0;
-            }
-            i += 1;
-            let f = sim
-                .render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, t0 + p.time_s)
-                .expect("render");
-            black_box(f.raw_mosaic[12345])
+    for (name, sim) in [("five_objects", &mut sim), ("five_objects_noiseless_cached", &mut cached)] {
+        let (mut i, mut t0) = (0usize, 100.0);
+        c.bench_function(&format!("capture_cycle_frame/{name}"), |b| {
+            b.iter(|| {
+                let p = plan[i % plan.len()];
+                if i.is_multiple_of(plan.len()) {
+                    t0 += 1.0;
+                }
+                i += 1;
+                let f = sim
+                    .render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, t0 + p.time_s)
+                    .expect("render");
+                black_box(f.raw_mosaic[12345])
+            });
         });
-    });
-    let mut i = 0usize;
-    let mut t0 = 100.0;
-    c.bench_function("capture_cycle_frame/five_objects_noiseless_cached", |b| {
-        b.iter(|| {
-            let p = plan[i % plan.len()];
-            if i.is_multiple_of(plan.len()) {
-                t0 += 1.0;
-            }
-            i += 1;
-            let f = cached
-                .render_raw_frame(p.subrange_index, p.pattern_id, p.pattern_shift, t0 + p.time_s)
-                .expect("render");
-            black_box(f.raw_mosaic[12345])
-        });
-    });
+    }
     let mut group = c.benchmark_group("first_frame");
     group.sample_size(10);
     group.bench_function("five_objects", |b| {

@@ -42,11 +42,17 @@ async fn a_full_pool_falls_back_to_copies_and_the_publisher_says_so() {
     let kept: Arc<Mutex<Vec<zenoh::sample::Sample>>> = Arc::default();
     let keep = Arc::new(AtomicBool::new(true));
     let received = Arc::new(Mutex::new(0usize));
-    let (k, kf, r) = (kept.clone(), keep.clone(), received.clone());
+    let probed = Arc::new(AtomicBool::new(false));
+    let (k, kf, r, pr) = (kept.clone(), keep.clone(), received.clone(), probed.clone());
     let _sub = sub_node
         .session()
         .declare_subscriber("coax_test/big")
         .callback(move |s| {
+            // a one-byte probe says the route is up; it is far below the large-message size
+            if s.payload().len() < 1024 {
+                pr.store(true, Ordering::SeqCst);
+                return;
+            }
             *r.lock().unwrap() += 1;
             if kf.load(Ordering::SeqCst) {
                 k.lock().unwrap().push(s);
@@ -54,7 +60,14 @@ async fn a_full_pool_falls_back_to_copies_and_the_publisher_says_so() {
         })
         .await
         .unwrap();
-    tokio::time::sleep(Duration::from_secs(1)).await;
+    // the first frame must not go out before the subscriber's declaration has reached the
+    // publisher (a loaded machine takes longer than any fixed wait): probe until one arrives
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
+    while !probed.load(Ordering::SeqCst) {
+        assert!(tokio::time::Instant::now() < deadline, "the subscriber never received a probe");
+        pub_node.session().put("coax_test/big", vec![0u8]).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
     let send = |n: usize| {
         let session = pub_node.session().clone();
         async move {
