@@ -26,7 +26,7 @@ pub use cdr::CdrError;
 pub use coax as coax_msgs;
 pub use field::Octet;
 pub use ros::{builtin_interfaces, diagnostic_msgs, geometry_msgs, sensor_msgs, std_msgs, tf2_msgs};
-pub use types::{RosMessage, TypeInfo, decode, encode, encode_with_capacity};
+pub use types::{RosMessage, TypeInfo, decode, decode_leading, encode, encode_with_capacity};
 
 /// Version of the capture contract (DESIGN.md §5) these types implement.
 pub const CAPTURE_CONTRACT_VERSION: u16 = 1;

@@ -97,6 +97,14 @@ pub fn decode<M: RosMessage>(payload: &[u8]) -> Result<M, CdrError> {
     Ok(msg)
 }
 
+/// Decode the message `M` a payload begins with and ignore the rest: the `std_msgs/Header` that
+/// opens an Image or a PointCloud2, read without touching the megabytes of data behind it. CDR
+/// aligns relative to the body, so a message's first field reads the same alone as inside it.
+pub fn decode_leading<M: RosMessage>(payload: &[u8]) -> Result<M, CdrError> {
+    let mut r = CdrReader::new(payload)?;
+    M::read(&mut r, M::ROS_NAME)
+}
+
 /// `sensor_msgs/msg/Image` → `sensor_msgs::msg::dds_::Image_`.
 pub fn dds_name(ros_name: &str) -> String {
     let mut parts: Vec<&str> = ros_name.split('/').collect();

@@ -289,6 +289,29 @@ fn cdr_bytes_match_rosbags() {
     assert_eq!(g.len(), 20, "every golden vector is checked above");
 }
 
+/// The header of a rosbags-serialized Image or PointCloud2 reads alone from the payload's first
+/// bytes, whatever follows it (what a consumer that only needs stamps relies on).
+#[test]
+fn a_leading_header_reads_from_the_payloads_start() {
+    let (g, _) = vectors();
+    for (name, want) in [
+        ("image_rgb8_2x1", header(1, 2, "cam")),
+        ("pointcloud_xyz_1", header(1, 2, "map")),
+        ("pointcloud_xyzrgb_2x1_nan", header(1_700_000_000, 123_456_789, "coax_optical_frame")),
+    ] {
+        let bytes = &g[name].1;
+        assert_eq!(coax_msgs::decode_leading::<Header>(bytes).unwrap(), want, "{name}");
+        // 4 (encapsulation) + 8 (stamp) + 4 (length) + the frame id and its NUL end the header
+        let end = 4 + 8 + 4 + want.frame_id.len() + 1;
+        assert_eq!(
+            coax_msgs::decode_leading::<Header>(&bytes[..end]).unwrap(),
+            want,
+            "{name}, header bytes only"
+        );
+        assert!(coax_msgs::decode_leading::<Header>(&bytes[..end - 1]).is_err(), "{name}, one byte short");
+    }
+}
+
 /// REP-2011 hashes of the standard types as published (interop.md §2.1), independent of rosbags.
 #[test]
 fn standard_type_hashes_match_published_values() {

@@ -41,12 +41,18 @@ pub fn accuracy(depth: &[f32], truth: &[f32]) -> Accuracy {
         }
     }
     let wrong = rel.iter().filter(|r| **r > 0.05).count();
-    rel.sort_by(f32::total_cmp);
-    Accuracy {
-        valid: rel.len() as f64 / considered.max(1) as f64,
-        median_rel: rel.get(rel.len() / 2).copied().map_or(f64::NAN, f64::from),
-        wrong5: wrong as f64 / considered.max(1) as f64,
-    }
+    let valid = rel.len() as f64 / considered.max(1) as f64;
+    let mid = rel.len() / 2;
+    // the element a full sort would put at `mid`, in linear time (half a million pixels)
+    let median_rel =
+        if rel.is_empty() { f64::NAN } else { f64::from(*rel.select_nth_unstable_by(mid, f32::total_cmp).1) };
+    Accuracy { valid, median_rel, wrong5: wrong as f64 / considered.max(1) as f64 }
+}
+
+/// Accuracy of a depth image against the truth, when both are there and the image is `32FC1`.
+fn score(depth: Option<&Image>, truth: Option<&[f32]>) -> Option<Accuracy> {
+    let v = coax_msgs::image::float32_values(depth?).ok()?;
+    Some(accuracy(&v, truth?))
 }
 
 /// What the monitor saw, for the summary and the files.
@@ -64,7 +70,7 @@ pub struct Seen {
     pub depths: u64,
     /// exposure → cloud latency over the whole run
     pub latency: Latency,
-    /// accuracy of each depth image against the truth
+    /// accuracy against the truth of the newest depth image at each status tick, and of the last
     pub accuracy: Vec<Accuracy>,
 }
 
@@ -78,6 +84,12 @@ pub async fn watch(
 ) -> Result<Seen> {
     let mut diags = node.subscriber::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::reliable(64)).await?;
     let mut points = node.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(2)).await?;
+    // Only the last cloud is written out, and the latency needs only the stamp: the others are
+    // never decoded (at 70 clouds/s of 8.9 MB the copies were a fifth of a core). The depth
+    // error is scored once a status tick, not per image (a median over half a million pixels).
+    let mut last_cloud = None;
+    let mut bad_clouds = 0u64;
+    let mut depth_scored = true;
     let mut depth = node.subscriber::<Image>(topics::DEPTH_IMAGE, Qos::reliable(2)).await?;
     let mut color = node.subscriber::<Image>(topics::CAMERA_COLOR, Qos::reliable(2)).await?;
     let diag_pub = node.publisher::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::default()).await?;
@@ -97,30 +109,42 @@ pub async fn watch(
                     node_diag.insert(s.name, (s.level.0, kv));
                 }
             }
-            r = points.recv() => {
+            r = points.recv_undecoded() => {
                 let Ok(p) = r else { break };
                 let now = system_time_ns();
-                let lat = now - p.msg.header.stamp.as_nanos() as i64;
-                recent.add(lat);
-                seen.latency.add(lat);
-                r_points.tick(now);
-                seen.clouds += 1;
-                seen.points = Some(p.msg);
+                match p.leading_header() {
+                    Ok(h) => {
+                        let lat = now - h.stamp.as_nanos() as i64;
+                        recent.add(lat);
+                        seen.latency.add(lat);
+                        r_points.tick(now);
+                        seen.clouds += 1;
+                        last_cloud = Some(p);
+                    }
+                    Err(e) => {
+                        bad_clouds += 1;
+                        if bad_clouds == 1 {
+                            eprintln!("[launch] a /coax/points sample is not a PointCloud2: {e} (not counted)");
+                        }
+                    }
+                }
             }
             r = depth.recv() => {
                 let Ok(d) = r else { break };
                 r_depth.tick(system_time_ns());
                 seen.depths += 1;
-                if let (Some(t), Ok(v)) = (&truth, coax_msgs::image::float32_values(&d.msg)) {
-                    seen.accuracy.push(accuracy(&v, t));
-                }
                 seen.depth = Some(d.msg);
+                depth_scored = false;
             }
             r = color.recv() => {
                 let Ok(c) = r else { break };
                 seen.color = Some(c.msg);
             }
             _ = every.tick() => {
+                if !depth_scored {
+                    seen.accuracy.extend(score(seen.depth.as_ref(), truth.as_deref()));
+                    depth_scored = true;
+                }
                 let now = system_time_ns();
                 let nodes = table.lock().map(|t| t.clone()).unwrap_or_default();
                 let mut s = Status::new("launch", "").transport(&drops.latest());
@@ -159,6 +183,15 @@ pub async fn watch(
                     recent.clear();
                 }
             }
+        }
+    }
+    if !depth_scored {
+        seen.accuracy.extend(score(seen.depth.as_ref(), truth.as_deref()));
+    }
+    if let Some(p) = last_cloud {
+        match p.decode() {
+            Ok(c) => seen.points = Some(c),
+            Err(e) => eprintln!("[launch] the last cloud does not decode, points.ply not written: {e}"),
         }
     }
     diags.close().await?;
@@ -204,4 +237,36 @@ pub fn write_outputs(seen: &Seen, out: &Path) -> Result<Vec<PathBuf>> {
         written.push(p);
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accuracy_counts_surface_pixels_and_takes_the_sorted_median() {
+        // truth 1 m everywhere but one pixel without a surface; depths off by 0, 1, 2, 10 % and one hole
+        let truth = [1.0, 1.0, 1.0, 1.0, 1.0, f32::NAN];
+        let depth = [1.0, 1.01, 0.98, 1.1, f32::NAN, 0.5];
+        let a = accuracy(&depth, &truth);
+        assert_eq!(a.valid, 4.0 / 5.0);
+        assert_eq!(a.wrong5, 1.0 / 5.0);
+        // |errors| 0, 0.01, 0.02, 0.1: element 2 of the sorted four
+        assert!((a.median_rel - 0.02).abs() < 1e-6, "{a:?}");
+        assert!(accuracy(&[f32::NAN], &[1.0]).median_rel.is_nan());
+
+        // the linear-time median is the element a full sort puts at len / 2 (the oracle)
+        let mut x = 12345u32;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as f32 / u32::MAX as f32
+        };
+        let truth: Vec<f32> = (0..1001).map(|_| 0.3 + 2.0 * next()).collect();
+        let depth: Vec<f32> = truth.iter().map(|t| t * (0.9 + 0.2 * next())).collect();
+        let mut rel: Vec<f32> = depth.iter().zip(&truth).map(|(z, t)| ((z - t) / t).abs()).collect();
+        rel.sort_by(f32::total_cmp);
+        assert_eq!(accuracy(&depth, &truth).median_rel, f64::from(rel[rel.len() / 2]));
+    }
 }

@@ -49,8 +49,8 @@ pub use error::{NodeStartError, WireError};
 pub use gate::{CountersHandle, SubscriberCounters};
 pub use names::{TopicKey, TopicType};
 pub use node::{
-    Node, NodeArgs, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber, start_node,
-    system_time_ns,
+    Node, NodeArgs, Publisher, RawPublisher, RawSample, RawSubscriber, Received, Subscriber, Undecoded,
+    start_node, system_time_ns,
 };
 pub use params::{ParamArgs, ParamError, Params};
 pub use qos::{Durability, History, Liveliness, Qos, Reliability};

@@ -676,6 +676,21 @@ impl<M: RosMessage> Subscriber<M> {
         None
     }
 
+    /// Next message with a valid attachment, not decoded: for a consumer that looks at every
+    /// message's header but needs the body of only some (the launcher's monitor times every cloud
+    /// and keeps the last). Decode errors surface from [`Undecoded::decode`], not the counters.
+    pub async fn recv_undecoded(&mut self) -> Result<Undecoded<M>, WireError> {
+        loop {
+            let Some(sample) = self.inbox.pop().await else {
+                return Err(WireError::Closed { key: self.gate.key.clone() });
+            };
+            if let Some(attachment) = admit_attachment(&mut self.gate, &sample) {
+                self.gate.accept();
+                return Ok(Undecoded { sample, attachment, _type: PhantomData });
+            }
+        }
+    }
+
     fn admit(&mut self, sample: &Sample) -> Option<Received<M>> {
         let attachment = admit_attachment(&mut self.gate, sample)?;
         match coax_msgs::decode::<M>(&sample.payload().to_bytes()) {
@@ -687,6 +702,52 @@ impl<M: RosMessage> Subscriber<M> {
                 self.gate.drop_sample(DropReason::Decode, sample.key_expr().as_str(), &e);
                 None
             }
+        }
+    }
+}
+
+/// A received sample of `M`, its payload still as it arrived (in shared memory it stays there).
+pub struct Undecoded<M> {
+    sample: Sample,
+    /// sequence number, source timestamp and publisher GID
+    pub attachment: Attachment,
+    _type: PhantomData<fn() -> M>,
+}
+
+impl<M> std::fmt::Debug for Undecoded<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Undecoded")
+            .field("key", &self.sample.key_expr().as_str())
+            .field("payload_len", &self.sample.payload().len())
+            .field("attachment", &self.attachment)
+            .finish()
+    }
+}
+
+impl<M: RosMessage> Undecoded<M> {
+    /// Payload size in bytes.
+    pub fn payload_len(&self) -> usize {
+        self.sample.payload().len()
+    }
+
+    /// Decode the whole message.
+    pub fn decode(&self) -> Result<M, coax_msgs::CdrError> {
+        coax_msgs::decode::<M>(&self.sample.payload().to_bytes())
+    }
+
+    /// The `std_msgs/Header` a message such as an Image or PointCloud2 begins with, read from the
+    /// payload's first bytes only (a payload that arrived in fragments is not joined for it).
+    pub fn leading_header(&self) -> Result<coax_msgs::std_msgs::Header, coax_msgs::CdrError> {
+        use std::io::Read as _;
+        // encapsulation, stamp, frame id length and a frame id of up to 240 bytes
+        const PREFIX: u64 = 256;
+        let payload = self.sample.payload();
+        let mut prefix = Vec::with_capacity(PREFIX as usize);
+        // reading a ZBytes from memory cannot fail; a short read only shortens the prefix
+        let _ = payload.reader().take(PREFIX).read_to_end(&mut prefix);
+        match coax_msgs::decode_leading(&prefix) {
+            Err(_) if prefix.len() < payload.len() => coax_msgs::decode_leading(&payload.to_bytes()),
+            r => r,
         }
     }
 }

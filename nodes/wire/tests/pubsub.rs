@@ -267,6 +267,43 @@ async fn raw_subscriber_learns_topics_and_raw_publisher_feeds_typed_subscriber()
     t!(camera.close()).unwrap();
 }
 
+/// A cloud of the live sensor's size (1024 × 544 points, 8.9 MB: zenoh fragments it over TCP) taken
+/// undecoded: its header reads from the first bytes, the whole message decodes on demand, and a
+/// payload that is not a cloud is an error at decode time, not a panic or a lost subscriber.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn undecoded_samples_give_the_header_first_and_the_body_on_demand() {
+    let (listen, connect) = args_pair(44);
+    let merger = t!(Node::open("merger", &listen)).unwrap();
+    let monitor = t!(Node::open("monitor", &connect)).unwrap();
+    let mut sub = t!(monitor.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(4))).unwrap();
+    let points = t!(merger.publisher::<PointCloud2>(topics::POINTS, Qos::reliable(4))).unwrap();
+    wait_until("publisher matched", || points.is_matched()).await;
+
+    let mut big = cloud();
+    (big.width, big.height, big.row_step) = (1024, 544, 1024 * 16);
+    big.header = Header::new(1_700_000_000_123_456_789, topics::FRAME_OPTICAL);
+    big.data = (0..1024 * 544 * 16).map(|i| (i % 251) as u8).collect();
+    let att = t!(points.publish_at(&big, 5)).unwrap();
+    let got = t!(sub.recv_undecoded()).unwrap();
+    assert_eq!(got.attachment, att);
+    assert_eq!(got.payload_len(), coax_msgs::encode(&big).len());
+    assert_eq!(got.leading_header().unwrap(), big.header);
+    assert_eq!(got.decode().unwrap(), big);
+
+    let bad = Attachment { sequence_number: 1, source_timestamp_ns: 1, source_gid: [3; 16] }.encode();
+    t!(merger.session().put(points.raw().key_expr().to_owned(), vec![0u8, 1, 0, 0, 7]).attachment(bad))
+        .unwrap();
+    let got = t!(sub.recv_undecoded()).unwrap();
+    assert!(got.leading_header().is_err());
+    assert!(got.decode().is_err());
+    assert_eq!(sub.counters().received, 2);
+
+    t!(sub.close()).unwrap();
+    t!(points.close()).unwrap();
+    t!(monitor.close()).unwrap();
+    t!(merger.close()).unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn transient_local_is_refused_and_bad_names_are_errors() {
     let args = CommonArgs {
