@@ -102,8 +102,8 @@ pub struct LiveResult {
     pub latency_p99_ms: f64,
     /// raw frames lost between grabber and estimator (transport gaps + dropped on input)
     pub raw_frames_lost: u64,
-    /// estimator step time, median ms per raw frame (its diagnostics)
-    pub step_ms_median: f64,
+    /// time of the estimator's steps that give estimates (a raw frame single-shot, a set multi-shot), median ms (its diagnostics)
+    pub estimate_step_ms_median: f64,
     /// CPU of each process
     pub cpu: Vec<ProcessCpu>,
     /// CPU of all processes, % of one core
@@ -422,7 +422,8 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
         latency_p50_ms: latency.quantile_ms(0.5),
         latency_p99_ms: latency.quantile_ms(0.99),
         raw_frames_lost: lost,
-        step_ms_median: diag_value(&diag, "depth_estimator", "step_ms_median").unwrap_or(f64::NAN),
+        estimate_step_ms_median: diag_value(&diag, "depth_estimator", "estimate_step_ms_median")
+            .unwrap_or(f64::NAN),
         cpu_total_pct: cpu.iter().map(|c| c.cpu_pct).sum(),
         cpu,
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -558,7 +559,7 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
     );
     let _ = writeln!(
         s,
-        "| variant | raw Hz | estimator in Hz | clouds Hz | exposure→cloud p50 ms | p99 ms | raw frames lost | estimator ms per step, median | CPU % of one core (per process) | cores idle % |"
+        "| variant | raw Hz | estimator in Hz | clouds Hz | exposure→cloud p50 ms | p99 ms | raw frames lost | estimator ms per estimating step, median | CPU % of one core (per process) | cores idle % |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
@@ -573,7 +574,7 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
             r.latency_p50_ms,
             r.latency_p99_ms,
             r.raw_frames_lost,
-            r.step_ms_median,
+            r.estimate_step_ms_median,
             r.cpu_total_pct,
             per.join(", "),
             r.idle_pct()

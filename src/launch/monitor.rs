@@ -162,22 +162,29 @@ pub async fn watch(
                 diag_pub.publish(&s.array(now.max(0) as u64)).await?;
                 if !quiet {
                     let kv = |node: &str, key: &str| {
-                        node_diag.get(&format!("coax: {node}")).and_then(|(_, m)| m.get(key).cloned()).unwrap_or_else(|| "–".into())
+                        node_diag
+                            .get(&format!("coax: {node}"))
+                            .and_then(|(_, m)| m.get(key).cloned())
+                            .filter(|v| v != "NaN")
+                            .unwrap_or_else(|| "–".into())
                     };
                     let up = nodes.iter().filter(|n| n.state == "running").count();
                     let acc = seen.accuracy.last().map_or_else(String::new, |a| {
                         format!(" | valid {:.1} % median err {:.2} % wrong>5 % {:.2} %", a.valid * 100.0, a.median_rel * 100.0, a.wrong5 * 100.0)
                     });
+                    let lat = if recent.is_empty() {
+                        "– (no cloud this second)".to_owned()
+                    } else {
+                        format!("p50 {:.0} ms p99 {:.0} ms", recent.quantile_ms(0.5), recent.quantile_ms(0.99))
+                    };
                     println!(
-                        "[status] raw {} Hz | estimator in {} out {} ({} ms/step) | depth {:.1} Hz | points {:.1} Hz | exposure→cloud p50 {:.0} ms p99 {:.0} ms{acc} | nodes {up}/{}",
+                        "[status] raw {} Hz | estimator in {} out {} ({} ms/estimate) | depth {:.1} Hz | points {:.1} Hz | exposure→cloud {lat}{acc} | nodes {up}/{}",
                         kv("camera_grabber", "raw_rate_hz"),
                         kv("depth_estimator", "frames_in"),
                         kv("depth_estimator", "estimates_out"),
-                        kv("depth_estimator", "step_ms_median"),
+                        kv("depth_estimator", "estimate_step_ms_median"),
                         r_depth.hz(now),
                         r_points.hz(now),
-                        recent.quantile_ms(0.5),
-                        recent.quantile_ms(0.99),
                         nodes.len()
                     );
                     recent.clear();

@@ -132,6 +132,9 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
     let mut diag_every = tokio::time::interval(Duration::from_secs(1));
     let (mut rate_in, mut rate_out) = (RateMeter::new(2.0), RateMeter::new(2.0));
     let mut step_ms = Latency::default();
+    // a multi-shot step that only stores a frame takes microseconds: the time of the steps that
+    // estimate is what says whether the estimator keeps up
+    let mut estimate_ms = Latency::default();
     let mut stats = EstimatorStats::default();
     let (mut errors, mut last_error) = (0u64, String::new());
     loop {
@@ -154,6 +157,9 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                 let Some(o) = o else { break };
                 tracing::debug!("{NODE}: step {:.1} ms, {} estimates", o.elapsed.as_secs_f64() * 1e3, o.estimates.len());
                 step_ms.add(o.elapsed.as_nanos() as i64);
+                if !o.estimates.is_empty() {
+                    estimate_ms.add(o.elapsed.as_nanos() as i64);
+                }
                 stats = o.stats;
                 for e in o.errors {
                     errors += 1;
@@ -174,6 +180,8 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                     .kv("estimate_rate_hz", format!("{:.1}", rate_out.hz(now)))
                     .kv("step_ms_median", format!("{:.2}", step_ms.quantile_ms(0.5)))
                     .kv("step_ms_p99", format!("{:.2}", step_ms.quantile_ms(0.99)))
+                    .kv("estimate_step_ms_median", format!("{:.2}", estimate_ms.quantile_ms(0.5)))
+                    .kv("estimate_step_ms_p99", format!("{:.2}", estimate_ms.quantile_ms(0.99)))
                     .kv("frames_in", stats.frames_in)
                     .kv("dark_frames", stats.dark_frames)
                     .kv("unsettled_frames", stats.unsettled_frames)
@@ -181,6 +189,7 @@ pub async fn run(node: Node, params: EstimatorParams, mut stop: Shutdown) -> Res
                     .kv("errors", errors)
                     .input("raw_frames", &c);
                 step_ms.clear();
+                estimate_ms.clear();
                 for (sub, frac) in &stats.sigma_scaled_fraction {
                     s = s.kv(&format!("subrange_{sub}_single_shot_sigma_scaled_fraction"), format!("{frac:.4}"));
                 }
