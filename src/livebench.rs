@@ -104,6 +104,10 @@ pub struct LiveResult {
     pub raw_frames_lost: u64,
     /// time of the estimator's steps that give estimates (a raw frame single-shot, a set multi-shot), median ms (its diagnostics)
     pub estimate_step_ms_median: f64,
+    /// bytes through the loopback interface per raw frame the estimator took, MB: every TCP hop
+    /// of a raw frame, a sub-range depth, a cloud (to the launcher and to this process) and the
+    /// diagnostics; what shared memory and one process avoid
+    pub loopback_mb_per_raw_frame: f64,
     /// CPU of each process
     pub cpu: Vec<ProcessCpu>,
     /// CPU of all processes, % of one core
@@ -177,6 +181,19 @@ params = ["schedule.enabled=false"]
         calibration = cfg.calibration.display(),
         mode = cfg.mode,
     )
+}
+
+/// Bytes the loopback interface has sent, from `/proc/net/dev` text (its `lo:` line, the first
+/// transmit column); each byte between two processes of this host crosses it once.
+pub(crate) fn loopback_tx_bytes(net_dev: &str) -> Option<u64> {
+    let line = net_dev.lines().find(|l| l.trim_start().starts_with("lo:"))?;
+    let columns: Vec<&str> = line.split_once(':')?.1.split_whitespace().collect();
+    // receive: bytes packets errs drop fifo frame compressed multicast; then transmit bytes
+    columns.get(8)?.parse().ok()
+}
+
+fn loopback_now() -> Option<u64> {
+    loopback_tx_bytes(&std::fs::read_to_string("/proc/net/dev").ok()?)
 }
 
 /// Clock ticks per second of `/proc/<pid>/stat` times.
@@ -333,7 +350,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
     let setup_deadline = Instant::now() + Duration::from_secs(120);
     // warm-up: until the first cloud, then `warmup_s` more
     let mut phase_end: Option<Instant> = None;
-    let mut start: Option<(Instant, BTreeMap<String, u64>, f64)> = None;
+    let mut start: Option<(Instant, BTreeMap<String, u64>, f64, Option<u64>)> = None;
     let mut snapshots = Vec::new();
     let (mut next_snapshot, mut interval_latency, mut interval_clouds) =
         (None::<Instant>, Latency::default(), 0u64);
@@ -343,7 +360,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
             (None, None) if now > setup_deadline => bail!("no cloud within 120 s of the launch"),
             (None, Some(end)) if now >= end => {
                 let frames_in = diag_value(&diag, "depth_estimator", "frames_in").unwrap_or(0.0);
-                start = Some((now, tree_ticks(launch_pid), frames_in));
+                start = Some((now, tree_ticks(launch_pid), frames_in, loopback_now()));
                 latency.clear();
                 clouds = 0;
                 phase_end = Some(now + Duration::from_secs_f64(cfg.measure_s));
@@ -356,7 +373,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
             (Some(_), Some(end)) if now >= end => break,
             _ => {}
         }
-        if let (Some(at), Some((t0, _, _)), Some(every)) = (next_snapshot, &start, cfg.snapshot_s)
+        if let (Some(at), Some((t0, _, _, _)), Some(every)) = (next_snapshot, &start, cfg.snapshot_s)
             && now >= at
         {
             let by_process = tree_rss_mib(launch_pid);
@@ -393,7 +410,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
             _ = tokio::time::sleep(Duration::from_millis(50)) => {}
         }
     }
-    let Some((t0, ticks0, frames_in0)) = start else { bail!("the measurement did not start") };
+    let Some((t0, ticks0, frames_in0, loopback0)) = start else { bail!("the measurement did not start") };
     // the diagnostics of the last second of the interval
     let settle = Instant::now() + Duration::from_millis(1100);
     while Instant::now() < settle {
@@ -410,6 +427,12 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
     let ticks1 = tree_ticks(launch_pid);
     let cpu = cpu_between(&ticks0, &ticks1, wall_s);
     let frames_in1 = diag_value(&diag, "depth_estimator", "frames_in").unwrap_or(0.0);
+    let loopback_mb_per_raw_frame = match (loopback0, loopback_now()) {
+        (Some(a), Some(b)) if frames_in1 > frames_in0 => {
+            b.saturating_sub(a) as f64 * 1e-6 / (frames_in1 - frames_in0)
+        }
+        _ => f64::NAN,
+    };
     let lost = lost_so_far(&diag);
     points.close().await?;
     diags.close().await?;
@@ -424,6 +447,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
         raw_frames_lost: lost,
         estimate_step_ms_median: diag_value(&diag, "depth_estimator", "estimate_step_ms_median")
             .unwrap_or(f64::NAN),
+        loopback_mb_per_raw_frame,
         cpu_total_pct: cpu.iter().map(|c| c.cpu_pct).sum(),
         cpu,
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -559,14 +583,14 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
     );
     let _ = writeln!(
         s,
-        "| variant | raw Hz | estimator in Hz | clouds Hz | exposure→cloud p50 ms | p99 ms | raw frames lost | estimator ms per estimating step, median | CPU % of one core (per process) | cores idle % |"
+        "| variant | raw Hz | estimator in Hz | clouds Hz | exposure→cloud p50 ms | p99 ms | raw frames lost | estimator ms per estimating step, median | loopback MB per raw frame | CPU % of one core (per process) | cores idle % |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         let per: Vec<String> = r.cpu.iter().map(|c| format!("{} {:.0}", c.name, c.cpu_pct)).collect();
         let _ = writeln!(
             s,
-            "| {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {} | {:.2} | {:.0} ({}) | {:.0} |",
+            "| {} | {:.1} | {:.1} | {:.2} | {:.1} | {:.1} | {} | {:.2} | {:.2} | {:.0} ({}) | {:.0} |",
             r.variant,
             r.raw_hz,
             r.estimator_in_hz,
@@ -575,6 +599,7 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
             r.latency_p99_ms,
             r.raw_frames_lost,
             r.estimate_step_ms_median,
+            r.loopback_mb_per_raw_frame,
             r.cpu_total_pct,
             per.join(", "),
             r.idle_pct()
@@ -623,4 +648,18 @@ pub fn table(cfg: &LiveConfig, rows: &[LiveResult], floors: &[FloorResult]) -> S
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_loopback_transmit_count_is_read_from_proc_net_dev() {
+        // the layout of /proc/net/dev as this machine printed it
+        let text = "Inter-|   Receive                                                |  Transmit\n face |bytes    packets errs drop fifo frame compressed multicast|bytes    packets errs drop fifo colls carrier compressed\n  eth0: 9 8 0 0 0 0 0 0 7 6 0 0 0 0 0 0\n    lo: 167296011056 4929353    0    0    0     0          0         0 167296011057 4929354    0    0    0     0       0          0\n";
+        assert_eq!(loopback_tx_bytes(text), Some(167_296_011_057));
+        assert_eq!(loopback_tx_bytes("  eth0: 1 2 3\n"), None);
+        assert_eq!(loopback_tx_bytes("    lo: 1 2 3\n"), None);
+    }
 }
