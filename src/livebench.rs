@@ -339,6 +339,15 @@ pub fn run_variant(rt: &tokio::runtime::Runtime, cfg: &LiveConfig, v: &Variant) 
     Ok(r)
 }
 
+/// Where the measured interval starts: time, CPU ticks by process, the estimator's frame count and
+/// the loopback's transmit bytes.
+struct Mark {
+    at: Instant,
+    ticks: BTreeMap<String, u64>,
+    frames_in: f64,
+    loopback_bytes: Option<u64>,
+}
+
 async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
     let args = CommonArgs { connect: vec![cfg.endpoint.clone()], ..CommonArgs::default() };
     let node = Node::open("bench_live", &args).await.context("cannot open the zenoh session")?;
@@ -350,7 +359,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
     let setup_deadline = Instant::now() + Duration::from_secs(120);
     // warm-up: until the first cloud, then `warmup_s` more
     let mut phase_end: Option<Instant> = None;
-    let mut start: Option<(Instant, BTreeMap<String, u64>, f64, Option<u64>)> = None;
+    let mut start: Option<Mark> = None;
     let mut snapshots = Vec::new();
     let (mut next_snapshot, mut interval_latency, mut interval_clouds) =
         (None::<Instant>, Latency::default(), 0u64);
@@ -360,7 +369,12 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
             (None, None) if now > setup_deadline => bail!("no cloud within 120 s of the launch"),
             (None, Some(end)) if now >= end => {
                 let frames_in = diag_value(&diag, "depth_estimator", "frames_in").unwrap_or(0.0);
-                start = Some((now, tree_ticks(launch_pid), frames_in, loopback_now()));
+                start = Some(Mark {
+                    at: now,
+                    ticks: tree_ticks(launch_pid),
+                    frames_in,
+                    loopback_bytes: loopback_now(),
+                });
                 latency.clear();
                 clouds = 0;
                 phase_end = Some(now + Duration::from_secs_f64(cfg.measure_s));
@@ -373,7 +387,7 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
             (Some(_), Some(end)) if now >= end => break,
             _ => {}
         }
-        if let (Some(at), Some((t0, _, _, _)), Some(every)) = (next_snapshot, &start, cfg.snapshot_s)
+        if let (Some(at), Some(Mark { at: t0, .. }), Some(every)) = (next_snapshot, &start, cfg.snapshot_s)
             && now >= at
         {
             let by_process = tree_rss_mib(launch_pid);
@@ -410,7 +424,9 @@ async fn measure(cfg: &LiveConfig, launch_pid: u32) -> Result<LiveResult> {
             _ = tokio::time::sleep(Duration::from_millis(50)) => {}
         }
     }
-    let Some((t0, ticks0, frames_in0, loopback0)) = start else { bail!("the measurement did not start") };
+    let Some(Mark { at: t0, ticks: ticks0, frames_in: frames_in0, loopback_bytes: loopback0 }) = start else {
+        bail!("the measurement did not start")
+    };
     // the diagnostics of the last second of the interval
     let settle = Instant::now() + Duration::from_millis(1100);
     while Instant::now() < settle {
