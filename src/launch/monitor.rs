@@ -85,9 +85,11 @@ pub async fn watch(
     let mut diags = node.subscriber::<DiagnosticArray>(topics::DIAGNOSTICS, Qos::reliable(64)).await?;
     let mut points = node.subscriber::<PointCloud2>(topics::POINTS, Qos::reliable(2)).await?;
     // Only the last cloud is written out, and the latency needs only the stamp: the others are
-    // never decoded (at 70 clouds/s of 8.9 MB the copies were a fifth of a core). The depth
-    // error is scored once a status tick, not per image (a median over half a million pixels).
-    let mut last_cloud = None;
+    // never decoded (at 70 clouds/s of 8.9 MB the copies were a fifth of a core). The last one's
+    // bytes are copied into one reused buffer rather than its sample kept, which would hold a
+    // buffer of the merger's shared-memory pool until the next cloud. The depth error is scored
+    // once a status tick, not per image (a median over half a million pixels).
+    let mut last_cloud = Vec::<u8>::new();
     let mut bad_clouds = 0u64;
     let mut depth_scored = true;
     let mut depth = node.subscriber::<Image>(topics::DEPTH_IMAGE, Qos::reliable(2)).await?;
@@ -119,7 +121,7 @@ pub async fn watch(
                         seen.latency.add(lat);
                         r_points.tick(now);
                         seen.clouds += 1;
-                        last_cloud = Some(p);
+                        p.copy_payload_into(&mut last_cloud);
                     }
                     Err(e) => {
                         bad_clouds += 1;
@@ -195,8 +197,8 @@ pub async fn watch(
     if !depth_scored {
         seen.accuracy.extend(score(seen.depth.as_ref(), truth.as_deref()));
     }
-    if let Some(p) = last_cloud {
-        match p.decode() {
+    if !last_cloud.is_empty() {
+        match coax_msgs::decode::<PointCloud2>(&last_cloud) {
             Ok(c) => seen.points = Some(c),
             Err(e) => eprintln!("[launch] the last cloud does not decode, points.ply not written: {e}"),
         }

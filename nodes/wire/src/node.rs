@@ -730,6 +730,16 @@ impl<M: RosMessage> Undecoded<M> {
         self.sample.payload().len()
     }
 
+    /// Copy the payload into `out` (cleared first, its allocation reused): for a consumer that keeps
+    /// a message longer than it takes to read it, without holding the publisher's shared-memory
+    /// buffer meanwhile (the pool is sized for what subscribers take, not for what they keep).
+    pub fn copy_payload_into(&self, out: &mut Vec<u8>) {
+        out.clear();
+        for slice in self.sample.payload().slices() {
+            out.extend_from_slice(slice);
+        }
+    }
+
     /// Decode the whole message.
     pub fn decode(&self) -> Result<M, coax_msgs::CdrError> {
         coax_msgs::decode::<M>(&self.sample.payload().to_bytes())

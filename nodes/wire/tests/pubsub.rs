@@ -289,6 +289,9 @@ async fn undecoded_samples_give_the_header_first_and_the_body_on_demand() {
     assert_eq!(got.payload_len(), coax_msgs::encode(&big).len());
     assert_eq!(got.leading_header().unwrap(), big.header);
     assert_eq!(got.decode().unwrap(), big);
+    let mut kept = vec![9u8; 3];
+    got.copy_payload_into(&mut kept);
+    assert_eq!(kept, coax_msgs::encode(&big), "the payload's bytes, nothing before them");
 
     let bad = Attachment { sequence_number: 1, source_timestamp_ns: 1, source_gid: [3; 16] }.encode();
     t!(merger.session().put(points.raw().key_expr().to_owned(), vec![0u8, 1, 0, 0, 7]).attachment(bad))
