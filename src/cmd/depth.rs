@@ -250,8 +250,12 @@ fn summary(cal: &Calibration) -> String {
             })
         })
         .collect();
+    let prnu = cal
+        .pixel_gain
+        .as_ref()
+        .map_or(String::new(), |g| format!(", pixel gain map {:.2} % rms", 100.0 * g.rms));
     format!(
-        "noise var = {:.2} + {:.4}·DN + {:.2e}·DN²; {}",
+        "noise var = {:.2} + {:.4}·DN + {:.2e}·DN²{prnu}; {}",
         cal.noise.var_offset_dn2,
         cal.noise.var_per_dn,
         cal.noise.var_per_dn2,
@@ -292,6 +296,22 @@ fn print_report(cal: &Calibration, report: &CalibrationReport) {
         u[1],
         u[2]
     );
+    if let Some(g) = &report.pixel_gain {
+        println!(
+            "pixel response (PRNU) over {} pixels: {:.2} % rms, each pixel measured to {:.2} % — {}",
+            g.pixels,
+            100.0 * g.rms,
+            100.0 * g.measurement_rms,
+            if g.stored {
+                format!(
+                    "gain map stored; the noise model's fixed-pattern term {:.2e} → {:.2e}·DN²",
+                    g.var_per_dn2_before, g.var_per_dn2_after
+                )
+            } else {
+                "below pixel_gain_min_rms, no map stored".to_owned()
+            }
+        );
+    }
     for w in &report.warnings {
         println!("warning: {w}");
     }

@@ -50,6 +50,6 @@ pub use plan::{
 };
 pub use render::{
     FrameRequest, FrameState, MOSAIC, NoiselessCacheStats, RenderedFrame, Simulator, mosaic_channel,
-    mosaic_from_channels,
+    mosaic_from_channels, pixel_response,
 };
 pub use scene::Scene;

@@ -890,6 +890,18 @@ impl Simulator {
     }
 }
 
+/// The unit's fixed pixel response (PRNU), one gain per NIR pixel (row-major): what the
+/// simulator multiplies every pixel's signal by, for tests that check a measured gain map.
+pub fn pixel_response(cam: &crate::config::CameraConfig) -> Vec<f32> {
+    let n = cam.nir_width_px() * cam.nir_height_px();
+    if cam.prnu_rms <= 0.0 {
+        return vec![1.0; n];
+    }
+    // Its own stream (counter past any frame's), seeded by the unit, not by the simulator.
+    let mut stream = NoiseStream::new(cam.prnu_seed, u64::MAX);
+    (0..n).map(|_| (1.0 + cam.prnu_rms * f64::from(stream.normal())).max(0.0) as f32).collect()
+}
+
 impl PixelGeometry {
     fn new(cfg: &SensorConfig) -> Self {
         let cam = &cfg.sensor;
@@ -911,9 +923,7 @@ impl PixelGeometry {
         let mut vignetting = Vec::with_capacity(w * h);
         let mut dmd_mask = Vec::with_capacity(w * h);
         let corner = cfg.illumination.projector_corner_relative;
-        let prnu = cam.prnu_rms;
-        // Its own stream (counter past any frame's), seeded by the unit, not by the simulator.
-        let mut prnu_stream = NoiseStream::new(cam.prnu_seed, u64::MAX);
+        let mut response = pixel_response(cam).into_iter();
         for &y in &y_px {
             for &x in &x_px {
                 let r2 = (x * x + y * y) / r2_corner;
@@ -922,8 +932,7 @@ impl PixelGeometry {
                 let cos_t = 1.0 / (1.0 + xn * xn + yn * yn).sqrt();
                 let vig =
                     cos_t.powf(ni.vignetting_cos_power) * (1.0 - ni.vignetting_extra_at_corner * r2).max(0.0);
-                let response =
-                    if prnu > 0.0 { (1.0 + prnu * f64::from(prnu_stream.normal())).max(0.0) } else { 1.0 };
+                let response = response.next().map_or(1.0, f64::from);
                 vignetting.push((vig * response) as f32);
                 let inside = !ni.dmd_field_mask || (x.abs() <= half_x && y.abs() <= half_y);
                 let projector = 1.0 - (1.0 - corner) * r2.min(1.0);

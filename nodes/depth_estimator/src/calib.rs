@@ -3,7 +3,8 @@
 //! Format: one JSON document (human-inspectable with any text tool), `"format": "coax-calibration"`
 //! and an integer `version`; readers refuse other formats and versions with a clear message. The
 //! tables are small (phase corrections per 32-pixel tile, curve knots per field zone), so no
-//! binary side file is needed.
+//! binary side file is needed; the one per-pixel table, the pixel gain map (PRNU), is 16-bit
+//! fixed point in base64 inside the document.
 
 use crate::curve::Curve;
 use crate::error::DepthError;
@@ -125,6 +126,64 @@ impl FlatField {
     }
 }
 
+/// The pixels' response relative to their neighbourhood (photo-response non-uniformity, PRNU),
+/// measured in calibration: a pixel's signal is `gain ×` what its neighbours' model predicts.
+/// Estimation folds it into the flat field, so a fixed per-pixel gain error stops counting as
+/// noise in every window (at 2 % rms it made σ ≈ 1.6× the shot-noise bound).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PixelGain {
+    /// NIR columns
+    pub width: usize,
+    /// NIR rows
+    pub height: usize,
+    /// rms of gain − 1 over the measured pixels (the estimation noise taken out)
+    pub rms: f64,
+    /// rms of the measurement error of one pixel's gain (shot noise of the captures)
+    pub measurement_rms: f64,
+    /// one gain per NIR pixel (row-major); 1 where the captures did not measure it. In the file:
+    /// little-endian i16 q with gain = 1 + q / 65536, base64 (RFC 4648, padded)
+    #[serde(rename = "gain_minus_one_q16_le_base64", with = "gain_q16")]
+    pub gain: Vec<f32>,
+}
+
+impl PixelGain {
+    /// Largest |gain − 1| the file format holds.
+    pub const MAX_DEVIATION: f32 = 0.49;
+}
+
+/// The pixel gains as base64 of i16 fixed point: half the bytes of f32 and 1.5e-5 resolution,
+/// far below any measurable PRNU.
+mod gain_q16 {
+    use base64::Engine as _;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(gain: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        let mut bytes = Vec::with_capacity(gain.len() * 2);
+        for &g in gain {
+            let q = ((g - 1.0) * 65536.0).round().clamp(-32767.0, 32767.0) as i16;
+            bytes.extend_from_slice(&q.to_le_bytes());
+        }
+        s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        let text = String::deserialize(d)?;
+        let bytes = base64::engine::general_purpose::STANDARD
+            .decode(text.as_bytes())
+            .map_err(|e| serde::de::Error::custom(format!("pixel gain map: not base64 ({e})")))?;
+        if bytes.len() % 2 != 0 {
+            return Err(serde::de::Error::custom(format!(
+                "pixel gain map: {} bytes, not a whole number of 16-bit values",
+                bytes.len()
+            )));
+        }
+        Ok(bytes
+            .chunks_exact(2)
+            .map(|b| 1.0 + f32::from(i16::from_le_bytes([b[0], b[1]])) / 65536.0)
+            .collect())
+    }
+}
+
 /// Where the pattern falls on the sensor: per row, the half-open column span `[start, end)` of
 /// the projected field (empty spans for rows outside it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -199,6 +258,10 @@ pub struct Calibration {
     pub target_distances_m: Vec<f64>,
     /// per sub-range
     pub subranges: Vec<SubrangeCalibration>,
+    /// the pixels' gain map, when calibration measured a non-uniformity worth correcting
+    /// (absent in files written before it was measured)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_gain: Option<PixelGain>,
 }
 
 impl Calibration {
@@ -237,6 +300,27 @@ impl Calibration {
             }
         }
         let cal: Self = serde_json::from_value(v).map_err(|e| format!("malformed calibration: {e}"))?;
+        if let Some(g) = &cal.pixel_gain {
+            let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
+            if (g.width, g.height) != (w, h) || g.gain.len() != w * h {
+                return Err(format!(
+                    "pixel gain map is {}x{} with {} values; the sensor's NIR grid is {w}x{h}",
+                    g.width,
+                    g.height,
+                    g.gain.len()
+                ));
+            }
+            if !(g.rms.is_finite()
+                && g.rms >= 0.0
+                && g.measurement_rms.is_finite()
+                && g.measurement_rms >= 0.0)
+            {
+                return Err(format!(
+                    "pixel gain map: rms {} and measurement rms {} must be finite and ≥ 0",
+                    g.rms, g.measurement_rms
+                ));
+            }
+        }
         for s in &cal.subranges {
             for p in &s.patterns {
                 let ff = &p.flat_field;

@@ -12,18 +12,21 @@
 //!    against level, finds the projected field from the fits under that model (where the
 //!    pattern carries signal and the model explains the window), aggregates q and the modulation
 //!    of the windows in the field per zone and distance, fits monotone curves, and refuses when
-//!    the captures cannot support them.
+//!    the captures cannot support them. The same fits give each pixel the level its window's
+//!    model predicts; over every frame, a pixel's ratio to that prediction is its own gain (PRNU),
+//!    kept as a map when it is large enough to matter.
 
 use crate::calib::{
     Calibration, FORMAT, NoiseModel, PatternCalibration, SensorGeometry, ShiftCalibration,
     SubrangeCalibration, VERSION,
 };
-use crate::calib::{FlatField, Illuminated};
+use crate::calib::{FlatField, Illuminated, PixelGain};
 use crate::curve::{Curve, Sample};
 use crate::error::DepthError;
 use crate::estimate::{Estimator, EstimatorConfig, FitBasis};
 use crate::mosaic::RawMosaic;
 use crate::phase::{Axis, find_grating, measure_pair};
+use crate::rowfit::CellFit;
 use crate::window::{Grid, Precision};
 use coax_msgs::coax_msgs::RawFrame;
 use std::collections::BTreeMap;
@@ -67,6 +70,10 @@ pub struct CalibrationConfig {
     /// projected field: and when its residual variance, median over the targets, stays within
     /// this multiple of the noise model (a window across the field's edge mixes two levels)
     pub field_max_residual_ratio: f64,
+    /// the pixel gain map (PRNU) is stored when its measured rms (relative, the measurement
+    /// noise taken out) is at least this; below it a fixed gain error is far under the shot
+    /// noise (0 = always when measured, ≥ 1 = never)
+    pub pixel_gain_min_rms: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -88,6 +95,7 @@ impl Default for CalibrationConfig {
             min_snr: 10.0,
             field_min_snr: 20.0,
             field_max_residual_ratio: 1.5,
+            pixel_gain_min_rms: 0.003,
         }
     }
 }
@@ -137,6 +145,37 @@ struct CellObservation {
     contrast: f32,
     var_q: f32,
     dc: f32,
+}
+
+/// Per-pixel sums of pass 2 for the pixel gain map of one (sub-range, pattern): each pixel's
+/// sample I against the level m its cell's window fit predicts for it, over every frame.
+#[derive(Debug)]
+struct GainSums {
+    grid: Grid,
+    /// Σ I·m, Σ m², Σ m³ per NIR pixel (m³: the shot-noise part of the estimate's variance)
+    im: Vec<f64>,
+    mm: Vec<f64>,
+    mmm: Vec<f64>,
+}
+
+/// cos φ_x and cos φ_y of one (sub-range, pattern, shift) at every pixel.
+type GratingPlanes = (Vec<f32>, Vec<f32>);
+
+/// How the pixel gain map was measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PixelGainReport {
+    /// pixels measured (inside some sub-range's projected field)
+    pub pixels: usize,
+    /// rms of gain − 1, the measurement noise taken out
+    pub rms: f64,
+    /// rms measurement error of one pixel's gain
+    pub measurement_rms: f64,
+    /// whether the map was stored (`rms` ≥ `pixel_gain_min_rms`)
+    pub stored: bool,
+    /// the noise model's squared term (fixed-pattern variance per DN²) before and after the
+    /// stored map took out the part it explains
+    pub var_per_dn2_before: f64,
+    pub var_per_dn2_after: f64,
 }
 
 /// Every window fit of one (sub-range, pattern), per cell of the calibration grid.
@@ -194,6 +233,8 @@ pub struct CalibrationReport {
     /// what a user should look at: an empty or shrunken field, zones without a monotone curve,
     /// a noise fit that had to be held to physical values
     pub warnings: Vec<String>,
+    /// the pixel gain map's measurement (None when no window fitted)
+    pub pixel_gain: Option<PixelGainReport>,
 }
 
 /// The samples and fit of one field zone.
@@ -227,6 +268,12 @@ pub struct CalibrationBuilder {
     estimator: Option<Estimator>,
     /// (subrange, pattern) → every window fit of pass 2
     cell_data: BTreeMap<(u8, u16), CellStore>,
+    /// (subrange, pattern) → the pixel gain sums of pass 2
+    gain_sums: BTreeMap<(u8, u16), GainSums>,
+    /// (subrange, pattern, shift) → the measured cos φ_x, cos φ_y planes, and (subrange,
+    /// pattern) → the flat field plane: the per-pixel model of pass 2
+    gratings: BTreeMap<(u8, u16, u8), Arc<GratingPlanes>>,
+    flat_planes: BTreeMap<(u8, u16), Arc<Vec<f32>>>,
     noise_points: Vec<(f64, f64)>,
     lens_power: BTreeMap<u8, Vec<f64>>,
     distances: Vec<f64>,
@@ -257,6 +304,9 @@ impl CalibrationBuilder {
             measured: None,
             estimator: None,
             cell_data: BTreeMap::new(),
+            gain_sums: BTreeMap::new(),
+            gratings: BTreeMap::new(),
+            flat_planes: BTreeMap::new(),
             noise_points: Vec::new(),
             lens_power: BTreeMap::new(),
             distances: Vec::new(),
@@ -430,6 +480,7 @@ impl CalibrationBuilder {
             noise: NoiseModel { var_offset_dn2: 1.0, var_per_dn: 1.0, var_per_dn2: 0.0 },
             target_distances_m: distances,
             subranges: subranges.into_values().collect(),
+            pixel_gain: None,
         };
         let cal = Arc::new(cal);
         let est_cfg = EstimatorConfig {
@@ -488,7 +539,146 @@ impl CalibrationBuilder {
                 dc: f.dc as f32,
             });
         }
+        self.accumulate_gain(frame, grid, &fits)
+    }
+
+    /// Pass 2, per pixel: the sample against the level its cell's window model predicts, for
+    /// the pixel gain map. A cell's window is centred on its block of pixels, so each pixel is
+    /// compared with the one fit that sees it from the middle.
+    fn accumulate_gain(
+        &mut self,
+        frame: &RawFrame,
+        grid: Grid,
+        fits: &[Option<CellFit>],
+    ) -> Result<(), DepthError> {
+        let Some(cal) = self.measured.clone() else { return Ok(()) };
+        let (s, p, k) = (frame.subrange, frame.pattern_id, frame.pattern_shift);
+        let Some(pc) = cal.pattern(s, p) else { return Ok(()) };
+        let Some(shift) = pc.shifts.iter().find(|x| x.shift == k) else { return Ok(()) };
+        let raw = RawMosaic::from_raw_frame(frame)?;
+        let (w, h) = (raw.nir_width(), raw.nir_height());
+        if grid.width != w || grid.height != h {
+            return Ok(());
+        }
+        let plane = raw.nir_plane();
+        let flat =
+            self.flat_planes.entry((s, p)).or_insert_with(|| Arc::new(pc.flat_field.plane(w, h))).clone();
+        let gratings = self
+            .gratings
+            .entry((s, p, k))
+            .or_insert_with(|| {
+                Arc::new((shift.grating_x.basis_planes(w, h).0, shift.grating_y.basis_planes(w, h).0))
+            })
+            .clone();
+        let (cx, cy) = (&gratings.0, &gratings.1);
+        let sums = self.gain_sums.entry((s, p)).or_insert_with(|| GainSums {
+            grid,
+            im: vec![0.0; w * h],
+            mm: vec![0.0; w * h],
+            mmm: vec![0.0; w * h],
+        });
+        let (stride, cols) = (grid.stride, grid.cols());
+        for (cell, f) in fits.iter().enumerate() {
+            let Some(f) = f else { continue };
+            if f.saturated > 0.0 || !(f.dc > 0.0) {
+                continue;
+            }
+            let (i, j) = (cell % cols, cell / cols);
+            for y in j * stride..((j + 1) * stride).min(h) {
+                for x in i * stride..((i + 1) * stride).min(w) {
+                    let at = y * w + x;
+                    // (a model level ≤ 0 adds nothing: branch-free, the loop vectorises)
+                    let m = (f64::from(flat[at])
+                        * (f.dc + f.a_x * f64::from(cx[at]) + f.a_y * f64::from(cy[at])))
+                    .max(0.0);
+                    let m2 = m * m;
+                    sums.im[at] += f64::from(plane[at]) * m;
+                    sums.mm[at] += m2;
+                    sums.mmm[at] += m2 * m;
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// The pixel gain map from the sums of pass 2, over the pixels inside some sub-range's
+    /// projected field (`masks`: per (sub-range, pattern), the calibration cells in it).
+    ///
+    /// Per pixel, the least-squares gain r = Σ I·m / Σ m² over every frame, with measurement
+    /// variance (a·Σm² + b·Σm³)/(Σm²)² from the noise model's read and shot terms (the squared
+    /// term is the fixed pattern being measured). The spread of r less that variance is the
+    /// pixels' true spread v; each pixel's gain is shrunk toward the mean by v / (v + its
+    /// variance) (Wiener), so a poorly measured pixel is not given a noisy gain.
+    fn pixel_gain(
+        &self,
+        masks: &BTreeMap<(u8, u16), Vec<bool>>,
+        noise: &NoiseModel,
+        w: usize,
+        h: usize,
+    ) -> Option<(PixelGain, PixelGainReport)> {
+        let n = w * h;
+        let (mut im, mut mm, mut mmm) = (vec![0.0f64; n], vec![0.0f64; n], vec![0.0f64; n]);
+        for (key, sums) in &self.gain_sums {
+            let Some(mask) = masks.get(key) else { continue };
+            let (stride, cols) = (sums.grid.stride, sums.grid.cols());
+            if sums.im.len() != n {
+                continue;
+            }
+            for at in 0..n {
+                let (x, y) = (at % w, at / w);
+                if mask.get((y / stride) * cols + x / stride).copied().unwrap_or(false) {
+                    im[at] += sums.im[at];
+                    mm[at] += sums.mm[at];
+                    mmm[at] += sums.mmm[at];
+                }
+            }
+        }
+        let mut ratio = vec![f64::NAN; n];
+        let mut var = vec![0.0f64; n];
+        let (mut sum, mut count) = (0.0f64, 0usize);
+        for at in 0..n {
+            if mm[at] > 0.0 {
+                ratio[at] = im[at] / mm[at];
+                var[at] = (noise.var_offset_dn2.max(0.0) * mm[at] + noise.var_per_dn.max(0.0) * mmm[at])
+                    / (mm[at] * mm[at]);
+                sum += ratio[at];
+                count += 1;
+            }
+        }
+        if count < 2 {
+            return None;
+        }
+        let mean = sum / count as f64;
+        let (mut spread, mut measurement) = (0.0f64, 0.0f64);
+        for at in 0..n {
+            if ratio[at].is_finite() {
+                spread += (ratio[at] - mean).powi(2);
+                measurement += var[at];
+            }
+        }
+        let (spread, measurement) = (spread / (count - 1) as f64, measurement / count as f64);
+        let v = (spread - measurement).max(0.0);
+        let max = f64::from(PixelGain::MAX_DEVIATION);
+        let gain: Vec<f32> = (0..n)
+            .map(|at| {
+                if ratio[at].is_finite() {
+                    let k = if v > 0.0 { v / (v + var[at]) } else { 0.0 };
+                    (1.0 + ((ratio[at] / mean - 1.0) * k).clamp(-max, max)) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let report = PixelGainReport {
+            pixels: count,
+            rms: v.sqrt(),
+            measurement_rms: measurement.sqrt(),
+            stored: false,
+            var_per_dn2_before: noise.var_per_dn2,
+            var_per_dn2_after: noise.var_per_dn2,
+        };
+        let map = PixelGain { width: w, height: h, rms: v.sqrt(), measurement_rms: measurement.sqrt(), gain };
+        Some((map, report))
     }
 
     /// The projected field of one (sub-range, pattern) from its window fits under the fitted
@@ -570,10 +760,12 @@ impl CalibrationBuilder {
         let (zx, zy) = (self.cfg.zones_x, self.cfg.zones_y);
         let (w, h) = (cal.sensor.nir_width(), cal.sensor.nir_height());
         let mut problems = Vec::new();
+        let mut field_masks = BTreeMap::new();
         for sub in &mut cal.subranges {
             for pat in &mut sub.patterns {
                 let key = (sub.subrange, pat.pattern_id);
                 let (in_field, field) = self.field(key, &cal.noise, &provisional);
+                field_masks.insert(key, in_field.clone());
                 let zone_data = match self.cell_data.get(&key) {
                     Some(store) => {
                         pat.illuminated = illuminated_from_cells(&store.grid, &in_field, w, h);
@@ -739,6 +931,20 @@ impl CalibrationBuilder {
         }
         if !problems.is_empty() {
             return Err(DepthError::Calibration(problems.join("; ")));
+        }
+        if let Some((map, mut gain_report)) = self.pixel_gain(&field_masks, &cal.noise, w, h) {
+            let v = gain_report.rms * gain_report.rms;
+            if gain_report.rms > 0.0 && gain_report.rms >= self.cfg.pixel_gain_min_rms {
+                // The noise model's squared term is the fixed-pattern variance the windows saw;
+                // the map takes out what it explains, less what its own error leaves behind.
+                let left =
+                    v * gain_report.measurement_rms.powi(2) / (v + gain_report.measurement_rms.powi(2));
+                cal.noise.var_per_dn2 = (cal.noise.var_per_dn2 - v + left).max(0.0);
+                gain_report.stored = true;
+                gain_report.var_per_dn2_after = cal.noise.var_per_dn2;
+                cal.pixel_gain = Some(map);
+            }
+            report.pixel_gain = Some(gain_report);
         }
         report.noise_points = noise_bins(&self.noise_points);
         Ok((cal, report))

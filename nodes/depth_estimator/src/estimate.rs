@@ -343,7 +343,11 @@ impl Prepared {
         // The flat field (vignetting × projector illumination) multiplies DC and pattern alike;
         // folding it into the basis keeps the model exact on flat targets, where a constant DC
         // would leak the vignetting slope into the amplitudes when a window spans < 1 period.
-        let flat = pc.flat_field.plane(w, h);
+        let mut flat = pc.flat_field.plane(w, h);
+        // A pixel's own gain (PRNU) multiplies everything it sees, like the flat field.
+        if let Some(g) = cal.pixel_gain.as_ref().filter(|g| g.gain.len() == flat.len()) {
+            flat.iter_mut().zip(&g.gain).for_each(|(f, &g)| *f *= g);
+        }
         let mut pixel_planes = vec![&flat, &cx, &cy];
         if cfg.basis == FitBasis::Quadrature {
             pixel_planes.extend([&sx, &sy]);

@@ -93,9 +93,10 @@ mod rowfit;
 pub mod scatter;
 pub mod window;
 
-pub use calib::Calibration;
+pub use calib::{Calibration, PixelGain};
 pub use calibrate::{
     CalibrationBuilder, CalibrationConfig, CalibrationReport, CurveReport, FieldReport, NoiseFitReport,
+    PixelGainReport,
 };
 pub use error::DepthError;
 pub use estimate::{Estimator, EstimatorConfig, FitBasis, RejectCounts};

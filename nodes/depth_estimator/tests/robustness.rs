@@ -11,7 +11,8 @@
 //!
 //! `robustness_matrix_ci` runs a few representative cells and asserts the targets that hold;
 //! `robustness_matrix_full` (ignored; `cargo test --release -p coax-depth-estimator --test
-//! robustness -- --ignored --nocapture`) runs every cell and prints the table.
+//! robustness -- --ignored --nocapture`) runs every cell and prints the table
+//! (`COAX_MATRIX_CELLS=PRNU,joint` for only the cells whose names hold one of those words).
 #![allow(clippy::unwrap_used, clippy::needless_range_loop)]
 mod support;
 
@@ -210,6 +211,15 @@ fn run_cell(cell: &Cell, seed: u64) -> CellResult {
             return CellResult { name: cell.name, calibration: Err(e.to_string()), subranges: Vec::new() };
         }
     };
+    if let Some(g) = &report.pixel_gain {
+        eprintln!(
+            "{}: pixel gain rms {:.2} % (measured to {:.2} %), {}",
+            cell.name,
+            100.0 * g.rms,
+            100.0 * g.measurement_rms,
+            if g.stored { "stored" } else { "not stored" }
+        );
+    }
     let mut est = Estimator::new(Arc::new(cal), EstimatorConfig::default()).unwrap();
     let subranges = PLANES
         .iter()
@@ -362,8 +372,15 @@ fn robustness_matrix_ci() {
 #[test]
 #[ignore]
 fn robustness_matrix_full() {
+    // COAX_MATRIX_CELLS="PRNU,joint" runs only the cells whose names contain one of the words
+    let only: Vec<String> = std::env::var("COAX_MATRIX_CELLS")
+        .map(|v| v.split(',').map(|s| s.trim().to_owned()).filter(|s| !s.is_empty()).collect())
+        .unwrap_or_default();
     let mut results = Vec::new();
     for (k, c) in CELLS.iter().enumerate() {
+        if !only.is_empty() && !only.iter().any(|o| c.name.contains(o.as_str())) {
+            continue;
+        }
         results.push(run_cell(c, 3000 + 10 * k as u64));
         eprintln!("{}", table(&results[results.len() - 1..]));
     }
