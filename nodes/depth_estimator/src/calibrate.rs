@@ -20,8 +20,8 @@ use crate::calib::{
     Calibration, FORMAT, NoiseModel, PatternCalibration, SensorGeometry, ShiftCalibration,
     SubrangeCalibration, VERSION,
 };
-use crate::calib::{FlatField, Illuminated, PixelGain};
-use crate::curve::{Curve, Sample};
+use crate::calib::{FlatField, Illuminated, PixelGain, zone_weights};
+use crate::curve::{Curve, Sample, ZoneCurves};
 use crate::error::DepthError;
 use crate::estimate::{Estimator, EstimatorConfig, FitBasis};
 use crate::mosaic::RawMosaic;
@@ -74,6 +74,11 @@ pub struct CalibrationConfig {
     /// noise taken out) is at least this; below it a fixed gain error is far under the shot
     /// noise (0 = always when measured, ≥ 1 = never)
     pub pixel_gain_min_rms: f64,
+    /// a calibration window whose q, read through its zones' curves, misses some target's
+    /// vergence by more than this fraction (beyond 4 σ of its median there) is left out of the
+    /// projected field: the curves do not describe it (the field's blurred edge, a defect), and
+    /// depth there would be confidently wrong (0 = off)
+    pub max_cell_vergence_error: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -96,6 +101,7 @@ impl Default for CalibrationConfig {
             field_min_snr: 20.0,
             field_max_residual_ratio: 1.5,
             pixel_gain_min_rms: 0.003,
+            max_cell_vergence_error: 0.02,
         }
     }
 }
@@ -200,6 +206,9 @@ pub struct FieldReport {
     pub cells: usize,
     /// fraction of the sensor's pixels inside the field's row spans
     pub area_fraction: f64,
+    /// windows of the field left out because the curves do not describe them
+    /// (`max_cell_vergence_error`)
+    pub undescribed_cells: usize,
 }
 
 /// How the noise model was fitted.
@@ -601,6 +610,63 @@ impl CalibrationBuilder {
         Ok(())
     }
 
+    /// Leave out of `in_field` the calibration windows the fitted curves do not describe: per
+    /// target, the median vergence its observations read through the blend of the cell's zones'
+    /// curves, against the target's; a window off by more than `max_cell_vergence_error` of the
+    /// vergence plus 4 σ of that median at any target is out. Returns how many were left out.
+    fn leave_out_undescribed_cells(
+        &self,
+        store: &CellStore,
+        pat: &PatternCalibration,
+        in_field: &mut [bool],
+        w: usize,
+        h: usize,
+    ) -> usize {
+        let curves = ZoneCurves::new(&pat.curves);
+        let grid = &store.grid;
+        let mut left_out = 0;
+        let mut per_target: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
+        for (cell, obs) in store.cells.iter().enumerate() {
+            if !in_field.get(cell).copied().unwrap_or(false) {
+                continue;
+            }
+            let (x, y) = grid.centre(cell % grid.cols(), cell / grid.cols());
+            let zones = zone_weights(x, y, w, h, pat.zones_x, pat.zones_y);
+            per_target.values_mut().for_each(Vec::clear);
+            for o in obs {
+                let sum = f64::from(o.sum);
+                if !(o.dc > 0.0 && sum > 0.0 && sum * sum >= self.cfg.min_snr.powi(2) * f64::from(o.var_sum))
+                {
+                    continue;
+                }
+                let b = curves.blend(f64::from(o.q), 0.0, &zones);
+                if !(b.weight > 0.0) {
+                    continue;
+                }
+                let v = b.vergence / b.weight;
+                let sigma_v = (b.slope / b.weight).abs() * f64::from(o.var_q).max(0.0).sqrt();
+                per_target.entry(o.distance_um).or_default().push((v, sigma_v));
+            }
+            let off = per_target.iter().any(|(&d_um, reads)| {
+                if reads.is_empty() {
+                    return false;
+                }
+                let target_v = 1e6 / d_um as f64;
+                let vs: Vec<f64> = reads.iter().map(|r| r.0).collect();
+                let Some(v) = median(&vs) else { return false };
+                let ss: Vec<f64> = reads.iter().map(|r| r.1).collect();
+                // the median of n reads scatters ≈ 1.25 σ/√n
+                let sigma = median(&ss).unwrap_or(0.0) * 1.25 / (reads.len() as f64).sqrt();
+                (v - target_v).abs() > self.cfg.max_cell_vergence_error * target_v + 4.0 * sigma
+            });
+            if off {
+                in_field[cell] = false;
+                left_out += 1;
+            }
+        }
+        left_out
+    }
+
     /// The pixel gain map from the sums of pass 2, over the pixels inside some sub-range's
     /// projected field (`masks`: per (sub-range, pattern), the calibration cells in it).
     ///
@@ -705,6 +771,7 @@ impl CalibrationBuilder {
             field_cells: 0,
             cells: 0,
             area_fraction: 0.0,
+            undescribed_cells: 0,
         };
         let Some(store) = self.cell_data.get(&key) else {
             return (Vec::new(), report);
@@ -924,6 +991,38 @@ impl CalibrationBuilder {
                     continue;
                 }
                 pat.depth_range_m = (1.0 / vmax, 1.0 / vmin);
+                if let Some(store) = self.cell_data.get(&key)
+                    && self.cfg.max_cell_vergence_error > 0.0
+                {
+                    let mut in_field = field_masks.get(&key).cloned().unwrap_or_default();
+                    let left_out = self.leave_out_undescribed_cells(store, pat, &mut in_field, w, h);
+                    if left_out > 0 {
+                        pat.illuminated = illuminated_from_cells(&store.grid, &in_field, w, h);
+                        let area: u64 = pat
+                            .illuminated
+                            .row_spans
+                            .iter()
+                            .map(|&(a, b)| u64::from(b.saturating_sub(a)))
+                            .sum();
+                        if let Some(f) =
+                            report.fields.iter_mut().rev().find(|f| (f.subrange, f.pattern_id) == key)
+                        {
+                            f.area_fraction = area as f64 / (w * h).max(1) as f64;
+                        }
+                        report.warnings.push(format!(
+                            "sub-range {} pattern {}: {left_out} calibration windows read a target's depth more than {:.1} % off through the curves; left out of the projected field",
+                            sub.subrange,
+                            pat.pattern_id,
+                            100.0 * self.cfg.max_cell_vergence_error
+                        ));
+                    }
+                    if let Some(f) =
+                        report.fields.iter_mut().rev().find(|f| (f.subrange, f.pattern_id) == key)
+                    {
+                        f.undescribed_cells = left_out;
+                    }
+                    field_masks.insert(key, in_field);
+                }
                 // q = (A_x − A_y)/(A_x + A_y) grows toward the x grating's focus; V(q) increasing
                 // means the x grating focuses nearer (extraordinary), so y is ordinary.
                 pat.ordinary_grating = if dir_sum > 0.0 { "y".into() } else { "x".into() };

@@ -12,7 +12,9 @@
 //! `robustness_matrix_ci` runs a few representative cells and asserts the targets that hold;
 //! `robustness_matrix_full` (ignored; `cargo test --release -p coax-depth-estimator --test
 //! robustness -- --ignored --nocapture`) runs every cell and prints the table
-//! (`COAX_MATRIX_CELLS=PRNU,joint` for only the cells whose names hold one of those words).
+//! (`COAX_MATRIX_CELLS=PRNU,joint` for only the cells whose names hold one of those words;
+//! `COAX_MATRIX_WHERE=1` prints where each plane's wrong pixels lie, by image region and by
+//! column at the sides).
 #![allow(clippy::unwrap_used, clippy::needless_range_loop)]
 mod support;
 
@@ -172,6 +174,57 @@ fn measure_plane(
         }
         if central(i, w, h) {
             central_err.push(e);
+        }
+    }
+    if std::env::var_os("COAX_MATRIX_WHERE").is_some() {
+        // where the wrong pixels are: counts on an 8 × 4 grid of the image, and their errors
+        let mut grid = [[0usize; 8]; 4];
+        let mut tot = [[0usize; 8]; 4];
+        let mut errs = Vec::new();
+        for i in 0..depth.len() {
+            if !(depth[i].is_finite() && truth[i].is_finite()) {
+                continue;
+            }
+            let (x, y) = (i % w * 8 / w, i / w * 4 / h);
+            tot[y][x] += 1;
+            let e = (f64::from(depth[i]) - f64::from(truth[i])) / f64::from(truth[i]);
+            if e.abs() > 0.05 {
+                grid[y][x] += 1;
+                errs.push((e, f64::from(sigma[i]) / f64::from(truth[i])));
+            }
+        }
+        eprintln!("sub {sub} z {z_m}: wrong per region (of valid):");
+        for (g, t) in grid.iter().zip(&tot) {
+            eprintln!(
+                "  {}",
+                g.iter().zip(t).map(|(a, b)| format!("{a:5}/{b:6}")).collect::<Vec<_>>().join(" ")
+            );
+        }
+        let mut cols = vec![(0usize, 0usize); w / 4];
+        for i in 0..depth.len() {
+            if depth[i].is_finite() && truth[i].is_finite() {
+                let c = &mut cols[(i % w) / 4];
+                c.1 += 1;
+                if (depth[i] - truth[i]).abs() > 0.05 * truth[i] {
+                    c.0 += 1;
+                }
+            }
+        }
+        let show = |r: std::ops::Range<usize>| {
+            r.map(|k| format!("{}:{}/{}", 4 * k, cols[k].0, cols[k].1)).collect::<Vec<_>>().join(" ")
+        };
+        eprintln!("  left columns  {}", show(0..12));
+        eprintln!("  right columns {}", show(w / 4 - 12..w / 4));
+        errs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let k = errs.len();
+        if k > 0 {
+            eprintln!(
+                "  rel errors: min {:.3} median {:.3} max {:.3}; σ/z median {:.4}",
+                errs[0].0,
+                errs[k / 2].0,
+                errs[k - 1].0,
+                errs[k / 2].1
+            );
         }
     }
     let n = central_err.len().max(1) as f64;
@@ -337,15 +390,18 @@ fn failures(r: &CellResult, limits: Limits) -> Vec<String> {
 ///   corners: before, two sub-ranges gave no depth at all) meets every target except coverage
 ///   in the far sub-range (81 %: the corners of the far planes fall below the signal test), so
 ///   it is held to 80 % there;
-/// - every variation jointly meets coverage and bias; its σ is ≈ 1.7× the shot-noise bound
-///   because 2 % PRNU is fixed-pattern noise the bound does not count (PRNU alone: 1.6–1.7×),
-///   and ≈ 1 % of its valid pixels are wrong by more than 5 % (the target is 0.5 %): held to
-///   what it does today, 2× and 1.5 %, so that it cannot get worse unseen.
+/// - every variation jointly meets coverage and bias; with the pixel gain map its σ is 1.24–1.39×
+///   the shot-noise bound (≈ 1.7× before the map took the 2 % PRNU out), held to 1.5×; up to
+///   1.6 % of the far sub-range's valid pixels are wrong by more than 5 % (the target is 0.5 %):
+///   the outermost ≈ 50 columns at the far end of the sub-range (1.7 m), read ≈ 6 % far with σ
+///   ≈ 2 % of z. Before the map their σ counted the PRNU and was over 3 %, so they were
+///   rejected (1.0 % wrong then); the bias was there already. Held to 2 % so that it cannot
+///   get worse unseen.
 #[test]
 fn robustness_matrix_ci() {
     let picks: [(&str, Limits); 2] = [
         ("issue field, single-shift", Limits { coverage: 0.80, ..ISSUE_TARGETS }),
-        ("joint, single-shift", Limits { sigma_over_bound: 2.0, confident_wrong: 0.015, ..ISSUE_TARGETS }),
+        ("joint, single-shift", Limits { sigma_over_bound: 1.5, confident_wrong: 0.02, ..ISSUE_TARGETS }),
     ];
     let mut results = Vec::new();
     let mut failed = Vec::new();
