@@ -619,8 +619,8 @@ impl CalibrationBuilder {
         store: &CellStore,
         pat: &PatternCalibration,
         in_field: &mut [bool],
-        w: usize,
-        h: usize,
+        (noise, provisional): (&NoiseModel, &NoiseModel),
+        (w, h): (usize, usize),
     ) -> usize {
         let curves = ZoneCurves::new(&pat.curves);
         let grid = &store.grid;
@@ -635,7 +635,12 @@ impl CalibrationBuilder {
             per_target.values_mut().for_each(Vec::clear);
             for o in obs {
                 let sum = f64::from(o.sum);
-                if !(o.dc > 0.0 && sum > 0.0 && sum * sum >= self.cfg.min_snr.powi(2) * f64::from(o.var_sum))
+                // the fits ran under the provisional noise model: variances scale with the fitted one
+                let m = f64::from(o.mean);
+                let scale = noise.variance(m) / provisional.variance(m);
+                if !(o.dc > 0.0
+                    && sum > 0.0
+                    && sum * sum >= self.cfg.min_snr.powi(2) * f64::from(o.var_sum) * scale)
                 {
                     continue;
                 }
@@ -644,7 +649,7 @@ impl CalibrationBuilder {
                     continue;
                 }
                 let v = b.vergence / b.weight;
-                let sigma_v = (b.slope / b.weight).abs() * f64::from(o.var_q).max(0.0).sqrt();
+                let sigma_v = (b.slope / b.weight).abs() * (f64::from(o.var_q).max(0.0) * scale).sqrt();
                 per_target.entry(o.distance_um).or_default().push((v, sigma_v));
             }
             let off = per_target.iter().any(|(&d_um, reads)| {
@@ -995,7 +1000,13 @@ impl CalibrationBuilder {
                     && self.cfg.max_cell_vergence_error > 0.0
                 {
                     let mut in_field = field_masks.get(&key).cloned().unwrap_or_default();
-                    let left_out = self.leave_out_undescribed_cells(store, pat, &mut in_field, w, h);
+                    let left_out = self.leave_out_undescribed_cells(
+                        store,
+                        pat,
+                        &mut in_field,
+                        (&cal.noise, &provisional),
+                        (w, h),
+                    );
                     if left_out > 0 {
                         pat.illuminated = illuminated_from_cells(&store.grid, &in_field, w, h);
                         let area: u64 = pat
