@@ -129,7 +129,13 @@ impl FlatField {
 /// The pixels' response relative to their neighbourhood (photo-response non-uniformity, PRNU),
 /// measured in calibration: a pixel's signal is `gain ×` what its neighbours' model predicts.
 /// Estimation folds it into the flat field, so a fixed per-pixel gain error stops counting as
-/// noise in every window (at 2 % rms it made σ ≈ 1.6× the shot-noise bound).
+/// noise in every window (at 2 % rms it made σ ≈ 1.6× the shot-noise bound). It also holds
+/// whatever finer structure of the level the windows' models miss on average over the targets
+/// (the flat field is a 32-pixel tile grid; a field edge blurred across a few pixels is not):
+/// on a simulated unit without PRNU whose field edges fall inside the image it measures 0.46 %
+/// rms, and using it there changes nothing measurable. Taking that structure out (the ratio less
+/// its 33 × 33 mean, the spread less the neighbours' covariance) was tried: the side columns
+/// of a unit whose field reaches the image's sides then read more often wrong (1.3 → 1.6 %).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PixelGain {
     /// NIR columns
