@@ -204,6 +204,12 @@ impl Illuminated {
         Self { row_spans: vec![(0, w as u32); h] }
     }
 
+    /// Fraction of the `w × h` sensor's pixels inside the row spans.
+    pub fn area_fraction(&self, w: usize, h: usize) -> f64 {
+        let area: u64 = self.row_spans.iter().map(|&(a, b)| u64::from(b.saturating_sub(a))).sum();
+        area as f64 / (w * h).max(1) as f64
+    }
+
     /// Whether the window `[x0, x0 + n) × [y0, y0 + n)` lies inside the projected field.
     pub fn contains_window(&self, x0: usize, y0: usize, n: usize) -> bool {
         (y0..y0 + n)

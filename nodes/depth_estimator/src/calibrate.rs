@@ -569,7 +569,6 @@ impl CalibrationBuilder {
         if grid.width != w || grid.height != h {
             return Ok(());
         }
-        let plane = raw.nir_plane();
         let flat =
             self.flat_planes.entry((s, p)).or_insert_with(|| Arc::new(pc.flat_field.plane(w, h))).clone();
         let gratings = self
@@ -587,21 +586,25 @@ impl CalibrationBuilder {
             mmm: vec![0.0; w * h],
         });
         let (stride, cols) = (grid.stride, grid.cols());
-        for (cell, f) in fits.iter().enumerate() {
-            let Some(f) = f else { continue };
-            if f.saturated > 0.0 || !(f.dc > 0.0) {
-                continue;
-            }
-            let (i, j) = (cell % cols, cell / cols);
-            for y in j * stride..((j + 1) * stride).min(h) {
-                for x in i * stride..((i + 1) * stride).min(w) {
-                    let at = y * w + x;
+        // one NIR row at a time, in a reused buffer: no frame-sized copy per frame
+        let mut row = vec![0u16; w];
+        for y in 0..h {
+            raw.nir_row_into(y, &mut row);
+            let cells = &fits[(y / stride) * cols..][..cols];
+            for (i, f) in cells.iter().enumerate() {
+                let Some(f) = f else { continue };
+                if f.saturated > 0.0 || !(f.dc > 0.0) {
+                    continue;
+                }
+                let x0 = i * stride;
+                for (dx, &sample) in row[x0..((i + 1) * stride).min(w)].iter().enumerate() {
+                    let at = y * w + x0 + dx;
                     // (a model level ≤ 0 adds nothing: branch-free, the loop vectorises)
                     let m = (f64::from(flat[at])
                         * (f.dc + f.a_x * f64::from(cx[at]) + f.a_y * f64::from(cy[at])))
                     .max(0.0);
                     let m2 = m * m;
-                    sums.im[at] += f64::from(plane[at]) * m;
+                    sums.im[at] += f64::from(sample) * m;
                     sums.mm[at] += m2;
                     sums.mmm[at] += m2 * m;
                 }
@@ -845,13 +848,7 @@ impl CalibrationBuilder {
                     }
                     None => BTreeMap::new(),
                 };
-                let area = pat
-                    .illuminated
-                    .row_spans
-                    .iter()
-                    .map(|&(a, b)| u64::from(b.saturating_sub(a)))
-                    .sum::<u64>();
-                let field = FieldReport { area_fraction: area as f64 / (w * h).max(1) as f64, ..field };
+                let field = FieldReport { area_fraction: pat.illuminated.area_fraction(w, h), ..field };
                 if field.field_cells == 0 {
                     report.warnings.push(format!(
                         "sub-range {} pattern {}: the projected field is empty ({} of {} calibration windows carry the pattern, none of them fits the model within {}× the noise) — every cell of this sub-range will be rejected as outside the field",
@@ -1009,17 +1006,6 @@ impl CalibrationBuilder {
                     );
                     if left_out > 0 {
                         pat.illuminated = illuminated_from_cells(&store.grid, &in_field, w, h);
-                        let area: u64 = pat
-                            .illuminated
-                            .row_spans
-                            .iter()
-                            .map(|&(a, b)| u64::from(b.saturating_sub(a)))
-                            .sum();
-                        if let Some(f) =
-                            report.fields.iter_mut().rev().find(|f| (f.subrange, f.pattern_id) == key)
-                        {
-                            f.area_fraction = area as f64 / (w * h).max(1) as f64;
-                        }
                         report.warnings.push(format!(
                             "sub-range {} pattern {}: {left_out} calibration windows read a target's depth more than {:.1} % off through the curves; left out of the projected field",
                             sub.subrange,
@@ -1031,6 +1017,7 @@ impl CalibrationBuilder {
                         report.fields.iter_mut().rev().find(|f| (f.subrange, f.pattern_id) == key)
                     {
                         f.undescribed_cells = left_out;
+                        f.area_fraction = pat.illuminated.area_fraction(w, h);
                     }
                     field_masks.insert(key, in_field);
                 }

@@ -75,6 +75,30 @@ fn against_truth(sensor: &SensorConfig, cal: &Calibration) -> (f64, f64, f64) {
     ((st / n).sqrt(), (se / n).sqrt(), stg / (st * sg).sqrt())
 }
 
+/// Calibrate `sensor` from captures made with `opts`, require a stored map, and compare it with
+/// the unit's response: (calibration, its gain report, (truth rms, map error rms, correlation)).
+fn calibrated_map(
+    sensor: &SensorConfig,
+    seed: u64,
+    opts: PlanOptions,
+    label: &str,
+) -> (Calibration, coax_depth_estimator::PixelGainReport, (f64, f64, f64)) {
+    let (cal, report) =
+        support::calibrate_captures(sensor, CalibrationConfig::default(), seed, support::CAL_DISTANCES, opts)
+            .unwrap();
+    let r = report.pixel_gain.unwrap();
+    eprintln!("{label}: {r:?}");
+    assert!(r.stored, "{r:?}");
+    let (truth_rms, error_rms, correlation) = against_truth(sensor, &cal);
+    eprintln!(
+        "map vs the unit: truth rms {:.3} %, map error rms {:.3} %, correlation {correlation:.4}, {} pixels",
+        100.0 * truth_rms,
+        100.0 * error_rms,
+        r.pixels
+    );
+    (cal, r, (truth_rms, error_rms, correlation))
+}
+
 fn prnu_sensor() -> SensorConfig {
     let mut s = support::sensor();
     s.sensor.prnu_rms = 0.02;
@@ -88,24 +112,8 @@ fn prnu_sensor() -> SensorConfig {
 #[test]
 fn a_units_prnu_is_measured_and_taken_out() {
     let sensor = prnu_sensor();
-    let (cal, report) = support::calibrate_captures(
-        &sensor,
-        CalibrationConfig::default(),
-        61,
-        support::CAL_DISTANCES,
-        PlanOptions::default(),
-    )
-    .unwrap();
-    let r = report.pixel_gain.unwrap();
-    eprintln!("multi-shift: {r:?}");
-    assert!(r.stored, "{r:?}");
-    let (truth_rms, error_rms, correlation) = against_truth(&sensor, &cal);
-    eprintln!(
-        "map vs the unit: truth rms {:.3} %, map error rms {:.3} %, correlation {correlation:.4}, {} pixels",
-        100.0 * truth_rms,
-        100.0 * error_rms,
-        r.pixels
-    );
+    let (cal, r, (truth_rms, error_rms, correlation)) =
+        calibrated_map(&sensor, 61, PlanOptions::default(), "multi-shift");
     assert!(correlation > 0.97, "correlation {correlation}");
     assert!(error_rms < 0.2 * truth_rms, "error {error_rms} vs truth {truth_rms}");
     assert!((r.rms / truth_rms - 1.0).abs() < 0.1, "reported rms {} vs the unit's {truth_rms}", r.rms);
@@ -141,18 +149,7 @@ fn a_units_prnu_is_measured_and_taken_out() {
 fn a_single_shift_capture_measures_the_map_too() {
     let sensor = prnu_sensor();
     let opts = PlanOptions { dark_frame: false, ..PlanOptions::single_shift() };
-    let (cal, report) =
-        support::calibrate_captures(&sensor, CalibrationConfig::default(), 62, support::CAL_DISTANCES, opts)
-            .unwrap();
-    let r = report.pixel_gain.unwrap();
-    eprintln!("single-shift: {r:?}");
-    assert!(r.stored, "{r:?}");
-    let (truth_rms, error_rms, correlation) = against_truth(&sensor, &cal);
-    eprintln!(
-        "map vs the unit: truth rms {:.3} %, map error rms {:.3} %, correlation {correlation:.4}",
-        100.0 * truth_rms,
-        100.0 * error_rms
-    );
+    let (cal, _, (_, _, correlation)) = calibrated_map(&sensor, 62, opts, "single-shift");
     assert!(correlation > 0.9, "correlation {correlation}");
     let with = sigma_over_bound(&sensor, &cal, 800);
     for (sub, w) in with.iter().enumerate() {
